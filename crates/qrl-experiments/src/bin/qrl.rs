@@ -1,0 +1,316 @@
+//! `qrl`: train, evaluate, sweep and report robust quantum RL experiments.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use qrl_experiments::sweep::{Shard, SweepSpec};
+use qrl_experiments::{ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, presets, report, run};
+
+/// Robust quantum control by reinforcement learning from partial observations.
+///
+/// Every experiment of the paper (arXiv 2206.14420) is a preset: `qrl presets` lists them.
+/// Start with `qrl train --preset single_qubit_quick`.
+#[derive(Parser)]
+#[command(name = "qrl", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train an agent; writes a run directory (config, logs, checkpoints, plots, evaluation).
+    Train(TrainArgs),
+    /// Evaluate a trained run's policy (optionally at other perturbation strengths).
+    Eval(EvalArgs),
+    /// Run (a shard of) a grid of experiments described in a TOML sweep file.
+    Sweep(SweepArgs),
+    /// Merge run directories into one table (Markdown on stdout, optional CSV).
+    Report(ReportArgs),
+    /// List the shipped presets.
+    Presets,
+    /// Print the resolved configuration of a preset or file (with overrides) as TOML.
+    ShowConfig(ConfigArgs),
+}
+
+#[derive(Args)]
+struct ConfigArgs {
+    /// A shipped preset (see `qrl presets`).
+    #[arg(long, conflicts_with = "config")]
+    preset: Option<String>,
+    /// A configuration file (TOML), e.g. one written by `qrl show-config`.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override any field: `--set env.delta=0.5 --set agent.actor_lr=1e-4`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+#[derive(Args)]
+struct OutputArgs {
+    /// Print nothing but errors and the final result.
+    #[arg(long, conflicts_with = "json")]
+    quiet: bool,
+    /// Print one JSON object per epoch and the result as JSON (for scripts).
+    #[arg(long)]
+    json: bool,
+}
+
+impl OutputArgs {
+    fn verbosity(&self) -> Verbosity {
+        if self.json {
+            Verbosity::Json
+        } else if self.quiet {
+            Verbosity::Quiet
+        } else {
+            Verbosity::Normal
+        }
+    }
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Directory under which the run directory `<name>-s<seed>` is created.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Use exactly this run directory instead of `<out>/<name>-s<seed>`.
+    #[arg(long, conflicts_with = "resume")]
+    run_dir: Option<PathBuf>,
+    /// Continue the run in DIR from its last checkpoint (its saved config is used; a
+    /// given --preset/--config must match it).
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// Skip the final evaluation.
+    #[arg(long)]
+    no_eval: bool,
+    /// Stop (with a checkpoint) after this many trajectories in this session.
+    #[arg(long, value_name = "N")]
+    stop_after: Option<usize>,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// A finished run directory.
+    run_dir: PathBuf,
+    /// Perturbation strengths to test at (d_test); the run's own when absent.
+    #[arg(long = "delta", value_name = "D")]
+    deltas: Vec<f64>,
+    /// Override evaluation fields, e.g. `--set eval.trajectories=10000`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Write the results as JSON to this file.
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct SweepArgs {
+    /// The sweep file (TOML: base, set, [grid]).
+    file: PathBuf,
+    /// Directory that receives one run directory per job.
+    #[arg(long, default_value = "runs/sweep")]
+    out: PathBuf,
+    /// Run only share K of N (zero-based, `K/N`); defaults to the Slurm array task when set.
+    #[arg(long, value_name = "K/N")]
+    shard: Option<String>,
+    /// List the jobs of this shard without running them.
+    #[arg(long)]
+    dry_run: bool,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args)]
+struct ReportArgs {
+    /// Run directories, or directories containing run directories.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Also write the table as CSV to this file.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+}
+
+fn load_config(args: &ConfigArgs) -> Result<ExperimentConfig, ExperimentError> {
+    match (&args.preset, &args.config) {
+        (Some(p), None) => presets::load(p, &args.set),
+        (None, Some(path)) => {
+            let text = fsio::read_to_string(path)?;
+            ExperimentConfig::from_toml_str(&path.display().to_string(), &text, &args.set)
+        }
+        _ => Err(ExperimentError::invalid("--preset/--config", "give exactly one of them")),
+    }
+}
+
+fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), ExperimentError> {
+    if json {
+        println!("{}", serde_json::to_string(outcome)?);
+        return Ok(());
+    }
+    println!(
+        "run {}: {} trajectories, {} updates, {:.0} s{}",
+        outcome.run_dir.display(),
+        outcome.trajectories,
+        outcome.updates,
+        outcome.wall_s,
+        if outcome.finished { "" } else { " (stopped early; continue with --resume)" }
+    );
+    if let Some(e) = &outcome.eval {
+        println!(
+            "evaluation over {} trajectories: agent {:.4} ± {:.4} | do nothing {:.4} | random {:.4}",
+            e.agent.n, e.agent.mean, e.agent.std, e.do_nothing.mean, e.random.mean
+        );
+    }
+    for p in &outcome.plots {
+        println!("plot: {}", p.display());
+    }
+    Ok(())
+}
+
+fn train(args: TrainArgs) -> Result<(), ExperimentError> {
+    let verbosity = args.output.verbosity();
+    let (config, opts) = if let Some(dir) = &args.resume {
+        let saved = fsio::read_to_string(&fsio::RunPaths::new(dir).config())?;
+        let saved = ExperimentConfig::from_toml_str(&dir.display().to_string(), &saved, &[])?;
+        let config = if args.config.preset.is_some() || args.config.config.is_some() {
+            load_config(&args.config)?
+        } else {
+            saved
+        };
+        let mut opts = TrainOptions::new(dir);
+        opts.resume = true;
+        (config, opts)
+    } else {
+        let config = load_config(&args.config)?;
+        let dir = args
+            .run_dir
+            .clone()
+            .unwrap_or_else(|| args.out.join(format!("{}-s{}", config.name, config.seed)));
+        (config, TrainOptions::new(dir))
+    };
+    let opts = TrainOptions {
+        verbosity,
+        evaluate: !args.no_eval,
+        stop_after: args.stop_after,
+        ..opts
+    };
+    let outcome = run::train(&config, &opts)?;
+    print_outcome(&outcome, args.output.json)
+}
+
+fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
+    let deltas: Vec<Option<f64>> = if args.deltas.is_empty() {
+        vec![None]
+    } else {
+        args.deltas.iter().copied().map(Some).collect()
+    };
+    let mut results = Vec::new();
+    for d in deltas {
+        let summary = run::evaluate_run(&args.run_dir, d, &args.set)?;
+        if !args.json {
+            println!(
+                "d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
+                summary.agent.delta,
+                summary.agent.mean,
+                summary.agent.std,
+                summary.agent.n,
+                summary.agent.above_0_95,
+                summary.do_nothing.mean,
+                summary.random.mean
+            );
+        }
+        results.push(summary);
+    }
+    let text = serde_json::to_string_pretty(&results)?;
+    if args.json {
+        println!("{text}");
+    }
+    if let Some(path) = &args.output {
+        fsio::write_atomic(path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
+    let text = fsio::read_to_string(&args.file)?;
+    let spec = SweepSpec::from_toml_str(&args.file.display().to_string(), &text)?;
+    let shard = match &args.shard {
+        Some(s) => Shard::parse(s)?,
+        None => Shard::from_slurm_env()?.unwrap_or(Shard::ALL),
+    };
+    let jobs = spec.jobs()?;
+    let total = jobs.len();
+    for job in jobs.into_iter().filter(|j| shard.contains(j.index)) {
+        let dir = args.out.join(&job.name);
+        let paths = fsio::RunPaths::new(&dir);
+        println!("job {}/{}: {} -> {}", job.index + 1, total, job.name, dir.display());
+        if args.dry_run {
+            continue;
+        }
+        if paths.summary_json().exists() {
+            let done: run::TrainOutcome = serde_json::from_slice(&fsio::read(&paths.summary_json())?)?;
+            if done.finished {
+                println!("  already finished, skipped");
+                continue;
+            }
+        }
+        let mut opts = TrainOptions::new(&dir);
+        opts.resume = paths.config().exists();
+        opts.verbosity = args.output.verbosity();
+        let outcome = run::train(&job.config, &opts)?;
+        print_outcome(&outcome, args.output.json)?;
+    }
+    Ok(())
+}
+
+fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
+    let rows = report::collect(&args.dirs)?;
+    print!("{}", report::markdown(&rows));
+    if let Some(path) = &args.csv {
+        fsio::write_atomic(path, report::csv(&rows).as_bytes())?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Train(a) => train(a),
+        Command::Eval(a) => eval(a),
+        Command::Sweep(a) => sweep(a),
+        Command::Report(a) => report_cmd(a),
+        Command::Presets => {
+            for p in presets::list() {
+                if p.overrides.is_empty() {
+                    println!("{}", p.name);
+                } else {
+                    println!("{:<34} {} + {}", p.name, p.base, p.overrides.join(" "));
+                }
+            }
+            Ok(())
+        }
+        Command::ShowConfig(a) => load_config(&a).and_then(|c| {
+            print!("{}", c.to_toml_string()?);
+            Ok(())
+        }),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                eprintln!("  caused by: {s}");
+                source = s.source();
+            }
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,276 @@
+//! Experiment configuration: TOML files, shipped presets and `--set key=value` overrides.
+//!
+//! A configuration is read as TOML, overridden key by key, and only then deserialised
+//! into [`ExperimentConfig`] with `deny_unknown_fields` everywhere, so a misspelt key in
+//! a file or an override is an error that names the key instead of being silently ignored.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ExperimentError, Result};
+
+/// Which environment family a run uses (the experiments of the paper).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvPreset {
+    /// 1-qubit state transfer (paper Section IV.A, eq. 8-9).
+    SingleQubit,
+    /// 2-qubit spin chain (paper Section IV.B, eq. 15-22).
+    TwoQubit,
+    /// Weighted all-to-all QAOA (paper Section IV.C, eq. 6-1 to 6-5); 6 qubits by default.
+    Qaoa,
+    /// N-qubit Ising spin chain state transfer (eq. 12-14) for any N.
+    SpinChain,
+}
+
+/// The environment section (`[env]`) of a configuration.
+///
+/// Fields left out take the preset's values (the paper's, where it gives them).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvSection {
+    /// The environment family.
+    pub preset: EnvPreset,
+    /// Perturbation strength `d` of `H(d) = H + d H~` (paper Section IV.A).
+    pub delta: f64,
+    /// Number of qubits (`qaoa` and `spin_chain` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_qubits: Option<usize>,
+    /// Control depth `p`: the trajectory has `2p` steps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p: Option<usize>,
+    /// Seed of the QAOA instance weights `w_jk ~ U(0,1)`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instance_seed: Option<u64>,
+    /// Two-qubit observation set: `O`, `O1`, `O2`, `O3` or `O4` (eq. 18-22).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observables: Option<String>,
+    /// Reward scale `sigma`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma: Option<f64>,
+    /// Finite-shot observations: shots per expectation (absent = exact expectations).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shots: Option<u64>,
+    /// Symmetric readout-error probability for finite-shot observations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub readout_error: Option<f64>,
+    /// Draw initial and target states per trajectory (eq. 10-11, Fig. 7b).
+    #[serde(default)]
+    pub random_states: bool,
+    /// Append the observed coordinates of the target to the observation.
+    #[serde(default)]
+    pub goal_conditioned: bool,
+}
+
+/// The training section (`[train]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainSection {
+    /// Number of training trajectories (the paper: 20 000).
+    pub trajectories: usize,
+    /// Trajectories per epoch for the per-epoch averages (the paper: 200, or 400 for QAOA).
+    pub epoch_trajectories: usize,
+    /// Save a resumable checkpoint every this many trajectories (0: only at the end).
+    #[serde(default)]
+    pub checkpoint_every: usize,
+    /// Write one JSONL record per trajectory (epochs are always logged).
+    #[serde(default = "default_true")]
+    pub log_trajectories: bool,
+    /// Agent updates per environment step (LSTM-TD3 and the paper: 1).
+    #[serde(default = "default_one")]
+    pub updates_per_step: f64,
+}
+
+/// The evaluation section (`[eval]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSection {
+    /// Number of evaluation trajectories, each with a fresh perturbation.
+    pub trajectories: usize,
+    /// Seed of the evaluation perturbations (kept apart from training seeds).
+    pub seed: u64,
+    /// Environments stepped together (rayon) during evaluation.
+    #[serde(default = "default_eval_batch")]
+    pub batch: usize,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_one() -> f64 {
+    1.0
+}
+
+fn default_eval_batch() -> usize {
+    500
+}
+
+/// A whole experiment: environment, agent, training and evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// A short name, used for the run directory.
+    pub name: String,
+    /// The run seed: environment seeds and the agent's seed derive from it.
+    pub seed: u64,
+    /// The environment.
+    pub env: EnvSection,
+    /// The agent's hyperparameters (validated by [`td3::Td3Params::check`]).
+    pub agent: td3::Td3Params,
+    /// Training length and logging.
+    pub train: TrainSection,
+    /// Evaluation after training.
+    pub eval: EvalSection,
+}
+
+impl ExperimentConfig {
+    /// Parses a TOML document, applies `key=value` overrides, and validates the result.
+    ///
+    /// `origin` names the source in error messages (a path or a preset name).
+    pub fn from_toml_str(origin: &str, text: &str, overrides: &[String]) -> Result<Self> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ExperimentError::Config {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })?;
+        for ov in overrides {
+            apply_override(&mut table, ov)?;
+        }
+        let config: ExperimentConfig =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| ExperimentError::Config {
+                    origin: if overrides.is_empty() {
+                        origin.to_owned()
+                    } else {
+                        format!("{origin} (with --set overrides)")
+                    },
+                    message: e.to_string(),
+                })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Serialises the configuration as TOML (the `config.toml` of a run directory).
+    pub fn to_toml_string(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| ExperimentError::Config {
+            origin: "serialising the configuration".to_owned(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Checks ranges that serde cannot (the agent's own checks run in [`td3::Td3Params::check`]).
+    pub fn validate(&self) -> Result<()> {
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
+            return Err(ExperimentError::invalid(
+                "name",
+                "must be non-empty and use only letters, digits, '-', '_' and '.'",
+            ));
+        }
+        if !(self.env.delta.is_finite() && self.env.delta >= 0.0) {
+            return Err(ExperimentError::invalid(
+                "env.delta",
+                format!("must be finite and >= 0, got {}", self.env.delta),
+            ));
+        }
+        if self.train.trajectories == 0 {
+            return Err(ExperimentError::invalid("train.trajectories", "must be > 0"));
+        }
+        if self.train.epoch_trajectories == 0 {
+            return Err(ExperimentError::invalid(
+                "train.epoch_trajectories",
+                "must be > 0",
+            ));
+        }
+        if !(self.train.updates_per_step.is_finite() && self.train.updates_per_step > 0.0) {
+            return Err(ExperimentError::invalid(
+                "train.updates_per_step",
+                "must be finite and > 0",
+            ));
+        }
+        if self.eval.batch == 0 {
+            return Err(ExperimentError::invalid("eval.batch", "must be > 0"));
+        }
+        self.agent.check()?;
+        Ok(())
+    }
+}
+
+/// Applies one `dotted.key=value` override to a TOML table.
+///
+/// The value is parsed as a TOML value (`3`, `1e-4`, `true`, `"O1"`, `[128, 128]`); a bare
+/// word that is not valid TOML is taken as a string, so `--set env.observables=O1` works.
+pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<()> {
+    let (key, raw) = assignment.split_once('=').ok_or_else(|| ExperimentError::Config {
+        origin: "--set".to_owned(),
+        message: format!("`{assignment}` is not of the form key=value"),
+    })?;
+    let key = key.trim();
+    let raw = raw.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(ExperimentError::Config {
+            origin: "--set".to_owned(),
+            message: format!("`{assignment}` has an empty key"),
+        });
+    }
+    let value = parse_value(raw);
+    let mut parts: Vec<&str> = key.split('.').collect();
+    // The invariant above (no empty part) guarantees at least one element.
+    let last = parts.pop().expect("split yields at least one part");
+    let mut cursor = table;
+    for part in parts {
+        let entry = cursor
+            .entry(part.to_owned())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cursor = match entry {
+            toml::Value::Table(t) => t,
+            _ => {
+                return Err(ExperimentError::Config {
+                    origin: "--set".to_owned(),
+                    message: format!("`{part}` in `{key}` is not a table"),
+                });
+            }
+        };
+    }
+    cursor.insert(last.to_owned(), value);
+    Ok(())
+}
+
+fn parse_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match toml::from_str::<toml::Table>(&doc) {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_owned())),
+        Err(_) => toml::Value::String(raw.to_owned()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn override_values_are_typed() {
+        let mut t = toml::Table::new();
+        apply_override(&mut t, "a.b=3").unwrap();
+        apply_override(&mut t, "a.c=1e-4").unwrap();
+        apply_override(&mut t, "a.d=O1").unwrap();
+        apply_override(&mut t, "e=[1, 2]").unwrap();
+        assert_eq!(t["a"]["b"].as_integer(), Some(3));
+        assert_eq!(t["a"]["c"].as_float(), Some(1e-4));
+        assert_eq!(t["a"]["d"].as_str(), Some("O1"));
+        assert_eq!(t["e"].as_array().map(Vec::len), Some(2));
+    }
+
+    #[test]
+    fn malformed_override_is_an_error() {
+        let mut t = toml::Table::new();
+        assert!(apply_override(&mut t, "novalue").is_err());
+        assert!(apply_override(&mut t, "a..b=1").is_err());
+        apply_override(&mut t, "x=1").unwrap();
+        assert!(apply_override(&mut t, "x.y=1").is_err());
+    }
+}

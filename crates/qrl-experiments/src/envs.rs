@@ -1,0 +1,97 @@
+//! Building `qenv` environments from the `[env]` section of a configuration.
+
+use crate::config::{EnvPreset, EnvSection};
+use crate::error::{ExperimentError, Result};
+
+/// The two-qubit observation set named by `name` (`O`, `O1`..`O4`, eq. 18-22).
+pub fn two_qubit_set(name: &str) -> Result<qenv::presets::TwoQubitObservables> {
+    use qenv::presets::TwoQubitObservables as T;
+    Ok(match name {
+        "O" => T::O,
+        "O1" => T::O1,
+        "O2" => T::O2,
+        "O3" => T::O3,
+        "O4" => T::O4,
+        other => {
+            return Err(ExperimentError::invalid(
+                "env.observables",
+                format!("`{other}` is not one of O, O1, O2, O3, O4"),
+            ));
+        }
+    })
+}
+
+/// The unchecked environment parameters a section describes: the preset's values with the
+/// section's overrides applied.
+pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
+    let d = section.delta;
+    let mut params = match section.preset {
+        EnvPreset::SingleQubit => qenv::presets::single_qubit(d),
+        EnvPreset::TwoQubit => {
+            let set = two_qubit_set(section.observables.as_deref().unwrap_or("O"))?;
+            qenv::presets::two_qubit(d, set)
+        }
+        EnvPreset::Qaoa => qenv::presets::qaoa(
+            section.n_qubits.unwrap_or(6),
+            section.p.unwrap_or(5),
+            d,
+            section.instance_seed.unwrap_or(qenv::presets::QAOA6_INSTANCE_SEED),
+        ),
+        EnvPreset::SpinChain => qenv::presets::spin_chain(
+            section.n_qubits.unwrap_or(2),
+            section.p.unwrap_or(10),
+            d,
+        ),
+    };
+    if section.observables.is_some() && section.preset != EnvPreset::TwoQubit {
+        return Err(ExperimentError::invalid(
+            "env.observables",
+            "only the two_qubit preset has named observation sets",
+        ));
+    }
+    if let Some(p) = section.p {
+        params.p = p;
+    }
+    if let Some(sigma) = section.sigma {
+        match &mut params.reward {
+            qenv::RewardParams::StateTransfer { sigma: s } => *s = sigma,
+            qenv::RewardParams::ObservedEnergy { sigma: s, .. } => *s = sigma,
+        }
+    }
+    if let Some(shots) = section.shots {
+        params.observation.estimator = qenv::Estimator::Shots {
+            shots,
+            readout_error: section.readout_error.unwrap_or(0.0),
+        };
+    } else if section.readout_error.is_some() {
+        return Err(ExperimentError::invalid(
+            "env.readout_error",
+            "needs env.shots (finite-shot observations)",
+        ));
+    }
+    if section.random_states {
+        if params.target.is_none() {
+            return Err(ExperimentError::invalid(
+                "env.random_states",
+                "the QAOA task has no target state",
+            ));
+        }
+        params.initial = qenv::StateSpec::RandomReal;
+        params.target = Some(qenv::StateSpec::RandomReal);
+    }
+    params.observation.goal_conditioned = section.goal_conditioned;
+    Ok(params)
+}
+
+/// The checked environment configuration a section describes.
+pub fn env_config(section: &EnvSection) -> Result<qenv::EnvConfig> {
+    Ok(env_params(section)?.check()?)
+}
+
+/// The name of the headline metric of an environment family.
+pub fn metric_name(section: &EnvSection) -> &'static str {
+    match section.preset {
+        EnvPreset::Qaoa => "approximation ratio",
+        _ => "fidelity",
+    }
+}

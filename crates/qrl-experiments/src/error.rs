@@ -1,0 +1,105 @@
+//! The experiments crate's error type.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while configuring, running or reporting an experiment.
+///
+/// Errors from the layers below are wrapped unchanged, so the message still names the
+/// real cause; file errors always carry the path they concern.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ExperimentError {
+    /// Reading, writing or renaming a file or directory failed.
+    #[error("{action} `{path}`: {source}")]
+    Io {
+        /// What was being done ("reading", "writing", "creating directory", ...).
+        action: &'static str,
+        /// The file or directory concerned.
+        path: PathBuf,
+        /// The underlying operating-system error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A TOML file or string could not be parsed, or named an unknown key.
+    #[error("invalid configuration in {origin}: {message}")]
+    Config {
+        /// Where the configuration came from (a path, a preset name or `--set`).
+        origin: String,
+        /// What is wrong, naming the offending key where known.
+        message: String,
+    },
+    /// A configuration value is out of range.
+    #[error("invalid value for `{key}`: {reason}")]
+    InvalidValue {
+        /// Dotted path of the offending key (e.g. `train.trajectories`).
+        key: String,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// No preset of that name is shipped.
+    #[error("unknown preset `{name}`; available presets: {available}")]
+    UnknownPreset {
+        /// The name that was asked for.
+        name: String,
+        /// Comma-separated list of the shipped presets.
+        available: String,
+    },
+    /// `--resume` was given a run directory written with a different configuration.
+    #[error("run directory `{path}` was written with a different configuration ({detail})")]
+    ResumeMismatch {
+        /// The run directory.
+        path: PathBuf,
+        /// Which part differs.
+        detail: String,
+    },
+    /// A run directory or log file is not in the expected format.
+    #[error("malformed run data in `{path}`: {message}")]
+    Malformed {
+        /// The file concerned.
+        path: PathBuf,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// JSON (de)serialisation failed.
+    #[error("json: {0}")]
+    Json(#[from] serde_json::Error),
+    /// The environment layer reported an error.
+    #[error(transparent)]
+    Env(#[from] qenv::QenvError),
+    /// The agent layer reported an error.
+    #[error(transparent)]
+    Agent(#[from] td3::Td3Error),
+    /// The simulation layer reported an error.
+    #[error(transparent)]
+    Sim(#[from] qsim::QsimError),
+    /// A plot could not be drawn.
+    #[error("plotting `{path}`: {message}")]
+    Plot {
+        /// The output file.
+        path: PathBuf,
+        /// The backend's message.
+        message: String,
+    },
+}
+
+/// Result alias for this crate.
+pub type Result<T> = std::result::Result<T, ExperimentError>;
+
+impl ExperimentError {
+    /// Wraps an IO error with the action and path it concerns.
+    pub fn io(action: &'static str, path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            action,
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// An out-of-range configuration value.
+    pub fn invalid(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self::InvalidValue {
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+}

@@ -1,0 +1,51 @@
+//! # qrl-experiments
+//!
+//! The experiment layer of the robust quantum RL workspace: it wires the POMDP
+//! environments of [`qenv`] to the memory-based TD3 agent of [`td3`] and is the only crate
+//! that touches the outside world (files, command line, logs, plots).
+//!
+//! * [`runner::Trainer`] owns the training loop of the paper's Algorithm 1 once: act with
+//!   exploration noise `a_t = mu(o_t, h_t) + eps`, `eps ~ N(0, 0.1)`, step the environment
+//!   `|psi_{t+1}> = exp(-i a_t H_k(d)) |psi_t>`, store `(o_t, a_t, r_t, o_{t+1}, f_t)`, update
+//!   the agent, reset at the end of each trajectory. Logging, progress and checkpoints are
+//!   [`runner::Observer`]s or live in [`run`].
+//! * [`eval::evaluate`] runs a policy without noise over many trajectories with fresh
+//!   perturbations (batched environments) and reports the privileged metric (fidelity
+//!   `|<psi_T|psi_f>|^2` or approximation ratio `R = 1 - (E - E_min)/(E_max - E_min)`) beside
+//!   the do-nothing and random-duration baselines on the same perturbations.
+//! * [`config`] and [`presets`]: every experiment of the paper as a TOML preset, any field
+//!   overridable (`--set agent.actor_lr=1e-4`), unknown keys rejected by name.
+//! * [`run::train`]: a run directory with the resolved config, a JSONL log, a CSV summary,
+//!   resumable checkpoints (written atomically) and PNG/SVG plots.
+//! * [`sweep`] and [`report`]: grids split into shards (Slurm job arrays) and merged tables.
+//!
+//! ```no_run
+//! use qrl_experiments::{presets, run};
+//!
+//! let config = presets::load("single_qubit_quick", &["train.trajectories=200".into()])?;
+//! let outcome = run::train(&config, &run::TrainOptions::new("runs/demo"))?;
+//! if let Some(eval) = &outcome.eval {
+//!     println!("fidelity {:.4} ± {:.4}", eval.agent.mean, eval.agent.std);
+//! }
+//! # Ok::<(), qrl_experiments::ExperimentError>(())
+//! ```
+
+pub mod config;
+pub mod envs;
+pub mod error;
+pub mod eval;
+pub mod fsio;
+pub mod observers;
+pub mod plot;
+pub mod presets;
+pub mod report;
+pub mod run;
+pub mod runner;
+pub mod sweep;
+
+pub use config::{EnvPreset, EnvSection, EvalSection, ExperimentConfig, TrainSection};
+pub use error::{ExperimentError, Result};
+pub use eval::{BatchPolicy, EvalReport, RandomPolicy, ZeroPolicy};
+pub use observers::Verbosity;
+pub use run::{EvalSummary, TrainOptions, TrainOutcome};
+pub use runner::{EpochRecord, Observer, Trainer, TrajectoryRecord};

@@ -1,0 +1,227 @@
+//! Observers: the JSONL log, the per-epoch CSV, the progress bar and the console printer.
+//!
+//! They are the only place where a training run writes anything, so the loop in
+//! [`crate::runner`] stays free of IO.
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use crate::error::{ExperimentError, Result};
+use crate::runner::{EpochRecord, Observer, TrajectoryRecord};
+
+/// One line of `log.jsonl`.
+#[derive(Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum LogLine<'a> {
+    Trajectory(&'a TrajectoryRecord),
+    Epoch(&'a EpochRecord),
+}
+
+/// Appends trajectory and epoch records to a JSONL file.
+///
+/// The file is flushed at every epoch and whenever [`JsonlLogger::flush`] is called (before
+/// a checkpoint), and its length is recorded in the checkpoint so that a resumed run can
+/// cut off lines written after the last checkpoint and never duplicate a record.
+pub struct JsonlLogger {
+    path: PathBuf,
+    out: BufWriter<File>,
+    trajectories: bool,
+}
+
+impl JsonlLogger {
+    /// Opens `path` for appending, first truncating it to `keep_bytes` when given.
+    pub fn open(path: &Path, keep_bytes: Option<u64>, trajectories: bool) -> Result<Self> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| ExperimentError::io("opening", path, e))?;
+        if let Some(len) = keep_bytes {
+            file.set_len(len)
+                .map_err(|e| ExperimentError::io("truncating", path, e))?;
+        }
+        Ok(Self {
+            path: path.to_owned(),
+            out: BufWriter::new(file),
+            trajectories,
+        })
+    }
+
+    /// Flushes buffered lines and returns the file's length in bytes.
+    pub fn flush(&mut self) -> Result<u64> {
+        self.out
+            .flush()
+            .map_err(|e| ExperimentError::io("writing", &self.path, e))?;
+        let len = self
+            .out
+            .get_ref()
+            .metadata()
+            .map_err(|e| ExperimentError::io("reading metadata of", &self.path, e))?
+            .len();
+        Ok(len)
+    }
+
+    fn write(&mut self, line: &LogLine<'_>) -> Result<()> {
+        serde_json::to_writer(&mut self.out, line)?;
+        self.out
+            .write_all(b"\n")
+            .map_err(|e| ExperimentError::io("writing", &self.path, e))
+    }
+}
+
+impl Observer for JsonlLogger {
+    fn on_trajectory(&mut self, record: &TrajectoryRecord) -> Result<()> {
+        if self.trajectories {
+            self.write(&LogLine::Trajectory(record))?;
+        }
+        Ok(())
+    }
+    fn on_epoch(&mut self, record: &EpochRecord) -> Result<()> {
+        self.write(&LogLine::Epoch(record))?;
+        self.flush().map(|_| ())
+    }
+}
+
+/// Keeps `epochs.csv` up to date: the whole table is rewritten atomically at each epoch,
+/// so the file is always complete and parseable.
+pub struct CsvSummary {
+    path: PathBuf,
+    rows: Vec<EpochRecord>,
+}
+
+impl CsvSummary {
+    /// A summary at `path` that starts from already completed epochs (on resume).
+    pub fn new(path: &Path, previous: &[EpochRecord]) -> Self {
+        Self {
+            path: path.to_owned(),
+            rows: previous.to_vec(),
+        }
+    }
+
+    /// The CSV text of the given epochs.
+    pub fn render(rows: &[EpochRecord]) -> String {
+        let mut s = String::from(
+            "epoch,trajectories,mean_metric,std_metric,mean_return,running_mean_metric,updates,env_steps,mean_critic_loss,shots,wall_s\n",
+        );
+        for r in rows {
+            s.push_str(&format!(
+                "{},{},{:.6},{:.6},{:.6},{:.6},{},{},{:.6e},{},{:.2}\n",
+                r.epoch,
+                r.trajectories,
+                r.mean_metric,
+                r.std_metric,
+                r.mean_return,
+                r.running_mean_metric,
+                r.updates,
+                r.env_steps,
+                r.mean_critic_loss,
+                r.shots,
+                r.wall_s
+            ));
+        }
+        s
+    }
+}
+
+impl Observer for CsvSummary {
+    fn on_epoch(&mut self, record: &EpochRecord) -> Result<()> {
+        self.rows.push(record.clone());
+        crate::fsio::write_atomic(&self.path, Self::render(&self.rows).as_bytes())
+    }
+}
+
+/// How much a command prints while it runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Verbosity {
+    /// A progress bar with the running metric and an ETA (on a terminal), plus epoch lines.
+    #[default]
+    Normal,
+    /// Nothing but errors and the final result.
+    Quiet,
+    /// One JSON object per epoch on stdout, nothing else (for scripts).
+    Json,
+}
+
+/// The progress bar (indicatif) and per-epoch console lines.
+pub struct ConsoleProgress {
+    bar: Option<ProgressBar>,
+    verbosity: Verbosity,
+    metric_name: &'static str,
+    recent: std::collections::VecDeque<f64>,
+}
+
+impl ConsoleProgress {
+    /// A progress display for a run of `total` trajectories of which `done` are done.
+    pub fn new(total: usize, done: usize, verbosity: Verbosity, metric_name: &'static str) -> Self {
+        let bar = (verbosity == Verbosity::Normal).then(|| {
+            let bar = ProgressBar::new(total as u64);
+            // The template is a constant checked by the progress-bar tests, so it parses.
+            let style = ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} traj  {msg}  ETA {eta}",
+            )
+            .expect("valid progress template");
+            bar.set_style(style);
+            bar.set_position(done as u64);
+            bar
+        });
+        Self {
+            bar,
+            verbosity,
+            metric_name,
+            recent: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// Finishes the bar, leaving the last line on screen.
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish();
+        }
+    }
+}
+
+impl Observer for ConsoleProgress {
+    fn on_trajectory(&mut self, record: &TrajectoryRecord) -> Result<()> {
+        self.recent.push_back(record.metric);
+        if self.recent.len() > 100 {
+            self.recent.pop_front();
+        }
+        if let Some(bar) = &self.bar {
+            let avg = self.recent.iter().sum::<f64>() / self.recent.len() as f64;
+            bar.set_position(record.index as u64 + 1);
+            bar.set_message(format!("{} (last 100) {avg:.4}", self.metric_name));
+        }
+        Ok(())
+    }
+
+    fn on_epoch(&mut self, r: &EpochRecord) -> Result<()> {
+        match self.verbosity {
+            Verbosity::Quiet => {}
+            Verbosity::Json => {
+                println!("{}", serde_json::to_string(r)?);
+            }
+            Verbosity::Normal => {
+                let line = format!(
+                    "epoch {:>4}  traj {:>6}  {} {:.4} ± {:.4}  running {:.4}  updates {}  {:.0}s",
+                    r.epoch,
+                    r.trajectories,
+                    self.metric_name,
+                    r.mean_metric,
+                    r.std_metric,
+                    r.running_mean_metric,
+                    r.updates,
+                    r.wall_s
+                );
+                match &self.bar {
+                    Some(bar) => bar.println(line),
+                    None => println!("{line}"),
+                }
+            }
+        }
+        Ok(())
+    }
+}

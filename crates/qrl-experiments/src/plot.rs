@@ -1,0 +1,226 @@
+//! Plots as PNG and SVG (plotters), with an embedded font so text renders on a fresh
+//! machine that has no system fonts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::error::{ExperimentError, Result};
+use crate::eval::HistogramBin;
+
+/// DejaVu Sans (Bitstream Vera licence, see `assets/DejaVuSans-LICENSE.txt`).
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const FAMILY: &str = "qrl-sans";
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The font is embedded in the crate and loads in the tests, so this cannot fail.
+        plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
+            .unwrap_or_else(|_| panic!("embedded font is a valid TrueType file"));
+    });
+}
+
+/// A point of a line series.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Point {
+    /// Abscissa.
+    pub x: f64,
+    /// Ordinate.
+    pub y: f64,
+}
+
+/// A named line series.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Series {
+    /// Legend label.
+    pub label: String,
+    /// The points, in drawing order.
+    pub points: Vec<Point>,
+}
+
+/// Titles and axis labels of a figure.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Labels {
+    /// Figure title.
+    pub title: String,
+    /// Horizontal axis label.
+    pub x: String,
+    /// Vertical axis label.
+    pub y: String,
+}
+
+const COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
+    ExperimentError::Plot {
+        path: path.to_owned(),
+        message: e.to_string(),
+    }
+}
+
+fn bounds(series: &[Series]) -> (f64, f64, f64, f64) {
+    let pts = series.iter().flat_map(|s| s.points.iter()).filter(|p| p.x.is_finite() && p.y.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for p in pts {
+        x0 = x0.min(p.x);
+        x1 = x1.max(p.x);
+        y0 = y0.min(p.y);
+        y1 = y1.max(p.y);
+    }
+    if !x0.is_finite() {
+        return (0.0, 1.0, 0.0, 1.0);
+    }
+    if x1 - x0 < 1e-12 {
+        x1 = x0 + 1.0;
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-3);
+    (x0, x1, y0 - pad, y1 + pad)
+}
+
+fn draw_lines<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    labels: &Labels,
+    series: &[Series],
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let (x0, x1, y0, y1) = bounds(series);
+    let mut chart = ChartBuilder::on(root)
+        .caption(&labels.title, (FAMILY, 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(labels.x.as_str())
+        .y_desc(labels.y.as_str())
+        .label_style((FAMILY, 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, s) in series.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                s.points.iter().filter(|p| p.y.is_finite()).map(|p| (p.x, p.y)),
+                color.stroke_width(2),
+            ))
+            .map_err(|e| e.to_string())?
+            .label(s.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .label_font((FAMILY, 14))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+fn draw_histogram<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    labels: &Labels,
+    bins: &[HistogramBin],
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let max = bins.iter().map(|b| b.count).max().unwrap_or(1).max(1) as f64;
+    let x0 = bins.first().map_or(0.0, |b| b.low);
+    let x1 = bins.last().map_or(1.0, |b| b.high);
+    let mut chart = ChartBuilder::on(root)
+        .caption(&labels.title, (FAMILY, 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, 0.0..max * 1.05)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(labels.x.as_str())
+        .y_desc(labels.y.as_str())
+        .label_style((FAMILY, 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(bins.iter().map(|b| {
+            Rectangle::new([(b.low, 0.0), (b.high, b.count as f64)], COLORS[0].filled())
+        }))
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes a line plot as `<stem>.png` and `<stem>.svg`; returns both paths.
+pub fn line_plot(stem: &Path, labels: &Labels, series: &[Series]) -> Result<Vec<PathBuf>> {
+    register_font();
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    {
+        let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
+        draw_lines(&root, labels, series).map_err(|e| plot_err(&png, e))?;
+    }
+    {
+        let root = SVGBackend::new(&svg, (900, 560)).into_drawing_area();
+        draw_lines(&root, labels, series).map_err(|e| plot_err(&svg, e))?;
+    }
+    Ok(vec![png, svg])
+}
+
+/// Writes a histogram as `<stem>.png` and `<stem>.svg`; returns both paths.
+pub fn histogram_plot(stem: &Path, labels: &Labels, bins: &[HistogramBin]) -> Result<Vec<PathBuf>> {
+    register_font();
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    {
+        let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
+        draw_histogram(&root, labels, bins).map_err(|e| plot_err(&png, e))?;
+    }
+    {
+        let root = SVGBackend::new(&svg, (900, 560)).into_drawing_area();
+        draw_histogram(&root, labels, bins).map_err(|e| plot_err(&svg, e))?;
+    }
+    Ok(vec![png, svg])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plots_are_written_with_text() {
+        let dir = std::env::temp_dir().join(format!("qrl-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let labels = Labels {
+            title: "Fidelity".into(),
+            x: "epoch".into(),
+            y: "F".into(),
+        };
+        let s = Series {
+            label: "d = 0.1".into(),
+            points: (0..10).map(|i| Point { x: i as f64, y: 0.5 + 0.04 * i as f64 }).collect(),
+        };
+        let files = line_plot(&dir.join("curve"), &labels, &[s]).unwrap();
+        for f in &files {
+            assert!(std::fs::metadata(f).unwrap().len() > 1000, "{f:?}");
+        }
+        let svg = std::fs::read_to_string(&files[1]).unwrap();
+        assert!(svg.contains("Fidelity") && svg.contains("d = 0.1"));
+        let bins = vec![HistogramBin { low: 0.0, high: 0.5, count: 3 }, HistogramBin { low: 0.5, high: 1.0, count: 7 }];
+        let files = histogram_plot(&dir.join("hist"), &labels, &bins).unwrap();
+        assert!(files.iter().all(|f| f.exists()));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

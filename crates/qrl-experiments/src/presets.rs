@@ -1,0 +1,130 @@
+//! The presets shipped with the crate: one TOML file per experiment family and a list of
+//! named variants (every experiment of the paper) in `presets/paper.toml`.
+
+use serde::Deserialize;
+
+use crate::config::ExperimentConfig;
+use crate::error::{ExperimentError, Result};
+
+/// The base preset files, embedded at compile time so the binary needs no data directory.
+const BASES: &[(&str, &str)] = &[
+    ("single_qubit", include_str!("../presets/single_qubit.toml")),
+    ("two_qubit", include_str!("../presets/two_qubit.toml")),
+    ("qaoa6", include_str!("../presets/qaoa6.toml")),
+    ("qaoa6_quick", include_str!("../presets/qaoa6_quick.toml")),
+    ("single_qubit_quick", include_str!("../presets/single_qubit_quick.toml")),
+    ("two_qubit_quick", include_str!("../presets/two_qubit_quick.toml")),
+];
+
+const VARIANTS: &str = include_str!("../presets/paper.toml");
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct VariantFile {
+    preset: Vec<Variant>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Variant {
+    name: String,
+    base: String,
+    set: Vec<String>,
+}
+
+/// A named preset: its base file and the overrides that make it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PresetInfo {
+    /// The preset's name (`qrl train --preset NAME`).
+    pub name: String,
+    /// The base file it starts from.
+    pub base: String,
+    /// The `key=value` overrides applied to the base.
+    pub overrides: Vec<String>,
+}
+
+fn variants() -> Vec<Variant> {
+    // The embedded file is part of the crate and checked by a unit test, so a parse
+    // failure here is a build defect, not user input.
+    toml::from_str::<VariantFile>(VARIANTS)
+        .expect("presets/paper.toml is valid (checked by tests)")
+        .preset
+}
+
+/// Every preset: the base files and the named variants.
+pub fn list() -> Vec<PresetInfo> {
+    let mut out: Vec<PresetInfo> = BASES
+        .iter()
+        .map(|(name, _)| PresetInfo {
+            name: (*name).to_owned(),
+            base: (*name).to_owned(),
+            overrides: Vec::new(),
+        })
+        .collect();
+    out.extend(variants().into_iter().map(|v| PresetInfo {
+        overrides: {
+            let mut o = v.set.clone();
+            o.push(format!("name={}", v.name));
+            o
+        },
+        name: v.name,
+        base: v.base,
+    }));
+    out
+}
+
+/// The TOML text of a base preset file.
+pub fn base_text(name: &str) -> Option<&'static str> {
+    BASES.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
+/// Resolves a preset by name and applies further `key=value` overrides.
+pub fn load(name: &str, overrides: &[String]) -> Result<ExperimentConfig> {
+    let info = list()
+        .into_iter()
+        .find(|p| p.name == name)
+        .ok_or_else(|| ExperimentError::UnknownPreset {
+            name: name.to_owned(),
+            available: list()
+                .iter()
+                .map(|p| p.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })?;
+    let text = base_text(&info.base).ok_or_else(|| ExperimentError::UnknownPreset {
+        name: info.base.clone(),
+        available: BASES.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+    })?;
+    let mut all = info.overrides.clone();
+    all.extend_from_slice(overrides);
+    ExperimentConfig::from_toml_str(&format!("preset `{name}`"), text, &all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_loads_and_validates() {
+        let all = list();
+        assert!(all.len() >= 20, "{}", all.len());
+        for p in all {
+            let cfg = load(&p.name, &[]).unwrap_or_else(|e| panic!("{}: {e}", p.name));
+            assert_eq!(cfg.name, p.name);
+        }
+    }
+
+    #[test]
+    fn unknown_preset_lists_the_available_ones() {
+        let err = load("nope", &[]).unwrap_err().to_string();
+        assert!(err.contains("nope") && err.contains("qaoa6"), "{err}");
+    }
+
+    #[test]
+    fn misspelt_override_names_the_key() {
+        let err = load("qaoa6", &["env.deltaa=0.1".to_owned()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("deltaa"), "{err}");
+    }
+}

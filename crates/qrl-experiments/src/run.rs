@@ -1,0 +1,364 @@
+//! Whole runs on disk: `train` (with checkpoints and `--resume`), evaluation of a saved
+//! policy, and the outputs of a run directory.
+//!
+//! A run directory holds `config.toml` (the resolved configuration), `log.jsonl`
+//! (trajectories and epochs), `epochs.csv`, `checkpoint.bin` (agent, replay buffer and
+//! counters in one atomically written file: everything needed to continue bit for bit),
+//! `policy.ckpt` (actor only), `eval.json`, `summary.json` and the plots
+//! (`training.png`/`.svg`, `eval_hist.png`/`.svg`).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::ExperimentConfig;
+use crate::envs;
+use crate::error::{ExperimentError, Result};
+use crate::eval::{self, EvalReport, RandomPolicy, ZeroPolicy};
+use crate::fsio::{self, RunPaths};
+use crate::observers::{ConsoleProgress, CsvSummary, JsonlLogger, Verbosity};
+use crate::plot::{self, Labels, Point, Series};
+use crate::runner::{Observer, TrainState, Trainer, splitmix64};
+
+/// How a training run is carried out (not part of the experiment's configuration).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainOptions {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Continue the run in `run_dir` from its last checkpoint.
+    pub resume: bool,
+    /// What to print.
+    pub verbosity: Verbosity,
+    /// Evaluate the trained policy (and the sanity baselines) at the end.
+    pub evaluate: bool,
+    /// Stop after this many trajectories in this session (a checkpoint is written), as if
+    /// the process had been killed; used by tests and for time-boxed sessions.
+    pub stop_after: Option<usize>,
+}
+
+impl TrainOptions {
+    /// Default options for a run directory.
+    pub fn new(run_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            run_dir: run_dir.into(),
+            resume: false,
+            verbosity: Verbosity::Normal,
+            evaluate: true,
+            stop_after: None,
+        }
+    }
+}
+
+/// Evaluation of the trained agent beside the sanity baselines, on the same perturbations.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// The trained policy, without exploration noise.
+    pub agent: EvalReport,
+    /// All durations 0.
+    pub do_nothing: EvalReport,
+    /// Uniformly random durations in the action bounds.
+    pub random: EvalReport,
+}
+
+/// What `train` produced.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainOutcome {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Whether all configured trajectories are done (false after `stop_after`).
+    pub finished: bool,
+    /// Trajectories completed.
+    pub trajectories: usize,
+    /// Agent updates done.
+    pub updates: u64,
+    /// Measurement shots consumed during training.
+    pub shots: u64,
+    /// Wall-clock seconds of training, summed over sessions.
+    pub wall_s: f64,
+    /// The last epoch's mean metric.
+    pub last_epoch_metric: Option<f64>,
+    /// The evaluation, when it ran.
+    pub eval: Option<EvalSummary>,
+    /// Files written for the figures.
+    pub plots: Vec<PathBuf>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct RunnerFile {
+    format: u32,
+    log_bytes: u64,
+    state: TrainState,
+}
+
+const RUNNER_FORMAT: u32 = 1;
+
+/// The agent a configuration describes, for an environment of the given sizes.
+pub fn build_agent(config: &ExperimentConfig, spec: &qenv::EnvSpec) -> Result<td3::Agent> {
+    let mut params = config.agent.clone();
+    // The run seed drives everything; the agent's stream is derived from it.
+    params.seed = splitmix64(config.seed ^ 0xA6E7);
+    let bounds = td3::ActionBounds {
+        low: spec.action_low.iter().map(|&x| x as f32).collect(),
+        high: spec.action_high.iter().map(|&x| x as f32).collect(),
+    };
+    Ok(td3::Agent::new(params.check()?, spec.obs_dim, bounds)?)
+}
+
+/// Trains (or resumes) the run described by `config` in `opts.run_dir`.
+pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome> {
+    let paths = RunPaths::new(&opts.run_dir);
+    let env_cfg = envs::env_config(&config.env)?;
+    let spec = env_cfg.spec().clone();
+    let env = qenv::ControlEnv::new(env_cfg.clone())?;
+    let config_text = config.to_toml_string()?;
+
+    let (mut trainer, log_keep) = if opts.resume {
+        let saved_text = fsio::read_to_string(&paths.config())?;
+        let saved = ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &saved_text, &[])?;
+        if &saved != config {
+            return Err(ExperimentError::ResumeMismatch {
+                path: paths.root.clone(),
+                detail: first_difference(&saved_text, &config_text),
+            });
+        }
+        if paths.checkpoint().exists() {
+            let ck = load_checkpoint(&paths.checkpoint())?;
+            (
+                Trainer::from_parts(env, ck.agent, ck.buffer, config.train.clone(), config.seed, ck.runner.state),
+                Some(ck.runner.log_bytes),
+            )
+        } else {
+            // Killed before its first checkpoint: start over in the same directory.
+            (Trainer::new(env, build_agent(config, &spec)?, config.train.clone(), config.seed)?, Some(0))
+        }
+    } else {
+        if paths.config().exists() {
+            return Err(ExperimentError::invalid(
+                "--out",
+                format!(
+                    "run directory `{}` already holds a run; use --resume to continue it or choose another directory",
+                    paths.root.display()
+                ),
+            ));
+        }
+        fsio::create_dir_all(&paths.root)?;
+        fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
+        (Trainer::new(env, build_agent(config, &spec)?, config.train.clone(), config.seed)?, Some(0))
+    };
+
+    let metric_name = envs::metric_name(&config.env);
+    let mut log = JsonlLogger::open(&paths.log(), log_keep, config.train.log_trajectories)?;
+    let mut csv = CsvSummary::new(&paths.epochs_csv(), &trainer.state().epochs);
+    let mut progress = ConsoleProgress::new(
+        config.train.trajectories,
+        trainer.state().trajectories_done,
+        opts.verbosity,
+        metric_name,
+    );
+    let session_budget = opts.stop_after.unwrap_or(usize::MAX);
+    let mut session_done = 0usize;
+    let chunk = if config.train.checkpoint_every == 0 {
+        usize::MAX
+    } else {
+        config.train.checkpoint_every
+    };
+    while !trainer.is_finished() && session_done < session_budget {
+        let n = chunk.min(session_budget - session_done);
+        let before = trainer.state().trajectories_done;
+        {
+            let mut observers: [&mut dyn Observer; 3] = [&mut log, &mut csv, &mut progress];
+            trainer.run(n, &mut observers)?;
+        }
+        session_done += trainer.state().trajectories_done - before;
+        save_checkpoint(&trainer, &paths, &mut log)?;
+    }
+    progress.finish();
+
+    let finished = trainer.is_finished();
+    let mut plots = Vec::new();
+    let mut eval_summary = None;
+    if finished {
+        let mut policy_bytes = Vec::new();
+        trainer.agent().export_policy(&mut policy_bytes)?;
+        fsio::write_atomic(&paths.policy(), &policy_bytes)?;
+        plots.extend(training_plot(&paths, trainer.state(), metric_name, &config.name)?);
+        if opts.evaluate {
+            let mut policy = td3::Policy::load(policy_bytes.as_slice())?;
+            let summary = evaluate_with_baselines(&mut policy, &env_cfg, config)?;
+            fsio::write_atomic(&paths.eval_json(), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+            plots.extend(plot::histogram_plot(
+                &paths.plot("eval_hist", "png"),
+                &Labels {
+                    title: format!("{}: {} over {} evaluation trajectories", config.name, metric_name, summary.agent.n),
+                    x: metric_name.to_owned(),
+                    y: "trajectories".to_owned(),
+                },
+                &summary.agent.histogram,
+            )?);
+            eval_summary = Some(summary);
+        }
+    }
+    let state = trainer.state();
+    let outcome = TrainOutcome {
+        run_dir: paths.root.clone(),
+        finished,
+        trajectories: state.trajectories_done,
+        updates: trainer.agent().updates_done(),
+        shots: state.shots,
+        wall_s: state.wall_s,
+        last_epoch_metric: state.epochs.last().map(|e| e.mean_metric),
+        eval: eval_summary,
+        plots,
+    };
+    fsio::write_atomic(&paths.summary_json(), serde_json::to_string_pretty(&outcome)?.as_bytes())?;
+    Ok(outcome)
+}
+
+fn save_checkpoint<E: qenv::Env>(trainer: &Trainer<E>, paths: &RunPaths, log: &mut JsonlLogger) -> Result<()> {
+    let ck = trainer.checkpoint()?;
+    let log_bytes = log.flush()?;
+    let runner = serde_json::to_vec(&RunnerFile {
+        format: RUNNER_FORMAT,
+        log_bytes,
+        state: ck.state,
+    })?;
+    // One file, one atomic write: agent, buffer and counters can never come from
+    // different moments, whatever kills the process.
+    let mut blob = Vec::with_capacity(ck.agent.len() + ck.buffer.len() + runner.len() + 32);
+    blob.extend_from_slice(CHECKPOINT_MAGIC);
+    for part in [&ck.agent, &ck.buffer, &runner] {
+        blob.extend_from_slice(&(part.len() as u64).to_le_bytes());
+        blob.extend_from_slice(part);
+    }
+    fsio::write_atomic(&paths.checkpoint(), &blob)
+}
+
+const CHECKPOINT_MAGIC: &[u8; 8] = b"QRLCKPT1";
+
+struct LoadedCheckpoint {
+    agent: td3::Agent,
+    buffer: td3::ReplayBuffer,
+    runner: RunnerFile,
+}
+
+fn load_checkpoint(path: &Path) -> Result<LoadedCheckpoint> {
+    let bytes = fsio::read(path)?;
+    let malformed = |message: &str| ExperimentError::Malformed {
+        path: path.to_owned(),
+        message: message.to_owned(),
+    };
+    let rest = bytes
+        .strip_prefix(CHECKPOINT_MAGIC.as_slice())
+        .ok_or_else(|| malformed("not a qrl checkpoint (bad magic)"))?;
+    let mut parts = Vec::with_capacity(3);
+    let mut cursor = rest;
+    for _ in 0..3 {
+        if cursor.len() < 8 {
+            return Err(malformed("truncated"));
+        }
+        let (len, tail) = cursor.split_at(8);
+        // `split_at(8)` gives exactly 8 bytes.
+        let len = u64::from_le_bytes(len.try_into().expect("8 bytes")) as usize;
+        if tail.len() < len {
+            return Err(malformed("truncated"));
+        }
+        let (part, tail) = tail.split_at(len);
+        parts.push(part);
+        cursor = tail;
+    }
+    let runner: RunnerFile = serde_json::from_slice(parts[2]).map_err(|e| malformed(&e.to_string()))?;
+    if runner.format != RUNNER_FORMAT {
+        return Err(malformed(&format!("format {} (expected {RUNNER_FORMAT})", runner.format)));
+    }
+    Ok(LoadedCheckpoint {
+        agent: td3::Agent::load_checkpoint(parts[0])?,
+        buffer: td3::ReplayBuffer::from_bytes(parts[1])?,
+        runner,
+    })
+}
+
+/// Evaluates `policy` and the two sanity baselines on the same perturbation seeds.
+pub fn evaluate_with_baselines(
+    policy: &mut dyn eval::BatchPolicy,
+    env_cfg: &qenv::EnvConfig,
+    config: &ExperimentConfig,
+) -> Result<EvalSummary> {
+    let spec = env_cfg.spec();
+    let e = &config.eval;
+    let agent = eval::evaluate(policy, env_cfg, e.trajectories, e.seed, e.batch)?;
+    let mut zero = ZeroPolicy {
+        obs_dim: spec.obs_dim,
+        act_dim: spec.act_dim,
+    };
+    let do_nothing = eval::evaluate(&mut zero, env_cfg, e.trajectories, e.seed, e.batch)?;
+    let mut random = RandomPolicy::new(
+        spec.obs_dim,
+        spec.action_low.iter().map(|&x| x as f32).collect(),
+        spec.action_high.iter().map(|&x| x as f32).collect(),
+        e.seed ^ 0x5EED,
+    );
+    let random = eval::evaluate(&mut random, env_cfg, e.trajectories, e.seed, e.batch)?;
+    Ok(EvalSummary {
+        agent,
+        do_nothing,
+        random,
+    })
+}
+
+/// Evaluates the exported policy of a finished run at perturbation strength `delta`
+/// (the run's own when `None`).
+pub fn evaluate_run(run_dir: &Path, delta: Option<f64>, overrides: &[String]) -> Result<EvalSummary> {
+    let paths = RunPaths::new(run_dir);
+    let text = fsio::read_to_string(&paths.config())?;
+    let mut config = ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
+    if let Some(d) = delta {
+        config.env.delta = d;
+        config.validate()?;
+    }
+    let env_cfg = envs::env_config(&config.env)?;
+    let mut policy = td3::Policy::load(fsio::read(&paths.policy())?.as_slice())?;
+    evaluate_with_baselines(&mut policy, &env_cfg, &config)
+}
+
+fn training_plot(paths: &RunPaths, state: &TrainState, metric: &str, name: &str) -> Result<Vec<PathBuf>> {
+    let per_epoch = Series {
+        label: "per-epoch mean".to_owned(),
+        points: state
+            .epochs
+            .iter()
+            .map(|e| Point {
+                x: e.trajectories as f64,
+                y: e.mean_metric,
+            })
+            .collect(),
+    };
+    let running = Series {
+        label: "running mean".to_owned(),
+        points: state
+            .epochs
+            .iter()
+            .map(|e| Point {
+                x: e.trajectories as f64,
+                y: e.running_mean_metric,
+            })
+            .collect(),
+    };
+    plot::line_plot(
+        &paths.plot("training", "png"),
+        &Labels {
+            title: format!("{name}: {metric} during training"),
+            x: "trajectories".to_owned(),
+            y: metric.to_owned(),
+        },
+        &[per_epoch, running],
+    )
+}
+
+fn first_difference(a: &str, b: &str) -> String {
+    for (la, lb) in a.lines().zip(b.lines()) {
+        if la != lb {
+            return format!("saved `{}`, given `{}`", la.trim(), lb.trim());
+        }
+    }
+    "the configurations differ in length".to_owned()
+}

@@ -1,0 +1,357 @@
+//! The training loop (Algorithm 1 of the paper), owned once.
+//!
+//! [`Trainer`] alternates acting, stepping the environment, storing the transition and
+//! updating the agent, and resets at the end of each trajectory. It knows the environment
+//! only through [`qenv::Env`] and the agent only through `td3`'s public API; everything
+//! that touches the outside world (logs, progress bars, checkpoints on disk) happens in
+//! [`Observer`]s or in the caller.
+
+use serde::{Deserialize, Serialize};
+use td3::{Agent, History, ReplayBuffer, Transition, UpdateStats};
+
+use crate::config::TrainSection;
+use crate::error::Result;
+
+/// What one finished training trajectory produced.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryRecord {
+    /// Zero-based index of the trajectory in the run.
+    pub index: usize,
+    /// Undiscounted sum of the (observation-based) rewards.
+    pub return_: f64,
+    /// The privileged headline metric at the end (fidelity or approximation ratio).
+    pub metric: f64,
+    /// The actions taken (durations), in step order.
+    pub actions: Vec<f64>,
+    /// Measurement shots the trajectory consumed (0 for exact expectations).
+    pub shots: u64,
+}
+
+/// Per-epoch averages (the paper's Fig. 6b, 8b, 11b).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// One-based epoch number.
+    pub epoch: usize,
+    /// Trajectories completed so far.
+    pub trajectories: usize,
+    /// Mean headline metric over this epoch's trajectories.
+    pub mean_metric: f64,
+    /// Standard deviation of the headline metric within the epoch.
+    pub std_metric: f64,
+    /// Mean return over this epoch's trajectories.
+    pub mean_return: f64,
+    /// Running mean of the metric over all trajectories so far (Fig. 6a).
+    pub running_mean_metric: f64,
+    /// Agent updates so far.
+    pub updates: u64,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Mean critic loss of the updates in this epoch (NaN when none ran).
+    pub mean_critic_loss: f64,
+    /// Measurement shots consumed so far.
+    pub shots: u64,
+    /// Wall-clock seconds of training so far (summed over resumed sessions).
+    pub wall_s: f64,
+}
+
+/// Receives the events of a training run. Every method has a no-op default, so an
+/// observer implements only what it needs. Returning an error stops the run.
+pub trait Observer {
+    /// After each trajectory.
+    fn on_trajectory(&mut self, _record: &TrajectoryRecord) -> Result<()> {
+        Ok(())
+    }
+    /// After each completed epoch.
+    fn on_epoch(&mut self, _record: &EpochRecord) -> Result<()> {
+        Ok(())
+    }
+    /// After each agent update.
+    fn on_update(&mut self, _stats: &UpdateStats) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// The resumable state of a [`Trainer`] apart from the agent and the buffer.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Trajectories completed.
+    pub trajectories_done: usize,
+    /// Environment steps taken.
+    pub env_steps: u64,
+    /// Sum of the headline metric over all trajectories (for the running mean).
+    pub metric_sum: f64,
+    /// Metrics of the trajectories of the current, unfinished epoch.
+    pub epoch_metrics: Vec<f64>,
+    /// Returns of the trajectories of the current, unfinished epoch.
+    pub epoch_returns: Vec<f64>,
+    /// Critic losses of the current epoch's updates, summed.
+    pub epoch_loss_sum: f64,
+    /// Number of updates in the current epoch.
+    pub epoch_updates: u64,
+    /// Fractional update credit carried between update blocks.
+    pub update_credit: f64,
+    /// Measurement shots consumed.
+    pub shots: u64,
+    /// Wall-clock seconds spent training, summed over sessions.
+    pub wall_s: f64,
+    /// Completed epochs, in order.
+    pub epochs: Vec<EpochRecord>,
+}
+
+/// The seed of training trajectory `index` of a run seeded with `run_seed`.
+///
+/// Derived by hashing rather than drawn from a stream, so a resumed run reproduces the
+/// same environments without saving any environment RNG state.
+pub fn trajectory_seed(run_seed: u64, index: usize) -> u64 {
+    splitmix64(run_seed ^ splitmix64(index as u64 ^ 0x5151_7a7a_0000_0001))
+}
+
+/// SplitMix64 finaliser: a cheap, well-mixed hash of a 64-bit integer.
+pub fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// Picks the headline metric from the privileged channel: the fidelity for state
+/// transfer, the approximation ratio for QAOA.
+pub fn headline_metric(p: &qenv::Privileged) -> f64 {
+    p.fidelity.or(p.approximation_ratio).unwrap_or(f64::NAN)
+}
+
+/// Owns one training run: environment, agent, replay buffer and counters.
+pub struct Trainer<E: qenv::Env> {
+    env: E,
+    agent: Agent,
+    buffer: ReplayBuffer,
+    train: TrainSection,
+    run_seed: u64,
+    updates_per_step: f64,
+    state: TrainState,
+}
+
+impl<E: qenv::Env> Trainer<E> {
+    /// A fresh run.
+    pub fn new(env: E, agent: Agent, train: TrainSection, run_seed: u64) -> Result<Self> {
+        let capacity = agent.config().params().buffer_capacity;
+        let buffer = ReplayBuffer::new(agent.obs_dim(), agent.act_dim(), capacity)?;
+        Ok(Self::from_parts(env, agent, buffer, train, run_seed, TrainState::default()))
+    }
+
+    /// A run restored from its parts (see [`Trainer::parts`]).
+    pub fn from_parts(
+        env: E,
+        agent: Agent,
+        buffer: ReplayBuffer,
+        train: TrainSection,
+        run_seed: u64,
+        state: TrainState,
+    ) -> Self {
+        let updates_per_step = train.updates_per_step;
+        Self {
+            env,
+            agent,
+            buffer,
+            train,
+            run_seed,
+            updates_per_step,
+            state,
+        }
+    }
+
+    /// The agent, for evaluation or export.
+    pub fn agent(&self) -> &Agent {
+        &self.agent
+    }
+
+    /// The replay buffer.
+    pub fn buffer(&self) -> &ReplayBuffer {
+        &self.buffer
+    }
+
+    /// The resumable counters.
+    pub fn state(&self) -> &TrainState {
+        &self.state
+    }
+
+    /// Whether all configured trajectories are done.
+    pub fn is_finished(&self) -> bool {
+        self.state.trajectories_done >= self.train.trajectories
+    }
+
+    /// Runs up to `max_trajectories` more trajectories (stopping at the configured total).
+    pub fn run(&mut self, max_trajectories: usize, observers: &mut [&mut dyn Observer]) -> Result<()> {
+        let start = std::time::Instant::now();
+        let base_wall = self.state.wall_s;
+        let end = (self.state.trajectories_done + max_trajectories).min(self.train.trajectories);
+        while self.state.trajectories_done < end {
+            let record = self.run_trajectory(observers)?;
+            self.state.wall_s = base_wall + start.elapsed().as_secs_f64();
+            for o in observers.iter_mut() {
+                o.on_trajectory(&record)?;
+            }
+            self.finish_trajectory(&record, observers)?;
+        }
+        self.state.wall_s = base_wall + start.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn run_trajectory(&mut self, observers: &mut [&mut dyn Observer]) -> Result<TrajectoryRecord> {
+        let index = self.state.trajectories_done;
+        let params = self.agent.config().params().clone();
+        let mut obs = self.env.reset(trajectory_seed(self.run_seed, index))?;
+        let mut history = History::new(self.agent.obs_dim(), self.agent.act_dim(), params.history_len);
+        let mut actions = Vec::new();
+        let mut ret = 0.0;
+        let shots_before = self.env.shots_total();
+        loop {
+            let action = if (self.state.env_steps as usize) < params.start_steps {
+                self.agent.random_action()
+            } else {
+                self.agent.act(&obs, &history, true)?
+            };
+            let action_f64: Vec<f64> = action.iter().map(|&a| f64::from(a)).collect();
+            let step = self.env.step(&action_f64)?;
+            self.buffer.push(&Transition {
+                obs: &obs,
+                action: &action,
+                reward: step.reward as f32,
+                next_obs: &step.observation,
+                terminated: step.terminated,
+                truncated: step.truncated,
+            })?;
+            history.push(&obs, &action)?;
+            actions.extend_from_slice(&action_f64);
+            ret += step.reward;
+            self.state.env_steps += 1;
+            self.maybe_update(&params, observers)?;
+            let done = step.terminated || step.truncated;
+            obs = step.observation;
+            if done {
+                break;
+            }
+        }
+        let shots = self.env.shots_total() - shots_before;
+        self.state.shots += shots;
+        Ok(TrajectoryRecord {
+            index,
+            return_: ret,
+            metric: headline_metric(&self.env.privileged()),
+            actions,
+            shots,
+        })
+    }
+
+    fn maybe_update(&mut self, params: &td3::Td3Params, observers: &mut [&mut dyn Observer]) -> Result<()> {
+        let steps = self.state.env_steps as usize;
+        if steps < params.update_after || steps % params.update_every != 0 {
+            return Ok(());
+        }
+        // One update per environment step on average (scaled by `updates_per_step`),
+        // done in blocks of `update_every` as in LSTM-TD3.
+        self.state.update_credit += params.update_every as f64 * self.updates_per_step;
+        while self.state.update_credit >= 1.0 {
+            self.state.update_credit -= 1.0;
+            let stats = self.agent.update(&self.buffer)?;
+            self.state.epoch_loss_sum += f64::from(stats.critic_loss);
+            self.state.epoch_updates += 1;
+            for o in observers.iter_mut() {
+                o.on_update(&stats)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish_trajectory(&mut self, record: &TrajectoryRecord, observers: &mut [&mut dyn Observer]) -> Result<()> {
+        let s = &mut self.state;
+        s.trajectories_done += 1;
+        s.metric_sum += record.metric;
+        s.epoch_metrics.push(record.metric);
+        s.epoch_returns.push(record.return_);
+        if s.epoch_metrics.len() >= self.train.epoch_trajectories {
+            let (mean, std) = mean_std(&s.epoch_metrics);
+            let (mean_return, _) = mean_std(&s.epoch_returns);
+            let epoch = EpochRecord {
+                epoch: s.epochs.len() + 1,
+                trajectories: s.trajectories_done,
+                mean_metric: mean,
+                std_metric: std,
+                mean_return,
+                running_mean_metric: s.metric_sum / s.trajectories_done as f64,
+                updates: self.agent.updates_done(),
+                env_steps: s.env_steps,
+                mean_critic_loss: if s.epoch_updates > 0 {
+                    s.epoch_loss_sum / s.epoch_updates as f64
+                } else {
+                    f64::NAN
+                },
+                shots: s.shots,
+                wall_s: s.wall_s,
+            };
+            s.epoch_metrics.clear();
+            s.epoch_returns.clear();
+            s.epoch_loss_sum = 0.0;
+            s.epoch_updates = 0;
+            for o in observers.iter_mut() {
+                o.on_epoch(&epoch)?;
+            }
+            s.epochs.push(epoch);
+        }
+        Ok(())
+    }
+
+    /// Serialisable parts for a checkpoint: agent bytes, buffer bytes and counters.
+    pub fn checkpoint(&self) -> Result<TrainerCheckpoint> {
+        let mut agent = Vec::new();
+        self.agent.save_checkpoint(&mut agent)?;
+        Ok(TrainerCheckpoint {
+            agent,
+            buffer: self.buffer.to_bytes(),
+            state: self.state.clone(),
+        })
+    }
+}
+
+/// The three pieces a resumable checkpoint consists of.
+#[derive(Clone, Debug)]
+pub struct TrainerCheckpoint {
+    /// `td3::Agent::save_checkpoint` bytes.
+    pub agent: Vec<u8>,
+    /// `td3::ReplayBuffer::to_bytes` bytes.
+    pub buffer: Vec<u8>,
+    /// The runner's counters.
+    pub state: TrainState,
+}
+
+/// Mean and (population) standard deviation; `(NaN, NaN)` for an empty slice.
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectory_seeds_differ_and_repeat() {
+        assert_eq!(trajectory_seed(1, 5), trajectory_seed(1, 5));
+        assert_ne!(trajectory_seed(1, 5), trajectory_seed(1, 6));
+        assert_ne!(trajectory_seed(1, 5), trajectory_seed(2, 5));
+    }
+
+    #[test]
+    fn mean_std_of_known_values() {
+        // mean 2, population variance ((1)^2 + 0 + 1^2)/3 = 2/3
+        let (m, s) = mean_std(&[1.0, 2.0, 3.0]);
+        assert!((m - 2.0).abs() < 1e-15);
+        assert!((s - (2.0f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert!(mean_std(&[]).0.is_nan());
+    }
+}

@@ -1,0 +1,147 @@
+//! The `qrl` binary: a tiny run end to end, and every kind of bad input giving a clear
+//! message that names the file or key, a non-zero exit status, and no damage.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn qrl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_qrl"))
+        .args(args)
+        .output()
+        .expect("the qrl binary runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("qrl-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+const TINY: &[&str] = &[
+    "--set", "train.trajectories=8",
+    "--set", "train.epoch_trajectories=4",
+    "--set", "train.checkpoint_every=4",
+    "--set", "agent.hidden=8",
+    "--set", "agent.batch_size=8",
+    "--set", "agent.start_steps=60",
+    "--set", "agent.update_after=40",
+    "--set", "agent.update_every=20",
+    "--set", "eval.trajectories=8",
+];
+
+fn train_args<'a>(run_dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec!["train", "--preset", "single_qubit_quick", "--run-dir", run_dir, "--quiet"];
+    v.extend_from_slice(TINY);
+    v.extend_from_slice(extra);
+    v
+}
+
+#[test]
+fn train_then_eval_then_report() {
+    let dir = tmp("ok");
+    let run = dir.join("run");
+    let run_s = run.to_str().unwrap();
+    let o = qrl(&train_args(run_s, &[]));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("evaluation over 8 trajectories"), "{out}");
+
+    let o = qrl(&["eval", run_s, "--delta", "0", "--delta", "0.5", "--set", "eval.trajectories=4", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v.as_array().unwrap().len(), 2);
+    assert_eq!(v[1]["agent"]["delta"], 0.5);
+
+    let o = qrl(&["report", dir.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("single_qubit_quick"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn help_is_available_for_every_command() {
+    for cmd in ["train", "eval", "sweep", "report", "presets", "show-config"] {
+        let o = qrl(&[cmd, "--help"]);
+        assert!(o.status.success(), "{cmd}: {}", stderr(&o));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("Usage"), "{cmd}");
+    }
+}
+
+fn assert_fails_naming(o: &Output, needle: &str) {
+    assert!(!o.status.success(), "expected failure");
+    let e = stderr(o);
+    assert!(e.contains(needle), "stderr does not name `{needle}`: {e}");
+}
+
+#[test]
+fn bad_input_is_reported_clearly() {
+    let dir = tmp("bad");
+    let d = |p: &str| dir.join(p).to_string_lossy().into_owned();
+
+    // Missing configuration file.
+    let o = qrl(&["train", "--config", &d("missing.toml")]);
+    assert_fails_naming(&o, "missing.toml");
+
+    // Malformed TOML.
+    std::fs::write(dir.join("broken.toml"), "name = [unclosed").unwrap();
+    let o = qrl(&["train", "--config", &d("broken.toml")]);
+    assert_fails_naming(&o, "broken.toml");
+
+    // A misspelt key, in a file and in --set.
+    let o = qrl(&["show-config", "--preset", "qaoa6"]);
+    assert!(o.status.success());
+    let good = String::from_utf8_lossy(&o.stdout).replace("delta = ", "dleta = ");
+    std::fs::write(dir.join("typo.toml"), good).unwrap();
+    let o = qrl(&["train", "--config", &d("typo.toml")]);
+    assert_fails_naming(&o, "dleta");
+    let o = qrl(&["train", "--preset", "qaoa6", "--set", "agent.gama=0.9"]);
+    assert_fails_naming(&o, "gama");
+
+    // Out-of-range values.
+    let o = qrl(&["train", "--preset", "qaoa6", "--set", "env.delta=-1"]);
+    assert_fails_naming(&o, "env.delta");
+    let o = qrl(&["train", "--preset", "qaoa6", "--set", "agent.gamma=1.5"]);
+    assert_fails_naming(&o, "gamma");
+    let o = qrl(&["train", "--preset", "nonexistent"]);
+    assert_fails_naming(&o, "nonexistent");
+
+    // Resume from a directory that is not a run.
+    let o = qrl(&["train", "--resume", &d("nothing-here")]);
+    assert_fails_naming(&o, "nothing-here");
+
+    // Resume with a different configuration: refused, the run directory untouched.
+    let run = d("run");
+    let mut a = train_args(&run, &["--stop-after", "4", "--no-eval"]);
+    let o = qrl(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap();
+    a = vec!["train", "--resume", &run, "--preset", "single_qubit_quick", "--set", "env.delta=0.7"];
+    let o = qrl(&a);
+    assert_fails_naming(&o, "different configuration");
+    assert_eq!(std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap(), before);
+
+    // A corrupt checkpoint is an error naming it, not a panic.
+    std::fs::write(Path::new(&run).join("checkpoint.bin"), b"garbage").unwrap();
+    let o = qrl(&["train", "--resume", &run, "--quiet"]);
+    assert_fails_naming(&o, "checkpoint.bin");
+    assert!(!stderr(&o).contains("panicked"));
+
+    // Output directory that cannot be created (a file is in the way).
+    std::fs::write(dir.join("blocker"), b"x").unwrap();
+    let o = qrl(&train_args(&format!("{}/sub", d("blocker")), &[]));
+    assert_fails_naming(&o, "blocker");
+    assert_eq!(std::fs::read(dir.join("blocker")).unwrap(), b"x");
+
+    // A malformed shard.
+    std::fs::write(dir.join("sweep.toml"), "base = \"qaoa6\"\n[grid]\nseed = [1]\n").unwrap();
+    let o = qrl(&["sweep", &d("sweep.toml"), "--shard", "2/2", "--dry-run"]);
+    assert_fails_naming(&o, "--shard");
+    let o = qrl(&["sweep", &d("sweep.toml"), "--shard", "0/2", "--dry-run"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,44 @@
+//! Train the memory-based TD3 agent on the paper's 1-qubit state-transfer task
+//! (Section IV.A, eq. 8-9, observing <sx> and <sz>) and report the fidelity.
+//!
+//! ```text
+//! cargo run --example single_qubit                 # quick default (minutes on 2 cores)
+//! cargo run --example single_qubit -- --paper      # the paper's protocol (20 000 trajectories)
+//! cargo run --example single_qubit -- --set env.delta=0.5 --seed 3 --out runs
+//! ```
+
+mod support;
+
+use std::process::ExitCode;
+
+use qrl_experiments::{TrainOptions, presets, run};
+
+const USAGE: &str = "usage: single_qubit [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
+
+fn main() -> ExitCode {
+    let args = match support::parse_args(USAGE) {
+        Ok(a) => a,
+        Err(msg) => {
+            eprintln!("{msg}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let preset = if args.paper { "single_qubit_d0.1" } else { "single_qubit_quick" };
+    let result = presets::load(preset, &args.overrides).and_then(|config| {
+        println!(
+            "1-qubit state transfer (d = {}), preset `{preset}`: {} trajectories",
+            config.env.delta,
+            config.train.trajectories
+        );
+        let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
+        let outcome = run::train(&config, &TrainOptions::new(dir))?;
+        support::print_results(&outcome, "fidelity")
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,76 @@
+//! Shared by the examples: argument parsing and printing of a run's results.
+//! (A module of the examples, not an example of its own.)
+
+use std::path::{Path, PathBuf};
+
+use qrl_experiments::{ExperimentError, TrainOutcome};
+
+/// Command-line options every example understands.
+pub struct ExampleArgs {
+    /// Run the paper's full protocol instead of the quick default.
+    pub paper: bool,
+    /// `--set key=value` overrides.
+    pub overrides: Vec<String>,
+    /// Where run directories go.
+    pub out: PathBuf,
+}
+
+/// Parses `--paper`, `--set KEY=VALUE`, `--trajectories N`, `--seed N`, `--out DIR`.
+pub fn parse_args(usage: &str) -> Result<ExampleArgs, String> {
+    let mut args = ExampleArgs {
+        paper: false,
+        overrides: Vec::new(),
+        out: PathBuf::from("runs"),
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(a) = it.next() {
+        let mut value = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value\n{usage}"));
+        match a.as_str() {
+            "--paper" => args.paper = true,
+            "--set" => args.overrides.push(value("--set")?),
+            "--trajectories" => args.overrides.push(format!("train.trajectories={}", value("--trajectories")?)),
+            "--seed" => args.overrides.push(format!("seed={}", value("--seed")?)),
+            "--out" => args.out = PathBuf::from(value("--out")?),
+            "-h" | "--help" => return Err(usage.to_owned()),
+            other => return Err(format!("unknown argument `{other}`\n{usage}")),
+        }
+    }
+    Ok(args)
+}
+
+/// A run directory under `out` that does not exist yet: `<out>/<name>`, then `<name>-2`, ...
+pub fn fresh_run_dir(out: &Path, name: &str) -> PathBuf {
+    let mut dir = out.join(name);
+    let mut k = 2;
+    while dir.exists() {
+        dir = out.join(format!("{name}-{k}"));
+        k += 1;
+    }
+    dir
+}
+
+/// Prints the evaluation and where the outputs went.
+pub fn print_results(outcome: &TrainOutcome, metric: &str) -> Result<(), ExperimentError> {
+    println!();
+    println!(
+        "trained {} trajectories ({} updates) in {:.0} s",
+        outcome.trajectories, outcome.updates, outcome.wall_s
+    );
+    if let Some(e) = &outcome.eval {
+        println!(
+            "{metric} over {} evaluation trajectories (fresh perturbations, no exploration noise):",
+            e.agent.n
+        );
+        println!("  agent       {:.4} ± {:.4}", e.agent.mean, e.agent.std);
+        println!("  do nothing  {:.4} ± {:.4}", e.do_nothing.mean, e.do_nothing.std);
+        println!("  random      {:.4} ± {:.4}", e.random.mean, e.random.std);
+        let coeffs: Vec<String> = e.agent.mean_actions.iter().map(|a| format!("{a:.5}")).collect();
+        println!("  coefficients (per-step mean action): {}", coeffs.join(", "));
+        println!("  total duration sum|a_t| (mean): {:.5}", e.agent.mean_total_duration);
+    }
+    println!("outputs: {}", outcome.run_dir.display());
+    for p in &outcome.plots {
+        println!("  plot: {}", p.display());
+    }
+    Ok(())
+}

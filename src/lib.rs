@@ -1,0 +1,21 @@
+//! # robust-qrl
+//!
+//! Robust quantum control by reinforcement learning from partial observations
+//! (Jiang, Pan, Wu, Gao, Dong, arXiv 2206.14420), in Rust.
+//!
+//! This facade re-exports the workspace's crates; depend on a single one of them when that
+//! is all you need:
+//!
+//! * [`qsim`]: pure-state simulation (states, Pauli strings, Hamiltonians, propagators).
+//! * [`qenv`]: POMDP control environments with partial, noise-masked or finite-shot
+//!   observations and observation-only rewards.
+//! * [`td3`]: memory-based TD3 (LSTM-TD3) for any POMDP with continuous actions.
+//! * [`qrl_experiments`]: the training loop, evaluation, presets, the `qrl` command line,
+//!   logs and plots.
+//!
+//! The main job is `cargo run --example qaoa6`; see the README.
+
+pub use qenv;
+pub use qrl_experiments;
+pub use qsim;
+pub use td3;

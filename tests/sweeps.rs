@@ -1,0 +1,29 @@
+//! The sweep files committed under `sweeps/` (the paper's figures) parse, expand into
+//! valid configurations, and shard without overlap.
+
+use qrl_experiments::sweep::{Shard, SweepSpec};
+
+#[test]
+fn shipped_sweep_files_expand_into_valid_jobs() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sweeps");
+    let mut files = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+            continue;
+        }
+        files += 1;
+        let text = std::fs::read_to_string(&path).unwrap();
+        let spec = SweepSpec::from_toml_str(&path.display().to_string(), &text).unwrap();
+        let jobs = spec.jobs().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(!jobs.is_empty());
+        let mut names: Vec<&str> = jobs.iter().map(|j| j.name.as_str()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), jobs.len(), "{}: job names collide", path.display());
+        let shards = [Shard { index: 0, count: 2 }, Shard { index: 1, count: 2 }];
+        let covered: usize = shards.iter().map(|s| jobs.iter().filter(|j| s.contains(j.index)).count()).sum();
+        assert_eq!(covered, jobs.len());
+    }
+    assert!(files >= 4, "expected the paper's sweep files, found {files}");
+}
