@@ -178,7 +178,10 @@ impl ExperimentConfig {
             ));
         }
         if self.train.trajectories == 0 {
-            return Err(ExperimentError::invalid("train.trajectories", "must be > 0"));
+            return Err(ExperimentError::invalid(
+                "train.trajectories",
+                "must be > 0",
+            ));
         }
         if self.train.epoch_trajectories == 0 {
             return Err(ExperimentError::invalid(
@@ -205,10 +208,12 @@ impl ExperimentConfig {
 /// The value is parsed as a TOML value (`3`, `1e-4`, `true`, `"O1"`, `[128, 128]`); a bare
 /// word that is not valid TOML is taken as a string, so `--set env.observables=O1` works.
 pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<()> {
-    let (key, raw) = assignment.split_once('=').ok_or_else(|| ExperimentError::Config {
-        origin: "--set".to_owned(),
-        message: format!("`{assignment}` is not of the form key=value"),
-    })?;
+    let (key, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| ExperimentError::Config {
+            origin: "--set".to_owned(),
+            message: format!("`{assignment}` is not of the form key=value"),
+        })?;
     let key = key.trim();
     let raw = raw.trim();
     if key.is_empty() || key.split('.').any(str::is_empty) {
@@ -243,7 +248,9 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<()> {
 fn parse_value(raw: &str) -> toml::Value {
     let doc = format!("v = {raw}");
     match toml::from_str::<toml::Table>(&doc) {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_owned())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_owned())),
         Err(_) => toml::Value::String(raw.to_owned()),
     }
 }

@@ -35,13 +35,13 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
             section.n_qubits.unwrap_or(6),
             section.p.unwrap_or(5),
             d,
-            section.instance_seed.unwrap_or(qenv::presets::QAOA6_INSTANCE_SEED),
+            section
+                .instance_seed
+                .unwrap_or(qenv::presets::QAOA6_INSTANCE_SEED),
         ),
-        EnvPreset::SpinChain => qenv::presets::spin_chain(
-            section.n_qubits.unwrap_or(2),
-            section.p.unwrap_or(10),
-            d,
-        ),
+        EnvPreset::SpinChain => {
+            qenv::presets::spin_chain(section.n_qubits.unwrap_or(2), section.p.unwrap_or(10), d)
+        }
     };
     if section.observables.is_some() && section.preset != EnvPreset::TwoQubit {
         return Err(ExperimentError::invalid(

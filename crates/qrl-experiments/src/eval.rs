@@ -48,7 +48,7 @@ impl BatchPolicy for td3::Policy {
         td3::Policy::act_dim(self)
     }
     fn history_len(&self) -> usize {
-        td3::Policy::history_len(self)
+        self.config().params().history_len
     }
     fn act_batch(&mut self, obs: &[&[f32]], histories: &[&History]) -> Result<Vec<Vec<f32>>> {
         Ok(td3::Policy::act_batch(self, obs, histories)?)
@@ -245,7 +245,15 @@ pub fn evaluate(
         returns.extend_from_slice(&rets);
         done += k;
     }
-    Ok(summarise(metrics, returns, action_sums, first_actions, durations, shots, config.delta()))
+    Ok(summarise(
+        metrics,
+        returns,
+        action_sums,
+        first_actions,
+        durations,
+        shots,
+        config.params().delta,
+    ))
 }
 
 fn summarise(

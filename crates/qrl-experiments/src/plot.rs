@@ -71,8 +71,16 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
 }
 
 fn bounds(series: &[Series]) -> (f64, f64, f64, f64) {
-    let pts = series.iter().flat_map(|s| s.points.iter()).filter(|p| p.x.is_finite() && p.y.is_finite());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|p| p.x.is_finite() && p.y.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for p in pts {
         x0 = x0.min(p.x);
         x1 = x1.max(p.x);
@@ -114,12 +122,17 @@ fn draw_lines<DB: DrawingBackend>(
         let color = COLORS[i % COLORS.len()];
         chart
             .draw_series(LineSeries::new(
-                s.points.iter().filter(|p| p.y.is_finite()).map(|p| (p.x, p.y)),
+                s.points
+                    .iter()
+                    .filter(|p| p.y.is_finite())
+                    .map(|p| (p.x, p.y)),
                 color.stroke_width(2),
             ))
             .map_err(|e| e.to_string())?
             .label(s.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -156,9 +169,11 @@ fn draw_histogram<DB: DrawingBackend>(
         .draw()
         .map_err(|e| e.to_string())?;
     chart
-        .draw_series(bins.iter().map(|b| {
-            Rectangle::new([(b.low, 0.0), (b.high, b.count as f64)], COLORS[0].filled())
-        }))
+        .draw_series(
+            bins.iter().map(|b| {
+                Rectangle::new([(b.low, 0.0), (b.high, b.count as f64)], COLORS[0].filled())
+            }),
+        )
         .map_err(|e| e.to_string())?;
     root.present().map_err(|e| e.to_string())
 }
@@ -210,7 +225,12 @@ mod tests {
         };
         let s = Series {
             label: "d = 0.1".into(),
-            points: (0..10).map(|i| Point { x: i as f64, y: 0.5 + 0.04 * i as f64 }).collect(),
+            points: (0..10)
+                .map(|i| Point {
+                    x: i as f64,
+                    y: 0.5 + 0.04 * i as f64,
+                })
+                .collect(),
         };
         let files = line_plot(&dir.join("curve"), &labels, &[s]).unwrap();
         for f in &files {
@@ -218,7 +238,18 @@ mod tests {
         }
         let svg = std::fs::read_to_string(&files[1]).unwrap();
         assert!(svg.contains("Fidelity") && svg.contains("d = 0.1"));
-        let bins = vec![HistogramBin { low: 0.0, high: 0.5, count: 3 }, HistogramBin { low: 0.5, high: 1.0, count: 7 }];
+        let bins = vec![
+            HistogramBin {
+                low: 0.0,
+                high: 0.5,
+                count: 3,
+            },
+            HistogramBin {
+                low: 0.5,
+                high: 1.0,
+                count: 7,
+            },
+        ];
         let files = histogram_plot(&dir.join("hist"), &labels, &bins).unwrap();
         assert!(files.iter().all(|f| f.exists()));
         std::fs::remove_dir_all(&dir).unwrap();

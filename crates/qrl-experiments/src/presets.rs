@@ -12,8 +12,14 @@ const BASES: &[(&str, &str)] = &[
     ("two_qubit", include_str!("../presets/two_qubit.toml")),
     ("qaoa6", include_str!("../presets/qaoa6.toml")),
     ("qaoa6_quick", include_str!("../presets/qaoa6_quick.toml")),
-    ("single_qubit_quick", include_str!("../presets/single_qubit_quick.toml")),
-    ("two_qubit_quick", include_str!("../presets/two_qubit_quick.toml")),
+    (
+        "single_qubit_quick",
+        include_str!("../presets/single_qubit_quick.toml"),
+    ),
+    (
+        "two_qubit_quick",
+        include_str!("../presets/two_qubit_quick.toml"),
+    ),
 ];
 
 const VARIANTS: &str = include_str!("../presets/paper.toml");
@@ -80,17 +86,16 @@ pub fn base_text(name: &str) -> Option<&'static str> {
 
 /// Resolves a preset by name and applies further `key=value` overrides.
 pub fn load(name: &str, overrides: &[String]) -> Result<ExperimentConfig> {
-    let info = list()
-        .into_iter()
-        .find(|p| p.name == name)
-        .ok_or_else(|| ExperimentError::UnknownPreset {
+    let info = list().into_iter().find(|p| p.name == name).ok_or_else(|| {
+        ExperimentError::UnknownPreset {
             name: name.to_owned(),
             available: list()
                 .iter()
                 .map(|p| p.name.as_str())
                 .collect::<Vec<_>>()
                 .join(", "),
-        })?;
+        }
+    })?;
     let text = base_text(&info.base).ok_or_else(|| ExperimentError::UnknownPreset {
         name: info.base.clone(),
         available: BASES.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),

@@ -50,13 +50,16 @@ pub fn collect(dirs: &[PathBuf]) -> Result<Vec<ReportRow>> {
 fn read_row(dir: &Path) -> Result<ReportRow> {
     let paths = RunPaths::new(dir);
     let text = fsio::read_to_string(&paths.config())?;
-    let config = ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
+    let config =
+        ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
     let outcome = if paths.summary_json().exists() {
         let bytes = fsio::read(&paths.summary_json())?;
-        Some(serde_json::from_slice(&bytes).map_err(|e| ExperimentError::Malformed {
-            path: paths.summary_json(),
-            message: e.to_string(),
-        })?)
+        Some(
+            serde_json::from_slice(&bytes).map_err(|e| ExperimentError::Malformed {
+                path: paths.summary_json(),
+                message: e.to_string(),
+            })?,
+        )
     } else {
         None
     };
@@ -85,9 +88,18 @@ pub fn markdown(rows: &[ReportRow]) -> String {
             r.config.env.preset,
             r.config.env.delta,
             r.config.seed,
-            o.map_or("-".to_owned(), |o| format!("{}{}", o.trajectories, if o.finished { "" } else { " (unfinished)" })),
-            o.and_then(|o| o.last_epoch_metric).map_or("-".to_owned(), |m| format!("{m:.4}")),
-            eval.map_or("-".to_owned(), |e| format!("{} ({})", pm(e.agent.mean, e.agent.std), e.agent.n)),
+            o.map_or("-".to_owned(), |o| format!(
+                "{}{}",
+                o.trajectories,
+                if o.finished { "" } else { " (unfinished)" }
+            )),
+            o.and_then(|o| o.last_epoch_metric)
+                .map_or("-".to_owned(), |m| format!("{m:.4}")),
+            eval.map_or("-".to_owned(), |e| format!(
+                "{} ({})",
+                pm(e.agent.mean, e.agent.std),
+                e.agent.n
+            )),
             eval.map_or("-".to_owned(), |e| pm(e.do_nothing.mean, e.do_nothing.std)),
             eval.map_or("-".to_owned(), |e| pm(e.random.mean, e.random.std)),
             o.map_or("-".to_owned(), |o| format!("{:.0}", o.wall_s)),

@@ -114,7 +114,11 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
 
     let (mut trainer, log_keep) = if opts.resume {
         let saved_text = fsio::read_to_string(&paths.config())?;
-        let saved = ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &saved_text, &[])?;
+        let saved = ExperimentConfig::from_toml_str(
+            &paths.config().display().to_string(),
+            &saved_text,
+            &[],
+        )?;
         if &saved != config {
             return Err(ExperimentError::ResumeMismatch {
                 path: paths.root.clone(),
@@ -124,12 +128,27 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         if paths.checkpoint().exists() {
             let ck = load_checkpoint(&paths.checkpoint())?;
             (
-                Trainer::from_parts(env, ck.agent, ck.buffer, config.train.clone(), config.seed, ck.runner.state),
+                Trainer::from_parts(
+                    env,
+                    ck.agent,
+                    ck.buffer,
+                    config.train.clone(),
+                    config.seed,
+                    ck.runner.state,
+                ),
                 Some(ck.runner.log_bytes),
             )
         } else {
             // Killed before its first checkpoint: start over in the same directory.
-            (Trainer::new(env, build_agent(config, &spec)?, config.train.clone(), config.seed)?, Some(0))
+            (
+                Trainer::new(
+                    env,
+                    build_agent(config, &spec)?,
+                    config.train.clone(),
+                    config.seed,
+                )?,
+                Some(0),
+            )
         }
     } else {
         if paths.config().exists() {
@@ -143,7 +162,15 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         }
         fsio::create_dir_all(&paths.root)?;
         fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
-        (Trainer::new(env, build_agent(config, &spec)?, config.train.clone(), config.seed)?, Some(0))
+        (
+            Trainer::new(
+                env,
+                build_agent(config, &spec)?,
+                config.train.clone(),
+                config.seed,
+            )?,
+            Some(0),
+        )
     };
 
     let metric_name = envs::metric_name(&config.env);
@@ -181,15 +208,26 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         let mut policy_bytes = Vec::new();
         trainer.agent().export_policy(&mut policy_bytes)?;
         fsio::write_atomic(&paths.policy(), &policy_bytes)?;
-        plots.extend(training_plot(&paths, trainer.state(), metric_name, &config.name)?);
+        plots.extend(training_plot(
+            &paths,
+            trainer.state(),
+            metric_name,
+            &config.name,
+        )?);
         if opts.evaluate {
             let mut policy = td3::Policy::load(policy_bytes.as_slice())?;
             let summary = evaluate_with_baselines(&mut policy, &env_cfg, config)?;
-            fsio::write_atomic(&paths.eval_json(), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+            fsio::write_atomic(
+                &paths.eval_json(),
+                serde_json::to_string_pretty(&summary)?.as_bytes(),
+            )?;
             plots.extend(plot::histogram_plot(
                 &paths.plot("eval_hist", "png"),
                 &Labels {
-                    title: format!("{}: {} over {} evaluation trajectories", config.name, metric_name, summary.agent.n),
+                    title: format!(
+                        "{}: {} over {} evaluation trajectories",
+                        config.name, metric_name, summary.agent.n
+                    ),
                     x: metric_name.to_owned(),
                     y: "trajectories".to_owned(),
                 },
@@ -210,11 +248,18 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         eval: eval_summary,
         plots,
     };
-    fsio::write_atomic(&paths.summary_json(), serde_json::to_string_pretty(&outcome)?.as_bytes())?;
+    fsio::write_atomic(
+        &paths.summary_json(),
+        serde_json::to_string_pretty(&outcome)?.as_bytes(),
+    )?;
     Ok(outcome)
 }
 
-fn save_checkpoint<E: qenv::Env>(trainer: &Trainer<E>, paths: &RunPaths, log: &mut JsonlLogger) -> Result<()> {
+fn save_checkpoint<E: qenv::Env>(
+    trainer: &Trainer<E>,
+    paths: &RunPaths,
+    log: &mut JsonlLogger,
+) -> Result<()> {
     let ck = trainer.checkpoint()?;
     let log_bytes = log.flush()?;
     let runner = serde_json::to_vec(&RunnerFile {
@@ -266,9 +311,13 @@ fn load_checkpoint(path: &Path) -> Result<LoadedCheckpoint> {
         parts.push(part);
         cursor = tail;
     }
-    let runner: RunnerFile = serde_json::from_slice(parts[2]).map_err(|e| malformed(&e.to_string()))?;
+    let runner: RunnerFile =
+        serde_json::from_slice(parts[2]).map_err(|e| malformed(&e.to_string()))?;
     if runner.format != RUNNER_FORMAT {
-        return Err(malformed(&format!("format {} (expected {RUNNER_FORMAT})", runner.format)));
+        return Err(malformed(&format!(
+            "format {} (expected {RUNNER_FORMAT})",
+            runner.format
+        )));
     }
     Ok(LoadedCheckpoint {
         agent: td3::Agent::load_checkpoint(parts[0])?,
@@ -307,10 +356,15 @@ pub fn evaluate_with_baselines(
 
 /// Evaluates the exported policy of a finished run at perturbation strength `delta`
 /// (the run's own when `None`).
-pub fn evaluate_run(run_dir: &Path, delta: Option<f64>, overrides: &[String]) -> Result<EvalSummary> {
+pub fn evaluate_run(
+    run_dir: &Path,
+    delta: Option<f64>,
+    overrides: &[String],
+) -> Result<EvalSummary> {
     let paths = RunPaths::new(run_dir);
     let text = fsio::read_to_string(&paths.config())?;
-    let mut config = ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
+    let mut config =
+        ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
     if let Some(d) = delta {
         config.env.delta = d;
         config.validate()?;
@@ -320,7 +374,12 @@ pub fn evaluate_run(run_dir: &Path, delta: Option<f64>, overrides: &[String]) ->
     evaluate_with_baselines(&mut policy, &env_cfg, &config)
 }
 
-fn training_plot(paths: &RunPaths, state: &TrainState, metric: &str, name: &str) -> Result<Vec<PathBuf>> {
+fn training_plot(
+    paths: &RunPaths,
+    state: &TrainState,
+    metric: &str,
+    name: &str,
+) -> Result<Vec<PathBuf>> {
     let per_epoch = Series {
         label: "per-epoch mean".to_owned(),
         points: state

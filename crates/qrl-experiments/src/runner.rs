@@ -136,7 +136,14 @@ impl<E: qenv::Env> Trainer<E> {
     pub fn new(env: E, agent: Agent, train: TrainSection, run_seed: u64) -> Result<Self> {
         let capacity = agent.config().params().buffer_capacity;
         let buffer = ReplayBuffer::new(agent.obs_dim(), agent.act_dim(), capacity)?;
-        Ok(Self::from_parts(env, agent, buffer, train, run_seed, TrainState::default()))
+        Ok(Self::from_parts(
+            env,
+            agent,
+            buffer,
+            train,
+            run_seed,
+            TrainState::default(),
+        ))
     }
 
     /// A run restored from its parts (see [`Trainer::parts`]).
@@ -181,7 +188,11 @@ impl<E: qenv::Env> Trainer<E> {
     }
 
     /// Runs up to `max_trajectories` more trajectories (stopping at the configured total).
-    pub fn run(&mut self, max_trajectories: usize, observers: &mut [&mut dyn Observer]) -> Result<()> {
+    pub fn run(
+        &mut self,
+        max_trajectories: usize,
+        observers: &mut [&mut dyn Observer],
+    ) -> Result<()> {
         let start = std::time::Instant::now();
         let base_wall = self.state.wall_s;
         let end = (self.state.trajectories_done + max_trajectories).min(self.train.trajectories);
@@ -201,7 +212,11 @@ impl<E: qenv::Env> Trainer<E> {
         let index = self.state.trajectories_done;
         let params = self.agent.config().params().clone();
         let mut obs = self.env.reset(trajectory_seed(self.run_seed, index))?;
-        let mut history = History::new(self.agent.obs_dim(), self.agent.act_dim(), params.history_len);
+        let mut history = History::new(
+            self.agent.obs_dim(),
+            self.agent.act_dim(),
+            params.history_len,
+        );
         let mut actions = Vec::new();
         let mut ret = 0.0;
         let shots_before = self.env.shots_total();
@@ -243,7 +258,11 @@ impl<E: qenv::Env> Trainer<E> {
         })
     }
 
-    fn maybe_update(&mut self, params: &td3::Td3Params, observers: &mut [&mut dyn Observer]) -> Result<()> {
+    fn maybe_update(
+        &mut self,
+        params: &td3::Td3Params,
+        observers: &mut [&mut dyn Observer],
+    ) -> Result<()> {
         let steps = self.state.env_steps as usize;
         if steps < params.update_after || steps % params.update_every != 0 {
             return Ok(());
@@ -263,7 +282,11 @@ impl<E: qenv::Env> Trainer<E> {
         Ok(())
     }
 
-    fn finish_trajectory(&mut self, record: &TrajectoryRecord, observers: &mut [&mut dyn Observer]) -> Result<()> {
+    fn finish_trajectory(
+        &mut self,
+        record: &TrajectoryRecord,
+        observers: &mut [&mut dyn Observer],
+    ) -> Result<()> {
         let s = &mut self.state;
         s.trajectories_done += 1;
         s.metric_sum += record.metric;

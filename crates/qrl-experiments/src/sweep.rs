@@ -57,7 +57,8 @@ impl Shard {
 
     /// Parses `K/N` (zero-based `K < N`).
     pub fn parse(s: &str) -> Result<Self> {
-        let bad = || ExperimentError::invalid("--shard", format!("`{s}` is not K/N with 0 <= K < N"));
+        let bad =
+            || ExperimentError::invalid("--shard", format!("`{s}` is not K/N with 0 <= K < N"));
         let (k, n) = s.split_once('/').ok_or_else(bad)?;
         let index: usize = k.trim().parse().map_err(|_| bad())?;
         let count: usize = n.trim().parse().map_err(|_| bad())?;
@@ -136,13 +137,23 @@ impl SweepSpec {
             assignments.reverse();
             let name: String = format!("{base_name}{suffix}")
                 .chars()
-                .map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '-' })
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                        c
+                    } else {
+                        '-'
+                    }
+                })
                 .collect();
             let mut overrides = self.set.clone();
             overrides.extend(assignments);
             overrides.push(format!("name=\"{name}\""));
             let config = crate::presets::load(&self.base, &overrides)?;
-            jobs.push(SweepJob { index, name, config });
+            jobs.push(SweepJob {
+                index,
+                name,
+                config,
+            });
         }
         Ok(jobs)
     }
@@ -183,7 +194,9 @@ mod tests {
 
     #[test]
     fn unknown_grid_key_is_named() {
-        let spec = SweepSpec::from_toml_str("t", "base = \"qaoa6\"\n[grid]\n\"env.dleta\" = [0.1]\n").unwrap();
+        let spec =
+            SweepSpec::from_toml_str("t", "base = \"qaoa6\"\n[grid]\n\"env.dleta\" = [0.1]\n")
+                .unwrap();
         let err = spec.jobs().unwrap_err().to_string();
         assert!(err.contains("dleta"), "{err}");
     }

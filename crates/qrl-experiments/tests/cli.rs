@@ -23,19 +23,35 @@ fn stderr(o: &Output) -> String {
 }
 
 const TINY: &[&str] = &[
-    "--set", "train.trajectories=8",
-    "--set", "train.epoch_trajectories=4",
-    "--set", "train.checkpoint_every=4",
-    "--set", "agent.hidden=8",
-    "--set", "agent.batch_size=8",
-    "--set", "agent.start_steps=60",
-    "--set", "agent.update_after=40",
-    "--set", "agent.update_every=20",
-    "--set", "eval.trajectories=8",
+    "--set",
+    "train.trajectories=8",
+    "--set",
+    "train.epoch_trajectories=4",
+    "--set",
+    "train.checkpoint_every=4",
+    "--set",
+    "agent.hidden=8",
+    "--set",
+    "agent.batch_size=8",
+    "--set",
+    "agent.start_steps=60",
+    "--set",
+    "agent.update_after=40",
+    "--set",
+    "agent.update_every=20",
+    "--set",
+    "eval.trajectories=8",
 ];
 
 fn train_args<'a>(run_dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
-    let mut v = vec!["train", "--preset", "single_qubit_quick", "--run-dir", run_dir, "--quiet"];
+    let mut v = vec![
+        "train",
+        "--preset",
+        "single_qubit_quick",
+        "--run-dir",
+        run_dir,
+        "--quiet",
+    ];
     v.extend_from_slice(TINY);
     v.extend_from_slice(extra);
     v
@@ -51,7 +67,17 @@ fn train_then_eval_then_report() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("evaluation over 8 trajectories"), "{out}");
 
-    let o = qrl(&["eval", run_s, "--delta", "0", "--delta", "0.5", "--set", "eval.trajectories=4", "--json"]);
+    let o = qrl(&[
+        "eval",
+        run_s,
+        "--delta",
+        "0",
+        "--delta",
+        "0.5",
+        "--set",
+        "eval.trajectories=4",
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v.as_array().unwrap().len(), 2);
@@ -68,7 +94,10 @@ fn help_is_available_for_every_command() {
     for cmd in ["train", "eval", "sweep", "report", "presets", "show-config"] {
         let o = qrl(&[cmd, "--help"]);
         assert!(o.status.success(), "{cmd}: {}", stderr(&o));
-        assert!(String::from_utf8_lossy(&o.stdout).contains("Usage"), "{cmd}");
+        assert!(
+            String::from_utf8_lossy(&o.stdout).contains("Usage"),
+            "{cmd}"
+        );
     }
 }
 
@@ -120,10 +149,21 @@ fn bad_input_is_reported_clearly() {
     let o = qrl(&a);
     assert!(o.status.success(), "{}", stderr(&o));
     let before = std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap();
-    a = vec!["train", "--resume", &run, "--preset", "single_qubit_quick", "--set", "env.delta=0.7"];
+    a = vec![
+        "train",
+        "--resume",
+        &run,
+        "--preset",
+        "single_qubit_quick",
+        "--set",
+        "env.delta=0.7",
+    ];
     let o = qrl(&a);
     assert_fails_naming(&o, "different configuration");
-    assert_eq!(std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap(), before);
+    assert_eq!(
+        std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap(),
+        before
+    );
 
     // A corrupt checkpoint is an error naming it, not a panic.
     std::fs::write(Path::new(&run).join("checkpoint.bin"), b"garbage").unwrap();
@@ -138,7 +178,11 @@ fn bad_input_is_reported_clearly() {
     assert_eq!(std::fs::read(dir.join("blocker")).unwrap(), b"x");
 
     // A malformed shard.
-    std::fs::write(dir.join("sweep.toml"), "base = \"qaoa6\"\n[grid]\nseed = [1]\n").unwrap();
+    std::fs::write(
+        dir.join("sweep.toml"),
+        "base = \"qaoa6\"\n[grid]\nseed = [1]\n",
+    )
+    .unwrap();
     let o = qrl(&["sweep", &d("sweep.toml"), "--shard", "2/2", "--dry-run"]);
     assert_fails_naming(&o, "--shard");
     let o = qrl(&["sweep", &d("sweep.toml"), "--shard", "0/2", "--dry-run"]);

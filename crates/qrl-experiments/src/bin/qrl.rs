@@ -5,7 +5,9 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use qrl_experiments::sweep::{Shard, SweepSpec};
-use qrl_experiments::{ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, presets, report, run};
+use qrl_experiments::{
+    ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, presets, report, run,
+};
 
 /// Robust quantum control by reinforcement learning from partial observations.
 ///
@@ -145,7 +147,10 @@ fn load_config(args: &ConfigArgs) -> Result<ExperimentConfig, ExperimentError> {
             let text = fsio::read_to_string(path)?;
             ExperimentConfig::from_toml_str(&path.display().to_string(), &text, &args.set)
         }
-        _ => Err(ExperimentError::invalid("--preset/--config", "give exactly one of them")),
+        _ => Err(ExperimentError::invalid(
+            "--preset/--config",
+            "give exactly one of them",
+        )),
     }
 }
 
@@ -160,7 +165,11 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
         outcome.trajectories,
         outcome.updates,
         outcome.wall_s,
-        if outcome.finished { "" } else { " (stopped early; continue with --resume)" }
+        if outcome.finished {
+            ""
+        } else {
+            " (stopped early; continue with --resume)"
+        }
     );
     if let Some(e) = &outcome.eval {
         println!(
@@ -250,12 +259,19 @@ fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
     for job in jobs.into_iter().filter(|j| shard.contains(j.index)) {
         let dir = args.out.join(&job.name);
         let paths = fsio::RunPaths::new(&dir);
-        println!("job {}/{}: {} -> {}", job.index + 1, total, job.name, dir.display());
+        println!(
+            "job {}/{}: {} -> {}",
+            job.index + 1,
+            total,
+            job.name,
+            dir.display()
+        );
         if args.dry_run {
             continue;
         }
         if paths.summary_json().exists() {
-            let done: run::TrainOutcome = serde_json::from_slice(&fsio::read(&paths.summary_json())?)?;
+            let done: run::TrainOutcome =
+                serde_json::from_slice(&fsio::read(&paths.summary_json())?)?;
             if done.finished {
                 println!("  already finished, skipped");
                 continue;
