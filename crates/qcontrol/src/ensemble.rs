@@ -1,0 +1,522 @@
+//! Exact forward/backward propagation, gradients and perturbation ensembles.
+
+use qsim::{C64, Hamiltonian, HermitianMatrix, Propagator, StateVector};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+
+use crate::problem::{ControlProblem, Objective};
+use crate::{QcontrolError, Result};
+
+/// One draw of the paper's perturbation pair `(H~_0, H~_1)` (Section IV.A recipe:
+/// diagonal `U(0,1)`, upper-triangle real and imaginary parts `U(0,1)`, lower triangle
+/// conjugate).
+#[derive(Clone, Debug)]
+pub struct PerturbationPair {
+    /// `H~_0`, added to `H0` as `H0 + delta H~_0`.
+    pub h0: HermitianMatrix,
+    /// `H~_1`, added to `H1` as `H1 + delta H~_1`.
+    pub h1: HermitianMatrix,
+}
+
+impl PerturbationPair {
+    /// Draws `H~_0` then `H~_1` from `rng` (the order qenv's environments use).
+    pub fn random<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Self {
+        let h0 = HermitianMatrix::random_perturbation(dim, rng);
+        let h1 = HermitianMatrix::random_perturbation(dim, rng);
+        Self { h0, h1 }
+    }
+}
+
+/// `n` perturbation pairs from one `ChaCha8Rng::seed_from_u64(seed)` stream.
+pub fn sample_perturbations(dim: usize, n: usize, seed: u64) -> Vec<PerturbationPair> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| PerturbationPair::random(dim, &mut rng))
+        .collect()
+}
+
+/// One realisation of the dynamics: the (possibly perturbed) `H0`, `H1` and their
+/// propagators, each diagonalised once.
+#[derive(Clone, Debug)]
+struct System {
+    h: [Hamiltonian; 2],
+    props: [Propagator; 2],
+}
+
+impl System {
+    fn new(h0: Hamiltonian, h1: Hamiltonian) -> Result<Self> {
+        let props = [Propagator::new(&h0)?, Propagator::new(&h1)?];
+        Ok(Self { h: [h0, h1], props })
+    }
+}
+
+/// `<a|b> = sum conj(a_i) b_i`.
+pub(crate) fn braket(a: &[C64], b: &[C64]) -> C64 {
+    a.iter().zip(b).map(|(x, y)| x.conj() * y).sum()
+}
+
+/// Buffers reused across evaluations so the hot loop never allocates.
+#[derive(Clone, Debug)]
+struct Workspace {
+    /// `states[k]` is `|psi_k>`, the state after `k` steps (`states[0] = |psi_i>`).
+    states: Vec<StateVector>,
+    /// The back-propagated co-state (normalised; its scale is kept separately).
+    chi: StateVector,
+    /// `H_k |psi_k>`.
+    hpsi: Vec<C64>,
+}
+
+/// A set of `M >= 1` realisations of a [`ControlProblem`] (the nominal one, or `M`
+/// sampled perturbations `H_k + delta H~_k^(m)`), whose **mean** figure of merit and its
+/// exact gradient the optimisers use. Sampling-based learning control (Chen et al. 2014)
+/// maximises this mean over a sampled ensemble. Only the dynamics are perturbed: the
+/// objective (the target state, or the cost `h` and its `E_min`, `E_max`) stays nominal,
+/// as in the paper's privileged evaluation.
+#[derive(Clone, Debug)]
+pub struct Ensemble {
+    problem: ControlProblem,
+    delta: f64,
+    systems: Vec<System>,
+    ws: Workspace,
+}
+
+impl Ensemble {
+    /// The unperturbed problem alone (`M = 1`, `delta = 0`).
+    pub fn nominal(problem: &ControlProblem) -> Result<Self> {
+        let sys = System::new(problem.h0().clone(), problem.h1().clone())?;
+        Self::from_systems(problem, 0.0, vec![sys])
+    }
+
+    /// `members` perturbations drawn with [`sample_perturbations`]`(dim, members, seed)`
+    /// at strength `delta >= 0`.
+    pub fn sampled(
+        problem: &ControlProblem,
+        delta: f64,
+        members: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        let dim = problem.h0().dim();
+        Self::from_perturbations(problem, delta, &sample_perturbations(dim, members, seed))
+    }
+
+    /// One member per perturbation pair, `H_k + delta H~_k`.
+    pub fn from_perturbations(
+        problem: &ControlProblem,
+        delta: f64,
+        perturbations: &[PerturbationPair],
+    ) -> Result<Self> {
+        if perturbations.is_empty() {
+            return Err(QcontrolError::Empty {
+                what: "perturbation ensemble",
+            });
+        }
+        let systems = perturbations
+            .iter()
+            .map(|pp| {
+                System::new(
+                    problem.h0().perturbed(delta, &pp.h0)?,
+                    problem.h1().perturbed(delta, &pp.h1)?,
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Self::from_systems(problem, delta, systems)
+    }
+
+    fn from_systems(problem: &ControlProblem, delta: f64, systems: Vec<System>) -> Result<Self> {
+        let init = problem.initial().clone();
+        let ws = Workspace {
+            states: vec![init.clone(); problem.steps() + 1],
+            chi: init,
+            hpsi: vec![C64::new(0.0, 0.0); problem.h0().dim()],
+        };
+        Ok(Self {
+            problem: problem.clone(),
+            delta,
+            systems,
+            ws,
+        })
+    }
+
+    /// The problem this ensemble realises.
+    pub fn problem(&self) -> &ControlProblem {
+        &self.problem
+    }
+
+    /// The perturbation strength `delta`.
+    pub fn delta(&self) -> f64 {
+        self.delta
+    }
+
+    /// Number of members `M` (always `>= 1`).
+    pub fn len(&self) -> usize {
+        self.systems.len()
+    }
+
+    /// Always `false`: constructors reject empty ensembles.
+    pub fn is_empty(&self) -> bool {
+        self.systems.is_empty()
+    }
+
+    /// The figure of merit of every member under `controls`, in member order.
+    pub fn member_values(&mut self, controls: &[f64]) -> Result<Vec<f64>> {
+        self.problem.check_controls(controls)?;
+        let mut out = Vec::with_capacity(self.systems.len());
+        for m in 0..self.systems.len() {
+            self.forward(m, controls)?;
+            out.push(
+                self.problem
+                    .figure_of_merit(&self.ws.states[controls.len()])?,
+            );
+        }
+        Ok(out)
+    }
+
+    /// The mean figure of merit (fidelity, or approximation ratio) over the members.
+    pub fn value(&mut self, controls: &[f64]) -> Result<f64> {
+        let v = self.member_values(controls)?;
+        Ok(v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// The mean figure of merit `J` and its exact gradient `dJ/dt_k` (written into
+    /// `grad`, length `steps`), by one forward and one backward pass per member (see the
+    /// crate docs for the formula).
+    pub fn value_and_gradient(&mut self, controls: &[f64], grad: &mut [f64]) -> Result<f64> {
+        self.problem.check_controls(controls)?;
+        if grad.len() != controls.len() {
+            return Err(QcontrolError::WrongControlCount {
+                expected: controls.len(),
+                found: grad.len(),
+            });
+        }
+        grad.iter_mut().for_each(|g| *g = 0.0);
+        let mut total = 0.0;
+        for m in 0..self.systems.len() {
+            total += self.member_gradient(m, controls, grad)?;
+        }
+        let inv = 1.0 / self.systems.len() as f64;
+        grad.iter_mut().for_each(|g| *g *= inv);
+        let value = total * inv;
+        if !value.is_finite() {
+            return Err(QcontrolError::NonFiniteValue);
+        }
+        if let Some(index) = grad.iter().position(|g| !g.is_finite()) {
+            return Err(QcontrolError::NonFiniteGradient { index });
+        }
+        Ok(value)
+    }
+
+    /// Fills `ws.states` for member `m`.
+    fn forward(&mut self, m: usize, controls: &[f64]) -> Result<()> {
+        let sys = &mut self.systems[m];
+        let states = &mut self.ws.states;
+        states[0].copy_from(self.problem.initial())?;
+        for (k, &t) in controls.iter().enumerate() {
+            let (done, rest) = states.split_at_mut(k + 1);
+            rest[0].copy_from(&done[k])?;
+            sys.props[k % 2].apply(t, &mut rest[0])?;
+        }
+        Ok(())
+    }
+
+    /// Adds member `m`'s gradient of its figure of merit to `grad`; returns its value.
+    ///
+    /// With `J = <psi_T|O|psi_T>`, `chi_n = O psi_T` and `chi_k = U_{k+1}^dagger chi_{k+1}`,
+    /// `dJ/dt_k = 2 Im <chi_k|H_k|psi_k>`. For fidelity `O = |phi><phi|`, so
+    /// `chi_n = a phi` with `a = <phi|psi_T>`; for energy `O = h`. The co-state is kept
+    /// normalised (a `StateVector` must be) with its scale folded into `coef`.
+    fn member_gradient(&mut self, m: usize, controls: &[f64], grad: &mut [f64]) -> Result<f64> {
+        self.forward(m, controls)?;
+        let n = controls.len();
+        let (value, coef) = {
+            let psi_t = &self.ws.states[n];
+            match self.problem.objective() {
+                Objective::Fidelity { target } => {
+                    let a = target.inner(psi_t)?;
+                    self.ws.chi.copy_from(target)?;
+                    // grad = 2 Im(conj(a) <phi_k|H psi_k>): fold conj(a) into coef.
+                    (a.norm_sqr(), a.conj())
+                }
+                Objective::Energy { h } => {
+                    // check() guarantees a non-flat spectrum for energy objectives.
+                    let b = self
+                        .problem
+                        .spectrum()
+                        .ok_or(QcontrolError::FlatSpectrum { energy: 0.0 })?;
+                    let width = b.max - b.min;
+                    let e = h.expectation(psi_t)?;
+                    h.apply_into(psi_t, &mut self.ws.hpsi)?;
+                    let nrm = self
+                        .ws
+                        .hpsi
+                        .iter()
+                        .map(|z| z.norm_sqr())
+                        .sum::<f64>()
+                        .sqrt();
+                    let value = qsim::approximation_ratio(e, b);
+                    if nrm == 0.0 {
+                        // h psi_T = 0: the energy is stationary in every direction.
+                        return Ok(value);
+                    }
+                    self.ws.chi = StateVector::from_amplitudes_normalized(self.ws.hpsi.clone())?;
+                    // R = 1 - (E - E_min)/width, so dR = -dE/width.
+                    (value, C64::new(-nrm / width, 0.0))
+                }
+            }
+        };
+        let sys = &mut self.systems[m];
+        for k in (0..n).rev() {
+            let hk = &sys.h[k % 2];
+            hk.apply_into(&self.ws.states[k + 1], &mut self.ws.hpsi)?;
+            let z = coef * braket(self.ws.chi.amplitudes(), &self.ws.hpsi);
+            grad[k] += 2.0 * z.im;
+            if k > 0 {
+                // chi_{k-1} = U_k^dagger chi_k = exp(+i t_k H_k) chi_k.
+                sys.props[k % 2].apply(-controls[k], &mut self.ws.chi)?;
+            }
+        }
+        Ok(value)
+    }
+
+    /// Krotov support: for member `m`, the unscaled co-states `phi_k = U_{k+1}^dagger ...
+    /// U_n^dagger |target>` for `k = 0..n` (`phi_n = target`), written into `out`.
+    pub(crate) fn costates_into(
+        &mut self,
+        m: usize,
+        controls: &[f64],
+        out: &mut [StateVector],
+    ) -> Result<()> {
+        let Objective::Fidelity { target } = self.problem.objective() else {
+            return Err(QcontrolError::UnsupportedObjective {
+                method: "krotov",
+                objective: "energy",
+            });
+        };
+        let n = controls.len();
+        out[n].copy_from(target)?;
+        let sys = &mut self.systems[m];
+        for k in (1..=n).rev() {
+            let (lo, hi) = out.split_at_mut(k);
+            lo[k - 1].copy_from(&hi[0])?;
+            sys.props[(k - 1) % 2].apply(-controls[k - 1], &mut lo[k - 1])?;
+        }
+        Ok(())
+    }
+
+    /// Krotov support: `state <- exp(-i t H_k) state` for member `m`, step `k`.
+    pub(crate) fn apply_step(
+        &mut self,
+        m: usize,
+        k: usize,
+        t: f64,
+        state: &mut StateVector,
+    ) -> Result<()> {
+        Ok(self.systems[m].props[k % 2].apply(t, state)?)
+    }
+
+    /// Krotov support: `<phi|H_k|psi>` for member `m`, step `k`.
+    pub(crate) fn matrix_element(
+        &mut self,
+        m: usize,
+        k: usize,
+        phi: &StateVector,
+        psi: &StateVector,
+    ) -> Result<C64> {
+        self.systems[m].h[k % 2].apply_into(psi, &mut self.ws.hpsi)?;
+        Ok(braket(phi.amplitudes(), &self.ws.hpsi))
+    }
+}
+
+/// Mean, standard deviation and range of a figure of merit over samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Stats {
+    /// Sample mean.
+    pub mean: f64,
+    /// Population standard deviation (`ddof = 0`, NumPy's default).
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+    /// Number of samples.
+    pub n: usize,
+}
+
+impl Stats {
+    /// Statistics of `values`; [`QcontrolError::Empty`] if there are none.
+    pub fn of(values: &[f64]) -> Result<Self> {
+        if values.is_empty() {
+            return Err(QcontrolError::Empty { what: "samples" });
+        }
+        let n = values.len();
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+        Ok(Self {
+            mean,
+            std: var.sqrt(),
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            n,
+        })
+    }
+}
+
+/// Open-loop evaluation: the figure of merit of fixed `controls` on `n` fresh
+/// perturbations `H_k + delta H~_k` drawn from `ChaCha8Rng::seed_from_u64(seed)`
+/// (`H~_0` then `H~_1` per sample). `delta = 0` gives `n` copies of the nominal value.
+pub fn evaluate_open_loop(
+    problem: &ControlProblem,
+    controls: &[f64],
+    delta: f64,
+    n: usize,
+    seed: u64,
+) -> Result<Stats> {
+    if n == 0 {
+        return Err(QcontrolError::Empty {
+            what: "evaluation samples",
+        });
+    }
+    problem.check_controls(controls)?;
+    let mut ens = Ensemble::sampled(problem, delta, n, seed)?;
+    Stats::of(&ens.member_values(controls)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    /// Central finite differences of `ens.value` (step `h`).
+    fn fd_gradient(ens: &mut Ensemble, controls: &[f64], h: f64) -> Vec<f64> {
+        (0..controls.len())
+            .map(|k| {
+                let mut c = controls.to_vec();
+                c[k] += h;
+                let up = ens.value(&c).unwrap();
+                c[k] -= 2.0 * h;
+                let down = ens.value(&c).unwrap();
+                (up - down) / (2.0 * h)
+            })
+            .collect()
+    }
+
+    fn check_gradient(ens: &mut Ensemble, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let c = ens.problem().random_controls(&mut rng);
+        let mut g = vec![0.0; c.len()];
+        let v = ens.value_and_gradient(&c, &mut g).unwrap();
+        assert!((v - ens.value(&c).unwrap()).abs() < 1e-12);
+        // Central differences with h = 1e-5 have truncation error O(h^2 |J'''|) ~ 1e-9
+        // (|H| <= a few tens here) and rounding ~ 1e-16 / 1e-5 = 1e-11, so 1e-6 is a
+        // safe absolute tolerance that still catches any sign or index error (the
+        // gradient components are O(0.1-10)).
+        let fd = fd_gradient(ens, &c, 1e-5);
+        let scale = g.iter().map(|x| x.abs()).fold(0.0, f64::max);
+        assert!(scale > 1e-3, "degenerate test point");
+        for (k, (a, b)) in g.iter().zip(&fd).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-6 * scale.max(1.0),
+                "k={k}: exact {a} vs fd {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn fidelity_gradient_matches_finite_differences() {
+        let p = ControlProblem::single_qubit().unwrap();
+        check_gradient(&mut Ensemble::nominal(&p).unwrap(), 1);
+        let p2 = ControlProblem::two_qubit().unwrap();
+        check_gradient(&mut Ensemble::nominal(&p2).unwrap(), 2);
+    }
+
+    #[test]
+    fn perturbed_ensemble_gradient_matches_finite_differences() {
+        let p = ControlProblem::single_qubit().unwrap();
+        check_gradient(&mut Ensemble::sampled(&p, 0.5, 3, 11).unwrap(), 3);
+        let p2 = ControlProblem::two_qubit().unwrap();
+        check_gradient(&mut Ensemble::sampled(&p2, 0.2, 2, 12).unwrap(), 4);
+    }
+
+    #[test]
+    fn energy_gradient_matches_finite_differences() {
+        let w = [0.3, 0.9, 0.5, 0.2, 0.7, 0.1];
+        let p = ControlProblem::qaoa(4, &w, 3).unwrap();
+        check_gradient(&mut Ensemble::nominal(&p).unwrap(), 5);
+        check_gradient(&mut Ensemble::sampled(&p, 0.05, 2, 6).unwrap(), 6);
+    }
+
+    #[test]
+    fn single_qubit_values_match_an_independent_propagation() {
+        // An independent 2x2 computation: exp(-i t (a.sigma)) = cos(t r) - i sin(t r) n.sigma.
+        let p = ControlProblem::single_qubit().unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let c: Vec<f64> = (0..20).map(|_| rng.random_range(-5.0..5.0)).collect();
+        let mut psi = [C64::new(1.0, 0.0), C64::new(0.0, 0.0)];
+        for (k, &t) in c.iter().enumerate() {
+            let (z, x) = if k % 2 == 0 {
+                (-0.5, 2.0)
+            } else {
+                (-0.5, -2.0)
+            };
+            let r = f64::hypot(z, x);
+            let (s, co) = (t * r).sin_cos();
+            let (nx, nz) = (x / r, z / r);
+            let i = C64::new(0.0, 1.0);
+            let a = psi[0] * co - i * s * (nz * psi[0] + nx * psi[1]);
+            let b = psi[1] * co - i * s * (nx * psi[0] - nz * psi[1]);
+            psi = [a, b];
+        }
+        let s3 = (1.0_f64 / 3.0).sqrt();
+        let f = (psi[0] * s3 + psi[1] * s3 * 2f64.sqrt()).norm_sqr();
+        assert!((p.evaluate(&c).unwrap() - f).abs() < 1e-12);
+        let mut ens = Ensemble::nominal(&p).unwrap();
+        assert!((ens.value(&c).unwrap() - f).abs() < 1e-12);
+    }
+
+    #[test]
+    fn open_loop_at_zero_delta_is_the_nominal_value_and_bad_input_is_typed() {
+        let p = ControlProblem::single_qubit().unwrap();
+        let c = vec![0.3; 20];
+        let s = evaluate_open_loop(&p, &c, 0.0, 5, 1).unwrap();
+        assert!((s.mean - p.evaluate(&c).unwrap()).abs() < 1e-12 && s.std < 1e-12 && s.n == 5);
+        let s1 = evaluate_open_loop(&p, &c, 1.0, 50, 1).unwrap();
+        assert!(s1.std > 1e-3, "perturbations must spread the fidelity");
+        assert!(matches!(
+            evaluate_open_loop(&p, &c, 0.1, 0, 1),
+            Err(QcontrolError::Empty { .. })
+        ));
+        assert!(matches!(
+            Ensemble::from_perturbations(&p, 0.1, &[]),
+            Err(QcontrolError::Empty { .. })
+        ));
+        assert!(matches!(
+            evaluate_open_loop(&p, &c, -1.0, 3, 1),
+            Err(QcontrolError::Qsim(_))
+        ));
+    }
+
+    #[test]
+    fn gradient_buffer_length_is_checked() {
+        let p = ControlProblem::single_qubit().unwrap();
+        let mut ens = Ensemble::nominal(&p).unwrap();
+        let mut g = vec![0.0; 3];
+        assert!(matches!(
+            ens.value_and_gradient(&[0.1; 20], &mut g),
+            Err(QcontrolError::WrongControlCount {
+                expected: 20,
+                found: 3
+            })
+        ));
+        assert_eq!(ens.len(), 1);
+        assert!(!ens.is_empty());
+    }
+
+    #[test]
+    fn stats_are_population_statistics() {
+        // numpy: np.mean([1,2,3,4]) = 2.5, np.std([1,2,3,4]) = 1.118033988749895
+        let s = Stats::of(&[1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert!((s.mean - 2.5).abs() < 1e-15 && (s.std - 1.118033988749895).abs() < 1e-15);
+        assert_eq!((s.min, s.max, s.n), (1.0, 4.0, 4));
+        assert!(Stats::of(&[]).is_err());
+    }
+}

@@ -1,0 +1,114 @@
+//! The crate's error type.
+
+/// Everything that can go wrong in `qcontrol`. Every fallible function returns
+/// [`Result`](crate::Result) with one of these variants instead of panicking.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum QcontrolError {
+    /// An error of the simulator underneath.
+    #[error(transparent)]
+    Qsim(#[from] qsim::QsimError),
+    /// A control problem with no steps (`p = 0`).
+    #[error("a control problem needs at least one step (p >= 1)")]
+    NoSteps,
+    /// A method that works on `2p` alternating steps (TQA) got an odd step count.
+    #[error("{steps} steps is odd; this method needs 2p steps")]
+    OddSteps {
+        /// The step count of the problem.
+        steps: usize,
+    },
+    /// The two control Hamiltonians, the initial state or the objective act on
+    /// different numbers of qubits.
+    #[error("{what} has {found} qubits, expected {expected}")]
+    QubitMismatch {
+        /// Which part of the problem disagrees.
+        what: &'static str,
+        /// The qubit count of `H0`.
+        expected: usize,
+        /// The qubit count found.
+        found: usize,
+    },
+    /// The control bounds are not finite with `low < high`.
+    #[error("invalid control bounds [{low}, {high}]: need finite low < high")]
+    InvalidBounds {
+        /// The lower bound given.
+        low: f64,
+        /// The upper bound given.
+        high: f64,
+    },
+    /// An energy objective whose Hamiltonian has `E_max = E_min`: the approximation
+    /// ratio is undefined.
+    #[error("energy objective has a flat spectrum (E_min = E_max = {energy})")]
+    FlatSpectrum {
+        /// The single eigenvalue.
+        energy: f64,
+    },
+    /// A control vector of the wrong length.
+    #[error("expected {expected} controls, found {found}")]
+    WrongControlCount {
+        /// The problem's step count.
+        expected: usize,
+        /// The length given.
+        found: usize,
+    },
+    /// A control value that is NaN or infinite.
+    #[error("control {index} is not finite ({value})")]
+    NonFiniteControl {
+        /// Its index (0-based step).
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// An initial control outside the problem's bounds.
+    #[error("initial control {index} = {value} is outside [{low}, {high}]")]
+    ControlOutOfBounds {
+        /// Its index (0-based step).
+        index: usize,
+        /// The value.
+        value: f64,
+        /// The lower bound.
+        low: f64,
+        /// The upper bound.
+        high: f64,
+    },
+    /// A gradient component came out NaN or infinite.
+    #[error("gradient component {index} is not finite")]
+    NonFiniteGradient {
+        /// Its index (0-based step).
+        index: usize,
+    },
+    /// An objective value came out NaN or infinite.
+    #[error("objective value is not finite")]
+    NonFiniteValue,
+    /// An ensemble (of perturbations, of evaluation samples or of runs) that must not be
+    /// empty is.
+    #[error("{what} must not be empty")]
+    Empty {
+        /// What was empty.
+        what: &'static str,
+    },
+    /// A hyperparameter outside its legal range.
+    #[error("invalid parameter {name} = {value}: {expected}")]
+    InvalidParameter {
+        /// The field's name, as in the params struct.
+        name: &'static str,
+        /// The offending value (integers converted to `f64`).
+        value: f64,
+        /// The legal range.
+        expected: &'static str,
+    },
+    /// A method that does not support the problem's objective.
+    #[error("{method} does not support the {objective} objective")]
+    UnsupportedObjective {
+        /// The method.
+        method: &'static str,
+        /// The objective kind.
+        objective: &'static str,
+    },
+    /// The optimiser library reported an error that is not a line-search stop.
+    #[error("optimiser failed: {reason}")]
+    Optimizer {
+        /// The optimiser's message.
+        reason: String,
+    },
+}

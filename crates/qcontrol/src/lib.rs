@@ -1,0 +1,120 @@
+//! Model-based quantum control baselines for the duration-controlled problems of Jiang
+//! et al., *Robust quantum control by reinforcement learning from partial observations*
+//! (arXiv 2206.14420): GRAPE, ensemble-robust GRAPE, Krotov, SGD and TQA-initialised
+//! QAOA. Unlike the paper's RL agent, these methods see the full state and know the model;
+//! they are the comparison rows of Tables 1-3, run on exactly the agent's problems.
+//!
+//! # The control problem
+//!
+//! The controls are the `n = 2p` durations of alternating steps, `H0` first (eq. 1, 7):
+//!
+//! ```text
+//! |psi_T> = U_n ... U_1 |psi_i>,   U_k = exp(-i t_k H_{(k-1) mod 2}),   t_k in [-5, 5].
+//! ```
+//!
+//! A [`ControlProblem`] holds `H0`, `H1`, `|psi_i>`, an [`Objective`] and the step count;
+//! its figure of merit (higher is better, 1 is perfect) is either the fidelity
+//! `F = |<psi_f|psi_T>|^2` (eq. 2) or, for QAOA, the approximation ratio
+//! `R = 1 - (<psi_T|H0|psi_T> - E_min)/(E_max - E_min)` (affine in the energy, so
+//! maximising `R` minimises `<H0>`). Presets: [`ControlProblem::single_qubit`] (eq. 8-9,
+//! 20 steps), [`ControlProblem::two_qubit`] (eq. 15-17, 20 steps, our choice: the paper
+//! gives no count), [`ControlProblem::qaoa`] / [`ControlProblem::qaoa6`] (eq. 6-1..6-3).
+//!
+//! With perturbations (Section IV.A) the steps use `H_k + delta H~_k`; an [`Ensemble`]
+//! holds `M >= 1` such realisations (or the nominal one) and its **mean** figure of merit
+//! `J(t) = (1/M) sum_m J_m(t)` is what every optimiser here maximises.
+//!
+//! # Exact gradient
+//!
+//! Write `J = <psi_T|O|psi_T>` with `O = |psi_f><psi_f|` (fidelity) or `O = H0`
+//! (energy; `R = 1 - (J - E_min)/(E_max - E_min)`). Store the forward states
+//! `|psi_k> = U_k |psi_{k-1}>` and back-propagate the co-state `|chi_n> = O|psi_T>`,
+//! `|chi_{k-1}> = U_k^dagger |chi_k>`. Since `d/dt_k exp(-i t_k H) = -i H exp(-i t_k H)`,
+//!
+//! ```text
+//! dJ/dt_k = 2 Re <psi_T|O U_n..U_{k+1} (-i H_k)|psi_k> = 2 Im <chi_k|H_k|psi_k>.
+//! ```
+//!
+//! One forward and one backward pass (`2n` propagator applications, `n` products
+//! `H_k psi` via `qsim::Hamiltonian::apply_into`) give all `n` components; each
+//! Hamiltonian is diagonalised once (`qsim::Propagator`), after which a step costs
+//! `O(d^2)` (dense), `O(N d)` (single-qubit sums) or `O(d)` (diagonal). No finite
+//! differences: [`Ensemble::value_and_gradient`] is checked against them in the tests.
+//!
+//! # Methods and their update rules
+//!
+//! * **GRAPE** ([`grape`], [`grape_ensemble`]): L-BFGS (argmin, More-Thuente line search)
+//!   on the unconstrained variables `u`, with the smooth bound reparametrisation
+//!   `t = c + r tanh(u)` (`c, r` the centre and half width of the bounds), so
+//!   `dJ/du_k = dJ/dt_k * r (1 - tanh^2 u_k)`. Durations never leave `[-5, 5]`; the price
+//!   is slow creeping when an optimum sits on a bound. Ends with an explicit
+//!   [`OptimStatus`] (converged, iteration budget exhausted, or line search stopped).
+//! * **Ensemble-robust GRAPE** (sampling-based learning control, Chen, Dong et al. 2014):
+//!   GRAPE on the mean over `M` sampled perturbations ([`Ensemble::sampled`]), evaluated
+//!   on fresh ones with [`evaluate_open_loop`]. This open-loop robust controller is the
+//!   comparison the paper lacks for `delta > 0`.
+//! * **SGD** ([`sgd`], Zhang et al. 2019): `v ~ U(0,1)^n`,
+//!   `g = (J(t + h v) - J(t - h v)) / (2h)`, `t <- clip(t + eta g v)`, with `h = 0.01`,
+//!   `eta = 0.01`, 500 iterations by default.
+//! * **Krotov-style sequential update** ([`krotov`]): per sweep, back-propagate the target
+//!   `|phi_k> = U_{k+1}^dagger..U_n^dagger |psi_f>` with the current controls, then for
+//!   `k = 1..n` with the freshly propagated `|psi_{k-1}>` the fidelity as a function of
+//!   `t_k` alone is exactly `f(t) = |<phi_k|e^{-i t H_k}|psi_{k-1}>|^2`; the update
+//!   `t_k <- clip(t_k + lambda f'(t_k))`, `f'(t_k) = 2 Im(conj(a) <phi_k|H_k|psi_k>)`,
+//!   `a = <phi_k|psi_k>`, is accepted only if `f` does not decrease (otherwise `lambda` is
+//!   halved), so the fidelity is monotone. Fidelity objectives only.
+//! * **TQA** ([`tqa`], Sack & Serbyn 2021): `gamma_i = ((i - 1/2)/p) dt`,
+//!   `beta_i = (1 - (i - 1/2)/p) dt` ([`tqa_schedule`]), a scan of `dt`, then GRAPE on
+//!   all `2p` parameters. With the paper's `H1 = -sum x_j`, `exp(-i beta H1)` at
+//!   `beta > 0` anneals from `|+>^N` (its ground state) towards the ground state of `H0`
+//!   (verified in the tests: negating `beta` lowers `R`). Reports `R`, the coefficients
+//!   and the total duration `sum |gamma_i| + |beta_i|` (Table 3).
+//!
+//! The protocol of Tables 1-2 ([`run_baseline`]) runs a [`Method`] `R` times (default
+//! 100) from uniform random initial controls, in parallel with rayon but seeded per run
+//! (ChaCha8 stream `r` of the master seed), and summarises mean, standard deviation and
+//! best run in a [`BaselineReport`] (serde-able with the `serde` feature).
+//!
+//! # Example
+//!
+//! ```
+//! use qcontrol::{ControlProblem, GrapeConfig, evaluate_open_loop, grape};
+//! use rand_chacha::ChaCha8Rng;
+//! use rand_chacha::rand_core::SeedableRng;
+//!
+//! # fn main() -> qcontrol::Result<()> {
+//! let problem = ControlProblem::single_qubit()?; // |0> -> (|0> + sqrt2|1>)/sqrt3, 20 steps
+//! let start = problem.random_controls(&mut ChaCha8Rng::seed_from_u64(1));
+//! let result = grape(&problem, &start, &GrapeConfig::default())?;
+//! assert!(result.value > 0.999); // fidelity of the nominal problem
+//! // The same controls on 100 fresh perturbations of strength 0.1:
+//! let stats = evaluate_open_loop(&problem, &result.controls, 0.1, 100, 7)?;
+//! assert!(stats.mean <= 1.0 && stats.n == 100);
+//! # Ok(())
+//! # }
+//! ```
+mod ensemble;
+mod error;
+mod grape;
+mod krotov;
+mod problem;
+mod protocol;
+mod sgd;
+mod tqa;
+
+pub use ensemble::{Ensemble, PerturbationPair, Stats, evaluate_open_loop, sample_perturbations};
+pub use error::QcontrolError;
+pub use grape::{GrapeConfig, GrapeParams, OptimResult, OptimStatus, grape, grape_ensemble};
+pub use krotov::{KrotovConfig, KrotovParams, KrotovResult, krotov};
+pub use problem::{
+    ACTION_BOUND, Bounds, ControlProblem, ControlProblemParams, Objective, QAOA6_INSTANCE_SEED,
+    qaoa_weights,
+};
+pub use protocol::{
+    BaselineReport, EnsembleSpec, Method, ProtocolConfig, ProtocolParams, RunOutcome, run_baseline,
+};
+pub use sgd::{SgdConfig, SgdParams, sgd};
+pub use tqa::{ScanPoint, TqaConfig, TqaParams, TqaResult, tqa, tqa_schedule};
+
+/// The crate's result type.
+pub type Result<T> = std::result::Result<T, QcontrolError>;

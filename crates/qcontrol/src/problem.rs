@@ -1,0 +1,499 @@
+//! The control problem (paper eq. 1, 7) and its presets (Section IV).
+
+use qsim::{Hamiltonian, PauliSum, SpectrumBounds, StateVector, models};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+
+use crate::{QcontrolError, Result};
+
+/// The paper's action bound: every duration lies in `[-ACTION_BOUND, ACTION_BOUND]`.
+pub const ACTION_BOUND: f64 = 5.0;
+
+/// Default QAOA instance seed, mirroring `qenv::presets::QAOA6_INSTANCE_SEED` (qcontrol
+/// does not depend on qenv): the weights are
+/// `qsim::models::random_weights(6, &mut ChaCha8Rng::seed_from_u64(QAOA6_INSTANCE_SEED))`.
+pub const QAOA6_INSTANCE_SEED: u64 = 220_614_420;
+
+/// Closed interval of legal durations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Bounds {
+    /// Smallest legal duration.
+    pub low: f64,
+    /// Largest legal duration.
+    pub high: f64,
+}
+
+impl Default for Bounds {
+    /// The paper's `[-5, 5]`.
+    fn default() -> Self {
+        Self {
+            low: -ACTION_BOUND,
+            high: ACTION_BOUND,
+        }
+    }
+}
+
+impl Bounds {
+    /// Centre `(low + high) / 2`.
+    pub fn center(&self) -> f64 {
+        0.5 * (self.low + self.high)
+    }
+
+    /// Half width `(high - low) / 2`.
+    pub fn radius(&self) -> f64 {
+        0.5 * (self.high - self.low)
+    }
+
+    /// `x` clamped into the interval.
+    pub fn clamp(&self, x: f64) -> f64 {
+        x.clamp(self.low, self.high)
+    }
+
+    /// Whether `low <= x <= high`.
+    pub fn contains(&self, x: f64) -> bool {
+        (self.low..=self.high).contains(&x)
+    }
+}
+
+/// What the controls should achieve.
+#[derive(Clone, Debug)]
+pub enum Objective {
+    /// Maximise the fidelity `F = |<target|psi_T>|^2` (eq. 2) of the final state.
+    Fidelity {
+        /// The target state `|psi_f>`.
+        target: StateVector,
+    },
+    /// Minimise the energy `<psi_T|h|psi_T>` (QAOA, Section IV.C); reported as the
+    /// approximation ratio `R = 1 - (E - E_min)/(E_max - E_min)`.
+    Energy {
+        /// The cost Hamiltonian (the unperturbed `H0` in the paper).
+        h: Hamiltonian,
+    },
+}
+
+impl Objective {
+    /// `"fidelity"` or `"energy"`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Fidelity { .. } => "fidelity",
+            Self::Energy { .. } => "energy",
+        }
+    }
+
+    fn n_qubits(&self) -> usize {
+        match self {
+            Self::Fidelity { target } => target.n_qubits(),
+            Self::Energy { h } => h.n_qubits(),
+        }
+    }
+}
+
+/// Unchecked description of a control problem; [`ControlProblemParams::check`] validates
+/// it into a [`ControlProblem`].
+#[derive(Clone, Debug)]
+pub struct ControlProblemParams {
+    /// The Hamiltonian of the odd steps (1st, 3rd, ...): durations `gamma_j`.
+    pub h0: Hamiltonian,
+    /// The Hamiltonian of the even steps: durations `beta_j`.
+    pub h1: Hamiltonian,
+    /// The initial state `|psi_i>`.
+    pub initial: StateVector,
+    /// What to optimise.
+    pub objective: Objective,
+    /// Number of steps (`2p` in the paper; `H0` first, then alternating).
+    pub steps: usize,
+    /// Legal durations (the paper's `[-5, 5]`).
+    pub bounds: Bounds,
+}
+
+impl ControlProblemParams {
+    /// Validates: `steps >= 1`, all parts on the same qubit count, finite `low < high`
+    /// with a finite width,
+    /// and for an energy objective `E_max > E_min` (so `R` is defined).
+    pub fn check(self) -> Result<ControlProblem> {
+        if self.steps == 0 {
+            return Err(QcontrolError::NoSteps);
+        }
+        let n = self.h0.n_qubits();
+        for (what, found) in [
+            ("H1", self.h1.n_qubits()),
+            ("initial state", self.initial.n_qubits()),
+            ("objective", self.objective.n_qubits()),
+        ] {
+            if found != n {
+                return Err(QcontrolError::QubitMismatch {
+                    what,
+                    expected: n,
+                    found,
+                });
+            }
+        }
+        let Bounds { low, high } = self.bounds;
+        // A finite width too, so uniform draws `low + (high - low) u` stay finite.
+        if !(low.is_finite() && high.is_finite() && low < high && (high - low).is_finite()) {
+            return Err(QcontrolError::InvalidBounds { low, high });
+        }
+        let spectrum = match &self.objective {
+            Objective::Fidelity { .. } => None,
+            Objective::Energy { h } => {
+                let b = h.spectrum_bounds()?;
+                // Exact comparison is fine: a spectrum narrower than rounding is flat for R.
+                if b.max - b.min <= f64::EPSILON * b.max.abs().max(b.min.abs()).max(1.0) {
+                    return Err(QcontrolError::FlatSpectrum { energy: b.min });
+                }
+                Some(b)
+            }
+        };
+        Ok(ControlProblem {
+            h0: self.h0,
+            h1: self.h1,
+            initial: self.initial,
+            objective: self.objective,
+            steps: self.steps,
+            bounds: self.bounds,
+            spectrum,
+        })
+    }
+}
+
+/// A validated duration-control problem: `|psi_T> = U_n ... U_1 |psi_i>` with
+/// `U_k = exp(-i t_k H_{(k-1) mod 2})` (eq. 1), `t_k` in [`Bounds`].
+#[derive(Clone, Debug)]
+pub struct ControlProblem {
+    h0: Hamiltonian,
+    h1: Hamiltonian,
+    initial: StateVector,
+    objective: Objective,
+    steps: usize,
+    bounds: Bounds,
+    spectrum: Option<SpectrumBounds>,
+}
+
+impl ControlProblem {
+    /// The one-qubit task (Section IV.A): `H0 = -1/2 sz + 2 sx`, `H1 = -1/2 sz - 2 sx`
+    /// (eq. 9), `|0> -> (|0> + sqrt2 |1>)/sqrt3` (eq. 8), 20 steps, bounds `[-5, 5]`.
+    pub fn single_qubit() -> Result<Self> {
+        let s = (1.0_f64 / 3.0).sqrt();
+        let target = StateVector::from_amplitudes(vec![
+            qsim::C64::new(s, 0.0),
+            qsim::C64::new(std::f64::consts::SQRT_2 * s, 0.0),
+        ])?;
+        ControlProblemParams {
+            h0: models::single_qubit_h0(),
+            h1: models::single_qubit_h1(),
+            initial: StateVector::zero(1)?,
+            objective: Objective::Fidelity { target },
+            steps: 20,
+            bounds: Bounds::default(),
+        }
+        .check()
+    }
+
+    /// The two-qubit task (Section IV.B): `H0 = -1/2 z1 z2`, `H1 = -x1 - x2` (eq. 15),
+    /// `|++>` (eq. 16), target the ground state of `H0 + H1` (eq. 17). The paper does not
+    /// state the step count; we use 20, as in the one-qubit task (and as qenv's preset).
+    pub fn two_qubit() -> Result<Self> {
+        Self::spin_chain(2, 20)
+    }
+
+    /// The `N`-qubit spin chain (eq. 12-14) with `J = 1/2`: `H0 = -J sum z_j z_{j+1}`,
+    /// `H1 = -sum x_j`, `|+>^N`, target the ground state of `H0 + H1`, `steps` steps.
+    pub fn spin_chain(n_qubits: usize, steps: usize) -> Result<Self> {
+        let h0 = models::ising_chain(n_qubits, 0.5)?;
+        let h1 = models::transverse_field(n_qubits)?;
+        let target = sum_of(&h0, &h1)?.ground_state()?.state;
+        ControlProblemParams {
+            h0,
+            h1,
+            initial: StateVector::plus(n_qubits)?,
+            objective: Objective::Fidelity { target },
+            steps,
+            bounds: Bounds::default(),
+        }
+        .check()
+    }
+
+    /// Weighted QAOA (Section IV.C): `H0 = sum_{j<k} w_jk z_j z_k` (eq. 6-1, weights in
+    /// `qsim::models::zz_pairs` order), `H1 = -sum x_j` (eq. 6-2), `|+>^N` (eq. 6-3),
+    /// `2p` steps, minimise `<H0>`.
+    pub fn qaoa(n_qubits: usize, weights: &[f64], p: usize) -> Result<Self> {
+        let h0 = models::weighted_zz(n_qubits, weights)?;
+        ControlProblemParams {
+            h1: models::transverse_field(n_qubits)?,
+            initial: StateVector::plus(n_qubits)?,
+            objective: Objective::Energy { h: h0.clone() },
+            h0,
+            steps: 2 * p,
+            bounds: Bounds::default(),
+        }
+        .check()
+    }
+
+    /// The paper's 6-qubit QAOA at depth `p` on the instance [`QAOA6_INSTANCE_SEED`]
+    /// (weights from [`qaoa_weights`], the same draw as qenv's `qaoa6` preset).
+    pub fn qaoa6(p: usize) -> Result<Self> {
+        Self::qaoa(6, &qaoa_weights(6, QAOA6_INSTANCE_SEED), p)
+    }
+
+    /// `H0`.
+    pub fn h0(&self) -> &Hamiltonian {
+        &self.h0
+    }
+
+    /// `H1`.
+    pub fn h1(&self) -> &Hamiltonian {
+        &self.h1
+    }
+
+    /// The Hamiltonian of step `k` (0-based): `H0` for even `k`, `H1` for odd `k`.
+    pub fn hamiltonian_of_step(&self, k: usize) -> &Hamiltonian {
+        if k % 2 == 0 { &self.h0 } else { &self.h1 }
+    }
+
+    /// `|psi_i>`.
+    pub fn initial(&self) -> &StateVector {
+        &self.initial
+    }
+
+    /// The objective.
+    pub fn objective(&self) -> &Objective {
+        &self.objective
+    }
+
+    /// Number of steps (controls).
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The control bounds.
+    pub fn bounds(&self) -> Bounds {
+        self.bounds
+    }
+
+    /// Number of qubits.
+    pub fn n_qubits(&self) -> usize {
+        self.h0.n_qubits()
+    }
+
+    /// `E_min`, `E_max` of the energy objective (`None` for fidelity).
+    pub fn spectrum(&self) -> Option<SpectrumBounds> {
+        self.spectrum
+    }
+
+    /// Checks length and finiteness of a control vector.
+    pub fn check_controls(&self, controls: &[f64]) -> Result<()> {
+        if controls.len() != self.steps {
+            return Err(QcontrolError::WrongControlCount {
+                expected: self.steps,
+                found: controls.len(),
+            });
+        }
+        if let Some((index, &value)) = controls.iter().enumerate().find(|(_, t)| !t.is_finite()) {
+            return Err(QcontrolError::NonFiniteControl { index, value });
+        }
+        Ok(())
+    }
+
+    /// Like [`ControlProblem::check_controls`], and every control inside the bounds
+    /// (required of an optimiser's starting point).
+    pub fn check_initial_controls(&self, controls: &[f64]) -> Result<()> {
+        self.check_controls(controls)?;
+        let b = self.bounds;
+        if let Some((index, &value)) = controls.iter().enumerate().find(|(_, t)| !b.contains(**t)) {
+            return Err(QcontrolError::ControlOutOfBounds {
+                index,
+                value,
+                low: b.low,
+                high: b.high,
+            });
+        }
+        Ok(())
+    }
+
+    /// The final state `|psi_T>` of the unperturbed problem under `controls`.
+    pub fn final_state(&self, controls: &[f64]) -> Result<StateVector> {
+        self.check_controls(controls)?;
+        let mut props = [
+            qsim::Propagator::new(&self.h0)?,
+            qsim::Propagator::new(&self.h1)?,
+        ];
+        let mut psi = self.initial.clone();
+        for (k, &t) in controls.iter().enumerate() {
+            props[k % 2].apply(t, &mut psi)?;
+        }
+        Ok(psi)
+    }
+
+    /// The figure of merit of a final state: the fidelity with the target, or the
+    /// approximation ratio `R` of the energy objective. Higher is better; 1 is perfect.
+    pub fn figure_of_merit(&self, psi: &StateVector) -> Result<f64> {
+        match (&self.objective, self.spectrum) {
+            (Objective::Fidelity { target }, _) => Ok(target.fidelity(psi)?),
+            (Objective::Energy { h }, Some(b)) => {
+                Ok(qsim::approximation_ratio(h.expectation(psi)?, b))
+            }
+            // check() stores the spectrum for every energy objective.
+            (Objective::Energy { .. }, None) => unreachable!("energy objective has a spectrum"),
+        }
+    }
+
+    /// Figure of merit of the unperturbed problem under `controls`.
+    pub fn evaluate(&self, controls: &[f64]) -> Result<f64> {
+        self.figure_of_merit(&self.final_state(controls)?)
+    }
+
+    /// Draws `steps` initial controls uniformly from the bounds (the paper's random
+    /// initial actions).
+    pub fn random_controls<R: rand::Rng + ?Sized>(&self, rng: &mut R) -> Vec<f64> {
+        let b = self.bounds;
+        (0..self.steps)
+            .map(|_| b.low + (b.high - b.low) * rng.random::<f64>())
+            .collect()
+    }
+}
+
+/// `h0 + h1` as a Pauli sum when both are Pauli sums, else densely.
+fn sum_of(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<Hamiltonian> {
+    if let (Some(a), Some(b)) = (h0.as_pauli_sum(), h1.as_pauli_sum()) {
+        let terms = a.terms().iter().chain(b.terms()).cloned().collect();
+        return Ok(Hamiltonian::pauli_sum(PauliSum::from_terms(
+            h0.n_qubits(),
+            terms,
+        )?));
+    }
+    let (a, b) = (h0.to_dense(), h1.to_dense());
+    let d = a.dim();
+    let (ra, rb) = (a.as_matrix().to_row_major(), b.as_matrix().to_row_major());
+    let data: Vec<_> = ra.iter().zip(&rb).map(|(x, y)| x + y).collect();
+    Ok(Hamiltonian::dense(
+        h0.n_qubits(),
+        qsim::HermitianMatrix::from_row_major(d, &data)?,
+    )?)
+}
+
+/// The QAOA weights of an instance: `N(N-1)/2` values `U(0,1)` from
+/// `ChaCha8Rng::seed_from_u64(instance_seed)` (the same procedure as qenv's presets).
+pub fn qaoa_weights(n_qubits: usize, instance_seed: u64) -> Vec<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(instance_seed);
+    models::random_weights(n_qubits, &mut rng)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_steps_is_an_error() {
+        let mut p = ControlProblem::single_qubit().unwrap();
+        p.steps = 0;
+        let params = ControlProblemParams {
+            h0: p.h0.clone(),
+            h1: p.h1.clone(),
+            initial: p.initial.clone(),
+            objective: p.objective.clone(),
+            steps: 0,
+            bounds: Bounds::default(),
+        };
+        assert!(matches!(params.check(), Err(QcontrolError::NoSteps)));
+        assert!(matches!(
+            ControlProblem::qaoa(3, &[0.1, 0.2, 0.3], 0),
+            Err(QcontrolError::NoSteps)
+        ));
+    }
+
+    #[test]
+    fn bad_bounds_mismatched_qubits_and_flat_spectra_are_errors() {
+        let p = ControlProblem::single_qubit().unwrap();
+        let base = ControlProblemParams {
+            h0: p.h0.clone(),
+            h1: p.h1.clone(),
+            initial: p.initial.clone(),
+            objective: p.objective.clone(),
+            steps: 4,
+            bounds: Bounds {
+                low: 1.0,
+                high: 1.0,
+            },
+        };
+        assert!(matches!(
+            base.clone().check(),
+            Err(QcontrolError::InvalidBounds { .. })
+        ));
+        let mut huge = base.clone();
+        huge.bounds = Bounds {
+            low: -f64::MAX,
+            high: f64::MAX,
+        };
+        assert!(matches!(
+            huge.check(),
+            Err(QcontrolError::InvalidBounds { .. })
+        ));
+        let mut mism = base.clone();
+        mism.bounds = Bounds::default();
+        mism.initial = StateVector::zero(2).unwrap();
+        assert!(matches!(
+            mism.check(),
+            Err(QcontrolError::QubitMismatch {
+                what: "initial state",
+                ..
+            })
+        ));
+        let mut flat = base;
+        flat.bounds = Bounds::default();
+        flat.objective = Objective::Energy {
+            h: Hamiltonian::diagonal(1, vec![2.0, 2.0]).unwrap(),
+        };
+        assert!(matches!(
+            flat.check(),
+            Err(QcontrolError::FlatSpectrum { .. })
+        ));
+    }
+
+    #[test]
+    fn two_qubit_do_nothing_fidelity_matches_the_field_notes() {
+        // Field notes (NumPy): |++> has fidelity 0.98507 with the ground state of H0 + H1.
+        let p = ControlProblem::two_qubit().unwrap();
+        let f = p.evaluate(&[0.0; 20]).unwrap();
+        assert!((f - 0.98507).abs() < 1e-5, "{f}");
+    }
+
+    #[test]
+    fn control_checks() {
+        let p = ControlProblem::single_qubit().unwrap();
+        assert!(matches!(
+            p.evaluate(&[0.0; 3]),
+            Err(QcontrolError::WrongControlCount {
+                expected: 20,
+                found: 3
+            })
+        ));
+        let mut c = vec![0.0; 20];
+        c[4] = f64::NAN;
+        assert!(matches!(
+            p.evaluate(&c),
+            Err(QcontrolError::NonFiniteControl { index: 4, .. })
+        ));
+        c[4] = 6.0;
+        assert!(matches!(
+            p.check_initial_controls(&c),
+            Err(QcontrolError::ControlOutOfBounds { index: 4, .. })
+        ));
+        // Outside the bounds is still a physical duration: evaluation works.
+        assert!(p.evaluate(&c).is_ok());
+    }
+
+    #[test]
+    fn qaoa_weights_mirror_the_rng_draw() {
+        let w = qaoa_weights(6, 7);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        assert_eq!(w, models::random_weights(6, &mut rng));
+        assert_eq!(w.len(), 15);
+        let p = ControlProblem::qaoa6(5).unwrap();
+        assert_eq!(p.steps(), 10);
+        // At zero durations the state is |+>^6, whose <H0> = 0 (all <z_j z_k> vanish).
+        let b = p.spectrum().unwrap();
+        let r = p.evaluate(&[0.0; 10]).unwrap();
+        assert!((r - (1.0 - (0.0 - b.min) / (b.max - b.min))).abs() < 1e-12);
+    }
+}
