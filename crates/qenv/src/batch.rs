@@ -1,0 +1,153 @@
+//! Many independent environments stepped together.
+
+use rayon::prelude::*;
+
+use crate::control::ControlEnv;
+use crate::env::{Env, EnvSpec, Privileged, Step};
+use crate::params::EnvConfig;
+use crate::{QenvError, Result};
+
+/// `K` independent [`ControlEnv`]s of one configuration, reset and stepped together on
+/// rayon's thread pool. Each has its own seed, hence its own perturbation, random states
+/// and observation noise; nothing is shared between them, so the results depend on the
+/// seeds only, never on the number of threads or the scheduling.
+///
+/// `step` validates every action before any environment moves, so a bad action leaves the
+/// whole batch unchanged.
+///
+/// Memory: with a fresh perturbation (`d > 0`) each environment holds two dense
+/// eigenbases, `2 * 4^N * 16` bytes (128 KiB at `N = 6`); evaluate 1e5 trajectories as
+/// repeated resets of a batch of a few hundred or thousand environments.
+#[derive(Debug)]
+pub struct BatchEnv {
+    envs: Vec<ControlEnv>,
+    spec: EnvSpec,
+}
+
+impl BatchEnv {
+    /// `k >= 1` environments of `config`.
+    pub fn new(config: &EnvConfig, k: usize) -> Result<Self> {
+        if k == 0 {
+            return Err(QenvError::EmptyBatch);
+        }
+        let envs = (0..k)
+            .map(|_| ControlEnv::new(config.clone()))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            envs,
+            spec: config.spec().clone(),
+        })
+    }
+
+    /// Smallest rayon task: a step of a small system costs well under a microsecond, so
+    /// splitting down to single environments would cost more than it saves. About four
+    /// tasks per thread keeps the load balanced. (Results do not depend on it.)
+    fn min_len(&self) -> usize {
+        (self.envs.len() / (4 * rayon::current_num_threads())).max(1)
+    }
+
+    /// Number of environments `K`.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Always false: a batch holds at least one environment.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// The common spec.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// The environments.
+    pub fn envs(&self) -> &[ControlEnv] {
+        &self.envs
+    }
+
+    /// One environment, for inspection.
+    pub fn env(&self, i: usize) -> Option<&ControlEnv> {
+        self.envs.get(i)
+    }
+
+    /// Reset environment `i` with `seeds[i]`; returns the first observations.
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Vec<f32>>> {
+        if seeds.len() != self.envs.len() {
+            return Err(QenvError::BatchLength {
+                what: "seeds",
+                expected: self.envs.len(),
+                found: seeds.len(),
+            });
+        }
+        let min_len = self.min_len();
+        self.envs
+            .par_iter_mut()
+            .zip(seeds.par_iter())
+            .with_min_len(min_len)
+            .map(|(env, &seed)| env.reset(seed))
+            .collect()
+    }
+
+    /// Step environment `i` with `actions[i]`.
+    pub fn step(&mut self, actions: &[Vec<f64>]) -> Result<Vec<Step>> {
+        if actions.len() != self.envs.len() {
+            return Err(QenvError::BatchLength {
+                what: "actions",
+                expected: self.envs.len(),
+                found: actions.len(),
+            });
+        }
+        let durations = self
+            .envs
+            .iter()
+            .zip(actions)
+            .map(|(env, a)| env.validate(a))
+            .collect::<Result<Vec<f64>>>()?;
+        let min_len = self.min_len();
+        self.envs
+            .par_iter_mut()
+            .zip(durations.par_iter())
+            .with_min_len(min_len)
+            .map(|(env, &a)| env.step_validated(a))
+            .collect()
+    }
+
+    /// [`BatchEnv::step`] for one-dimensional actions: environment `i` gets duration
+    /// `durations[i]`, without building a `Vec` per action.
+    pub fn step_durations(&mut self, durations: &[f64]) -> Result<Vec<Step>> {
+        if durations.len() != self.envs.len() {
+            return Err(QenvError::BatchLength {
+                what: "actions",
+                expected: self.envs.len(),
+                found: durations.len(),
+            });
+        }
+        let durations = self
+            .envs
+            .iter()
+            .zip(durations)
+            .map(|(env, a)| env.validate(std::slice::from_ref(a)))
+            .collect::<Result<Vec<f64>>>()?;
+        let min_len = self.min_len();
+        self.envs
+            .par_iter_mut()
+            .zip(durations.par_iter())
+            .with_min_len(min_len)
+            .map(|(env, &a)| env.step_validated(a))
+            .collect()
+    }
+
+    /// Privileged metrics of every environment (evaluation and logging only).
+    pub fn privileged(&self) -> Vec<Privileged> {
+        self.envs.iter().map(Env::privileged).collect()
+    }
+
+    /// Shots spent by all environments since creation.
+    pub fn shots_total(&self) -> u64 {
+        self.envs
+            .iter()
+            .map(Env::shots_total)
+            .fold(0, u64::saturating_add)
+    }
+}

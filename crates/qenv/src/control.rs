@@ -1,0 +1,410 @@
+//! The control environment of eq. 1 and 7.
+
+use qsim::{C64, Hamiltonian, HermitianMatrix, Propagator, PropagatorKind, StateVector};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+
+use crate::env::{Env, EnvSpec, Privileged, Step, StepInfo};
+use crate::observation::Measurement;
+use crate::params::{BoundsPolicy, EnvConfig, PerturbationPair, StateSource};
+use crate::reward::RewardInput;
+use crate::{QenvError, Result};
+
+/// ChaCha stream of the perturbation `H~_0, H~_1`.
+pub(crate) const STREAM_PERTURBATION: u64 = 0;
+/// ChaCha stream of random initial and target states.
+pub(crate) const STREAM_STATES: u64 = 1;
+/// ChaCha stream of observation noise (masked entries, shots).
+pub(crate) const STREAM_OBSERVATION: u64 = 2;
+
+/// A generator for one purpose of one episode. Separate streams keep the purposes
+/// independent: the same seed gives the same initial state whatever `d` or the estimator.
+pub(crate) fn stream_rng(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng
+}
+
+/// Which propagator kinds the environment is using for `H0` and `H1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PropagatorKinds {
+    /// Kind used for the odd steps.
+    pub h0: PropagatorKind,
+    /// Kind used for the even steps.
+    pub h1: PropagatorKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    NotReset,
+    Running,
+    Ended,
+}
+
+struct Propagators {
+    h0: Propagator,
+    h1: Propagator,
+}
+
+impl Propagators {
+    fn nominal(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<Self> {
+        Ok(Self {
+            h0: Propagator::new(h0)?,
+            h1: Propagator::new(h1)?,
+        })
+    }
+
+    fn perturbed(
+        h0: &Hamiltonian,
+        h1: &Hamiltonian,
+        delta: f64,
+        p: &PerturbationPair,
+    ) -> Result<Self> {
+        Ok(Self {
+            h0: Propagator::new(&h0.perturbed(delta, &p.h0)?)?,
+            h1: Propagator::new(&h1.perturbed(delta, &p.h1)?)?,
+        })
+    }
+}
+
+/// The paper's control environment.
+///
+/// Step `t = 1, ..., 2p` applies `|psi_t> = exp(-i a_t (H_k + d H~_k)) |psi_{t-1}>` with
+/// `k = 0` at odd `t` (the first step) and `k = 1` at even `t` (eq. 7), then measures the
+/// new state and computes the reward from observations only. Observations follow
+/// Algorithm 1's indexing: `reset` returns `o_1` (the initial state), step `t` returns
+/// `o_{t+1}`. The episode terminates at `t = 2p` (`terminated = true` on the last step:
+/// the paper's done flag `f_t = 1`).
+///
+/// Action: one duration `a_t` in `[action_low, action_high]` (`[-5, 5]` in the presets);
+/// out-of-range values are clipped or rejected by the [`BoundsPolicy`]; NaN and infinite
+/// values are always rejected.
+///
+/// Randomness: `reset(seed)` seeds three independent ChaCha8 streams: the perturbation,
+/// random initial/target states, and observation noise.
+pub struct ControlEnv {
+    config: EnvConfig,
+    props: Propagators,
+    /// True when the propagators are redrawn at every reset (fresh perturbation, `d > 0`).
+    fresh: bool,
+    state: StateVector,
+    target: Option<StateVector>,
+    target_obs: Vec<f64>,
+    t: usize,
+    phase: Phase,
+    obs_rng: ChaCha8Rng,
+    current: Measurement,
+    before: Measurement,
+    after: Measurement,
+    shots_total: u64,
+    shots_episode: u64,
+}
+
+impl std::fmt::Debug for ControlEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ControlEnv")
+            .field("n_qubits", &self.config.n_qubits())
+            .field("t", &self.t)
+            .field("phase", &self.phase)
+            .field("shots_total", &self.shots_total)
+            .finish_non_exhaustive()
+    }
+}
+
+fn draw_state(source: &StateSource, n: usize, rng: &mut ChaCha8Rng) -> Result<StateVector> {
+    Ok(match source {
+        StateSource::Fixed { state } => state.clone(),
+        StateSource::Haar => StateVector::haar_random(n, rng)?,
+        StateSource::RandomReal => {
+            // Product of independent eq. 10-11 qubits; qubit 1 is the most significant bit,
+            // so each new qubit is the rightmost tensor factor.
+            let mut amps = vec![C64::new(1.0, 0.0)];
+            for _ in 0..n {
+                let q = StateVector::random_real_qubit(rng);
+                let a = q.amplitudes();
+                amps = amps.iter().flat_map(|x| [x * a[0], x * a[1]]).collect();
+            }
+            StateVector::from_amplitudes_normalized(amps)?
+        }
+    })
+}
+
+impl ControlEnv {
+    /// An environment for a checked configuration. Builds the propagators that do not
+    /// change between trajectories (nominal ones at `d = 0`, qsim's fast paths where the
+    /// Hamiltonian allows; perturbed ones for a fixed perturbation).
+    pub fn new(config: EnvConfig) -> Result<Self> {
+        let delta = config.params.delta;
+        let props = match (&config.fixed_perturbation, delta > 0.0) {
+            (Some(pair), true) => Propagators::perturbed(&config.h0, &config.h1, delta, pair)?,
+            // d = 0: skip the perturbation. Fresh d > 0: placeholder until reset.
+            _ => Propagators::nominal(&config.h0, &config.h1)?,
+        };
+        let fresh = delta > 0.0 && config.fixed_perturbation.is_none();
+        let n = config.n_qubits();
+        let state = match &config.initial {
+            StateSource::Fixed { state } => state.clone(),
+            _ => StateVector::zero(n)?,
+        };
+        let m = config.observation.len();
+        Ok(Self {
+            props,
+            fresh,
+            state,
+            target: None,
+            target_obs: Vec::new(),
+            t: 0,
+            phase: Phase::NotReset,
+            obs_rng: stream_rng(0, STREAM_OBSERVATION),
+            current: Measurement {
+                values: vec![0.0; m],
+                real: vec![false; m],
+            },
+            before: Measurement::default(),
+            after: Measurement::default(),
+            shots_total: 0,
+            shots_episode: 0,
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// **Privileged:** the true state `|psi_t>`. For evaluation, logging and tests only.
+    pub fn state(&self) -> &qsim::StateVector {
+        &self.state
+    }
+
+    /// **Privileged:** the target state of the current trajectory, if the task has one.
+    pub fn target(&self) -> Option<&StateVector> {
+        self.target.as_ref()
+    }
+
+    /// Exact target coordinates `o*` of the current trajectory (empty without a target).
+    /// Known to the experimenter, so not privileged: rewards and goal conditioning use it.
+    pub fn target_observation(&self) -> &[f64] {
+        &self.target_obs
+    }
+
+    /// The latest measurement (what the last observation showed, before the `f32` cast).
+    pub fn last_measurement(&self) -> &Measurement {
+        &self.current
+    }
+
+    /// Steps taken in the current episode.
+    pub fn t(&self) -> usize {
+        self.t
+    }
+
+    /// True once the episode has terminated (until the next reset).
+    pub fn is_done(&self) -> bool {
+        self.phase == Phase::Ended
+    }
+
+    /// Shots spent in the current episode, the first observation included.
+    pub fn shots_episode(&self) -> u64 {
+        self.shots_episode
+    }
+
+    /// The propagator kinds in use (at `d = 0`, qsim's fast paths where possible).
+    pub fn propagator_kinds(&self) -> PropagatorKinds {
+        PropagatorKinds {
+            h0: self.props.h0.kind(),
+            h1: self.props.h1.kind(),
+        }
+    }
+
+    /// Privileged metrics of the current true state: fidelity to the target (state
+    /// transfer) or `<H0>` and the approximation ratio (QAOA). Evaluation and logging only;
+    /// the same as [`Env::privileged`], callable without importing the trait.
+    pub fn privileged(&self) -> Privileged {
+        <Self as Env>::privileged(self)
+    }
+
+    /// Validate an action without touching the environment; returns the duration to apply.
+    pub(crate) fn validate(&self, action: &[f64]) -> Result<f64> {
+        match self.phase {
+            Phase::NotReset => return Err(QenvError::NotReset),
+            Phase::Ended => return Err(QenvError::EpisodeEnded { t: self.t }),
+            Phase::Running => {}
+        }
+        if action.len() != 1 {
+            return Err(QenvError::ActionLength {
+                expected: 1,
+                found: action.len(),
+            });
+        }
+        let a = action[0];
+        if !a.is_finite() {
+            return Err(QenvError::NonFiniteAction { index: 0, value: a });
+        }
+        let (low, high) = (
+            self.config.params.action_low,
+            self.config.params.action_high,
+        );
+        if a < low || a > high {
+            return match self.config.params.bounds_policy {
+                BoundsPolicy::Clip => Ok(a.clamp(low, high)),
+                BoundsPolicy::Error => Err(QenvError::ActionOutOfBounds {
+                    value: a,
+                    low,
+                    high,
+                }),
+            };
+        }
+        Ok(a)
+    }
+
+    /// Apply a validated duration.
+    pub(crate) fn step_validated(&mut self, a: f64) -> Result<Step> {
+        let horizon = self.config.spec.horizon;
+        let t_next = self.t + 1;
+        let last = t_next == horizon;
+        let model = &self.config.observation;
+        let full = last && model.full_at_last_step();
+        let mut shots: u64 = 0;
+        if full && model.n_real() < model.len() {
+            // The last reward uses every coordinate of o_t too: measure them now.
+            shots = model.measure(&self.state, true, &mut self.obs_rng, &mut self.before)?;
+        } else {
+            self.before.clone_from(&self.current);
+        }
+        let prop = if t_next % 2 == 1 {
+            &mut self.props.h0
+        } else {
+            &mut self.props.h1
+        };
+        prop.apply(a, &mut self.state)?;
+        shots = shots.saturating_add(model.measure(
+            &self.state,
+            full,
+            &mut self.obs_rng,
+            &mut self.after,
+        )?);
+        let reward = self.config.reward.reward(&RewardInput {
+            before: &self.before,
+            after: &self.after,
+            target: &self.target_obs,
+            t: t_next,
+            horizon,
+        });
+        std::mem::swap(&mut self.current, &mut self.after);
+        self.t = t_next;
+        if last {
+            self.phase = Phase::Ended;
+        }
+        // Counters saturate rather than overflow (u64 shots are user input).
+        self.shots_episode = self.shots_episode.saturating_add(shots);
+        self.shots_total = self.shots_total.saturating_add(shots);
+        Ok(Step {
+            observation: model.observation(&self.current, &self.target_obs),
+            reward,
+            terminated: last,
+            truncated: false,
+            info: StepInfo {
+                t: t_next,
+                shots_this_step: shots,
+                shots_episode: self.shots_episode,
+                privileged: <Self as Env>::privileged(self),
+            },
+        })
+    }
+}
+
+impl Env for ControlEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.config.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
+        let config = &self.config;
+        let n = config.n_qubits();
+        // Everything is computed into locals first, so an error leaves `self` unchanged.
+        let props = if self.fresh {
+            let mut rng = stream_rng(seed, STREAM_PERTURBATION);
+            let dim = config.h0.dim();
+            let pair = PerturbationPair {
+                h0: HermitianMatrix::random_perturbation(dim, &mut rng),
+                h1: HermitianMatrix::random_perturbation(dim, &mut rng),
+            };
+            Some(Propagators::perturbed(
+                &config.h0,
+                &config.h1,
+                config.params.delta,
+                &pair,
+            )?)
+        } else {
+            None
+        };
+        let mut rng = stream_rng(seed, STREAM_STATES);
+        let state = draw_state(&config.initial, n, &mut rng)?;
+        let target = match &config.target {
+            Some(source) => Some(draw_state(source, n, &mut rng)?),
+            None => None,
+        };
+        let mut target_obs = Vec::new();
+        if let Some(target) = &target {
+            target_obs.resize(config.observation.len(), 0.0);
+            config.observation.exact(target, &mut target_obs)?;
+        }
+        let mut obs_rng = stream_rng(seed, STREAM_OBSERVATION);
+        let mut current = Measurement::default();
+        let shots = config
+            .observation
+            .measure(&state, false, &mut obs_rng, &mut current)?;
+        let observation = config.observation.observation(&current, &target_obs);
+        if let Some(props) = props {
+            self.props = props;
+        }
+        self.state = state;
+        self.target = target;
+        self.target_obs = target_obs;
+        self.obs_rng = obs_rng;
+        self.current = current;
+        self.t = 0;
+        self.phase = Phase::Running;
+        self.shots_episode = shots;
+        self.shots_total = self.shots_total.saturating_add(shots);
+        Ok(observation)
+    }
+
+    fn step(&mut self, action: &[f64]) -> Result<Step> {
+        let a = self.validate(action)?;
+        self.step_validated(a)
+    }
+
+    fn privileged(&self) -> Privileged {
+        if self.phase == Phase::NotReset {
+            return Privileged::default();
+        }
+        // Dimensions agree by construction, so these qsim calls cannot fail; `ok()` keeps
+        // the library panic-free regardless.
+        let fidelity = self
+            .target
+            .as_ref()
+            .and_then(|t| qsim::fidelity(&self.state, t).ok());
+        let (energy, approximation_ratio) = match self.config.energy_bounds {
+            Some(bounds) => {
+                let e = self.config.h0.expectation(&self.state).ok();
+                (e, e.map(|e| qsim::approximation_ratio(e, bounds)))
+            }
+            None => (None, None),
+        };
+        Privileged {
+            fidelity,
+            energy,
+            approximation_ratio,
+        }
+    }
+
+    fn shots_total(&self) -> u64 {
+        self.shots_total
+    }
+}
+
+#[cfg(test)]
+#[path = "control_tests.rs"]
+mod tests;

@@ -1,0 +1,170 @@
+//! The crate's error type.
+
+use qsim::QsimError;
+
+/// Everything that can go wrong in qenv: bad configuration, bad actions, misuse of the
+/// episode protocol, or an error of the simulator below.
+///
+/// Every fallible call validates its input before it mutates anything, so an environment
+/// that returned an error is unchanged and stays usable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum QenvError {
+    /// An error of the quantum simulator (qsim).
+    #[error("simulator error: {0}")]
+    Qsim(#[from] QsimError),
+    /// An action component is NaN or infinite.
+    #[error("action component {index} is not finite ({value})")]
+    NonFiniteAction {
+        /// Position of the offending component.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// The action has the wrong number of components.
+    #[error("action has {found} components, expected {expected}")]
+    ActionLength {
+        /// The environment's action size.
+        expected: usize,
+        /// The length that was passed.
+        found: usize,
+    },
+    /// An action lies outside the bounds and the policy is [`crate::BoundsPolicy::Error`].
+    #[error("action {value} outside [{low}, {high}]")]
+    ActionOutOfBounds {
+        /// The offending action.
+        value: f64,
+        /// Lower bound.
+        low: f64,
+        /// Upper bound.
+        high: f64,
+    },
+    /// `step` was called after the episode ended; call `reset` first.
+    #[error("the episode has ended (t = {t}); call reset")]
+    EpisodeEnded {
+        /// Steps taken in the finished episode.
+        t: usize,
+    },
+    /// `step` was called before the first `reset`.
+    #[error("step called before reset")]
+    NotReset,
+    /// The perturbation strength is negative or not finite.
+    #[error("perturbation strength d = {delta} must be finite and >= 0")]
+    InvalidDelta {
+        /// The rejected value.
+        delta: f64,
+    },
+    /// The masked fraction is outside [0, 1] or not finite.
+    #[error("masked fraction {fraction} must lie in [0, 1]")]
+    InvalidMaskedFraction {
+        /// The rejected value.
+        fraction: f64,
+    },
+    /// A finite-shot estimator with zero shots.
+    #[error("the number of shots must be at least 1")]
+    ZeroShots,
+    /// The readout error probability is outside [0, 1/2].
+    #[error("readout error {value} must lie in [0, 0.5]")]
+    InvalidReadoutError {
+        /// The rejected value.
+        value: f64,
+    },
+    /// An observable label that does not parse for this number of qubits (bad label, or a
+    /// qubit that does not exist).
+    #[error("invalid observable {label:?}: {source}")]
+    InvalidObservable {
+        /// The label as given.
+        label: String,
+        /// Why qsim rejected it.
+        #[source]
+        source: QsimError,
+    },
+    /// The observation set is empty.
+    #[error("the observation set is empty")]
+    EmptyObservables,
+    /// A real-coordinate index of a mask points past the observation set.
+    #[error("mask index {index} out of range for {len} observables")]
+    MaskIndexOutOfRange {
+        /// The offending index.
+        index: usize,
+        /// Number of observables.
+        len: usize,
+    },
+    /// A state, matrix or weight vector of the wrong size.
+    #[error("{what}: expected length {expected}, found {found}")]
+    WrongLength {
+        /// Which quantity.
+        what: &'static str,
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        found: usize,
+    },
+    /// The number of qubits is zero or too large for what was asked.
+    #[error("{n_qubits} qubits not supported here (1..={max})")]
+    InvalidQubitCount {
+        /// Requested qubits.
+        n_qubits: usize,
+        /// Largest supported count for this configuration.
+        max: usize,
+    },
+    /// A Hamiltonian acts on a different number of qubits than the environment.
+    #[error("Hamiltonian {which} acts on {found} qubits, the environment has {expected}")]
+    HamiltonianQubits {
+        /// `"H0"` or `"H1"`.
+        which: &'static str,
+        /// The environment's qubit count.
+        expected: usize,
+        /// The Hamiltonian's.
+        found: usize,
+    },
+    /// The control depth `p` is zero or so large that `2p` overflows.
+    #[error("control depth p = {p} must be at least 1 (and 2p must fit in usize)")]
+    InvalidDepth {
+        /// The rejected depth.
+        p: usize,
+    },
+    /// The reward scale is not finite and positive.
+    #[error("reward scale sigma = {sigma} must be finite and > 0")]
+    InvalidSigma {
+        /// The rejected value.
+        sigma: f64,
+    },
+    /// Action bounds that are not finite or not ordered (`low < high`).
+    #[error("invalid action bounds [{low}, {high}]")]
+    InvalidBounds {
+        /// Lower bound.
+        low: f64,
+        /// Upper bound.
+        high: f64,
+    },
+    /// A number in the configuration that must be finite is not.
+    #[error("{what} must be finite")]
+    NonFiniteParameter {
+        /// Which parameter.
+        what: &'static str,
+    },
+    /// The configuration needs a target state (state-transfer reward, goal conditioning,
+    /// a target defined as a ground state) but none is given.
+    #[error("this configuration needs a target state: {reason}")]
+    MissingTarget {
+        /// What needed it.
+        reason: &'static str,
+    },
+    /// A batch call got the wrong number of seeds or actions.
+    #[error("batch of {expected} environments got {found} {what}")]
+    BatchLength {
+        /// `"seeds"` or `"actions"`.
+        what: &'static str,
+        /// Batch size.
+        expected: usize,
+        /// Given length.
+        found: usize,
+    },
+    /// A batch of zero environments.
+    #[error("a batch needs at least one environment")]
+    EmptyBatch,
+}
+
+/// Result type of the crate.
+pub type Result<T> = std::result::Result<T, QenvError>;

@@ -1,0 +1,304 @@
+//! Observation models: which Pauli expectations the agent sees and how they are estimated.
+//!
+//! An observation is the vector `o_t = (<P_1>, ..., <P_m>)` of a chosen set of Pauli
+//! strings (coordinates of the generalised Bloch vector, eq. 6), possibly followed by the
+//! same coordinates of the target (goal conditioning). Three ingredients, freely combined:
+//!
+//! * **Exact** ([`Estimator::Exact`], the paper's default): `<psi|P|psi>` computed exactly.
+//! * **Noise-masked** ([`Mask`]): the full set is returned, but only a chosen subset is
+//!   real; each other entry is fresh `U(-1, 1)` noise at every step (the QAOA experiment:
+//!   9 real of 15). Masked entries are not measured and cost no shots.
+//! * **Finite-shot** ([`Estimator::Shots`]): each real `<P>` is estimated from `S`
+//!   projective measurements with outcomes `+-1`, `+1` with probability `(1 + <P>)/2`,
+//!   so the estimate is unbiased with variance `(1 - <P>^2)/S`. An optional symmetric
+//!   readout error flips each measured qubit with probability `eps`; the parity outcome of
+//!   a weight-`w` string then has mean `(1 - 2 eps)^w <P>` (biased, as on hardware).
+
+use qsim::{PauliString, StateVector};
+use rand::Rng;
+use rand::seq::index::sample;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use rand_distr::{Binomial, Distribution};
+
+use crate::{QenvError, Result};
+
+/// Which observed coordinates are real measurements; the others are `U(-1, 1)` noise.
+#[derive(Clone, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum Mask {
+    /// Every coordinate is real.
+    #[default]
+    None,
+    /// Only these (0-based) positions of the observation set are real.
+    RealIndices {
+        /// Positions into the observable list.
+        indices: Vec<usize>,
+    },
+    /// `round(fraction * m)` coordinates, chosen once from `seed`, are noise.
+    MaskedFraction {
+        /// Fraction of masked coordinates, in `[0, 1]`.
+        fraction: f64,
+        /// Seed of the (fixed) choice of masked coordinates.
+        seed: u64,
+    },
+}
+
+/// How real coordinates are estimated.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum Estimator {
+    /// Exact expectations (infinitely many shots).
+    #[default]
+    Exact,
+    /// Each expectation estimated from `shots` projective measurements.
+    Shots {
+        /// Shots per observable per measurement (>= 1).
+        shots: u64,
+        /// Symmetric per-qubit readout flip probability, in `[0, 0.5]`.
+        readout_error: f64,
+    },
+}
+
+/// Unchecked description of the observation model.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct ObservationParams {
+    /// Pauli strings observed, as dense (`"XZ"`) or sparse 1-based (`"X1 Z2"`) labels.
+    pub observables: Vec<String>,
+    /// Which coordinates are real.
+    pub mask: Mask,
+    /// How real coordinates are estimated.
+    pub estimator: Estimator,
+    /// At the last step (`t = 2p`) measure every coordinate, before and after the action,
+    /// for the reward (the QAOA rule: all 15 terms at the last step). The last observation
+    /// `o_{2p+1}` therefore shows every coordinate for real. The extra measurements cost
+    /// shots and are counted.
+    pub full_at_last_step: bool,
+    /// Append the target's exact coordinates `o*` to every observation (off by default).
+    pub goal_conditioned: bool,
+}
+
+impl ObservationParams {
+    /// Exact expectations of `observables`, no mask, no goal.
+    pub fn exact<S: AsRef<str>>(observables: &[S]) -> Self {
+        Self {
+            observables: observables.iter().map(|s| s.as_ref().to_owned()).collect(),
+            mask: Mask::None,
+            estimator: Estimator::Exact,
+            full_at_last_step: false,
+            goal_conditioned: false,
+        }
+    }
+}
+
+/// What was measured on one state: exactly the numbers the agent is shown (before the
+/// cast to `f32`), and which of them are real measurements.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Measurement {
+    /// One entry per observable; masked entries hold the `U(-1, 1)` noise shown.
+    pub values: Vec<f64>,
+    /// `real[i]` is true when `values[i]` is a measurement (exact or finite-shot).
+    pub real: Vec<bool>,
+}
+
+/// Checked observation model.
+#[derive(Clone, Debug)]
+pub struct ObservationModel {
+    labels: Vec<String>,
+    strings: Vec<PauliString>,
+    real: Vec<bool>,
+    /// `(1 - 2 eps)^weight` per string: the readout damping of its parity outcome.
+    readout_factor: Vec<f64>,
+    estimator: Estimator,
+    full_at_last_step: bool,
+    goal_conditioned: bool,
+}
+
+impl ObservationParams {
+    /// Validate against the number of qubits.
+    pub fn check(&self, n_qubits: usize) -> Result<ObservationModel> {
+        if self.observables.is_empty() {
+            return Err(QenvError::EmptyObservables);
+        }
+        let strings = self
+            .observables
+            .iter()
+            .map(|label| {
+                PauliString::parse(label, n_qubits).map_err(|source| QenvError::InvalidObservable {
+                    label: label.clone(),
+                    source,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let m = strings.len();
+        let real = match &self.mask {
+            Mask::None => vec![true; m],
+            Mask::RealIndices { indices } => {
+                let mut real = vec![false; m];
+                for &i in indices {
+                    if i >= m {
+                        return Err(QenvError::MaskIndexOutOfRange { index: i, len: m });
+                    }
+                    real[i] = true;
+                }
+                real
+            }
+            Mask::MaskedFraction { fraction, seed } => {
+                if !(0.0..=1.0).contains(fraction) {
+                    return Err(QenvError::InvalidMaskedFraction {
+                        fraction: *fraction,
+                    });
+                }
+                // The product is in [0, m], so the cast cannot overflow.
+                let n_masked = (fraction * m as f64).round() as usize;
+                let mut rng = ChaCha8Rng::seed_from_u64(*seed);
+                let mut real = vec![true; m];
+                for i in sample(&mut rng, m, n_masked.min(m)) {
+                    real[i] = false;
+                }
+                real
+            }
+        };
+        let eps = match self.estimator {
+            Estimator::Exact => 0.0,
+            Estimator::Shots {
+                shots,
+                readout_error,
+            } => {
+                if shots == 0 {
+                    return Err(QenvError::ZeroShots);
+                }
+                if !(0.0..=0.5).contains(&readout_error) {
+                    return Err(QenvError::InvalidReadoutError {
+                        value: readout_error,
+                    });
+                }
+                readout_error
+            }
+        };
+        let readout_factor = strings
+            .iter()
+            .map(|s| (1.0 - 2.0 * eps).powi(s.weight() as i32))
+            .collect();
+        Ok(ObservationModel {
+            labels: self.observables.clone(),
+            strings,
+            real,
+            readout_factor,
+            estimator: self.estimator,
+            full_at_last_step: self.full_at_last_step,
+            goal_conditioned: self.goal_conditioned,
+        })
+    }
+}
+
+impl ObservationModel {
+    /// Number of observables `m`.
+    pub fn len(&self) -> usize {
+        self.strings.len()
+    }
+
+    /// Always false: a checked model has at least one observable.
+    pub fn is_empty(&self) -> bool {
+        self.strings.is_empty()
+    }
+
+    /// The labels as given.
+    pub fn labels(&self) -> &[String] {
+        &self.labels
+    }
+
+    /// The parsed Pauli strings.
+    pub fn strings(&self) -> &[PauliString] {
+        &self.strings
+    }
+
+    /// Which coordinates are real (true) or noise (false).
+    pub fn real_mask(&self) -> &[bool] {
+        &self.real
+    }
+
+    /// Number of real coordinates.
+    pub fn n_real(&self) -> usize {
+        self.real.iter().filter(|&&r| r).count()
+    }
+
+    /// The estimator.
+    pub fn estimator(&self) -> Estimator {
+        self.estimator
+    }
+
+    /// Whether every coordinate is measured at the last step.
+    pub fn full_at_last_step(&self) -> bool {
+        self.full_at_last_step
+    }
+
+    /// Whether `o*` is appended to observations.
+    pub fn goal_conditioned(&self) -> bool {
+        self.goal_conditioned
+    }
+
+    /// Observation length: `m`, or `2m` when goal-conditioned.
+    pub fn obs_dim(&self) -> usize {
+        if self.goal_conditioned {
+            2 * self.len()
+        } else {
+            self.len()
+        }
+    }
+
+    /// Exact expectations of all observables (for `o*` and the exact estimator).
+    pub fn exact(&self, state: &StateVector, out: &mut [f64]) -> Result<()> {
+        qsim::expectations(&self.strings, state, out)?;
+        Ok(())
+    }
+
+    /// Measure `state`: real coordinates (all of them when `full`) are estimated,
+    /// the others filled with `U(-1, 1)` noise. Returns the shots spent.
+    pub(crate) fn measure(
+        &self,
+        state: &StateVector,
+        full: bool,
+        rng: &mut ChaCha8Rng,
+        out: &mut Measurement,
+    ) -> Result<u64> {
+        let m = self.len();
+        out.values.resize(m, 0.0);
+        out.real.clear();
+        out.real.extend(self.real.iter().map(|&r| r || full));
+        self.exact(state, &mut out.values)?;
+        let mut shots_spent: u64 = 0;
+        for i in 0..m {
+            if !out.real[i] {
+                out.values[i] = rng.random_range(-1.0..1.0);
+                continue;
+            }
+            if let Estimator::Shots { shots, .. } = self.estimator {
+                let mean = self.readout_factor[i] * out.values[i];
+                // Rounding can push (1 + <P>)/2 a hair outside [0, 1]; Binomial rejects that.
+                let p_plus = (0.5 * (1.0 + mean)).clamp(0.0, 1.0);
+                // Only a NaN expectation (impossible for a normalised state) is rejected here.
+                let k = Binomial::new(shots, p_plus)
+                    .map_err(|_| QenvError::NonFiniteParameter {
+                        what: "expectation value",
+                    })?
+                    .sample(rng);
+                out.values[i] = (2.0 * k as f64 - shots as f64) / shots as f64;
+                shots_spent = shots_spent.saturating_add(shots);
+            }
+        }
+        Ok(shots_spent)
+    }
+
+    /// The observation vector shown to the agent: the measurement, then `o*` if
+    /// goal-conditioned, cast to `f32`.
+    pub(crate) fn observation(&self, meas: &Measurement, target: &[f64]) -> Vec<f32> {
+        let mut obs = Vec::with_capacity(self.obs_dim());
+        obs.extend(meas.values.iter().map(|&v| v as f32));
+        if self.goal_conditioned {
+            obs.extend(target.iter().map(|&v| v as f32));
+        }
+        obs
+    }
+}

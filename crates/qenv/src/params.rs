@@ -1,0 +1,628 @@
+//! Unchecked environment parameters ([`EnvParams`]) and the checked [`EnvConfig`].
+
+use std::sync::Arc;
+
+use qsim::{
+    C64, Hamiltonian, HermitianMatrix, PauliString, PauliSum, SpectrumBounds, StateVector, models,
+};
+
+use crate::env::EnvSpec;
+use crate::observation::{ObservationModel, ObservationParams};
+use crate::reward::{ObservedEnergyReward, RewardModel, StateTransferReward};
+use crate::{QenvError, Result};
+
+/// Largest qubit count for anything that needs a dense `2^N x 2^N` matrix: a perturbation
+/// (`d > 0`), or a target defined as a ground state. At 12 qubits one dense complex matrix
+/// is 256 MiB and one eigendecomposition takes seconds.
+pub const MAX_DENSE_QUBITS: usize = 12;
+
+/// What to do with an action outside `[action_low, action_high]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum BoundsPolicy {
+    /// Clip it to the nearest bound (the default: exploration noise may step outside).
+    #[default]
+    Clip,
+    /// Reject it with [`QenvError::ActionOutOfBounds`].
+    Error,
+}
+
+/// One weighted Pauli string of a [`HamiltonianSpec::PauliSum`].
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct PauliTermSpec {
+    /// Real coefficient.
+    pub coeff: f64,
+    /// Dense (`"XZ"`) or sparse 1-based (`"X1 Z2"`) label.
+    pub label: String,
+}
+
+/// A control Hamiltonian, in a form that can be stored in a configuration file.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum HamiltonianSpec {
+    /// `sum_i c_i P_i` (e.g. eq. 9: `-1/2 sz + 2 sx`).
+    PauliSum {
+        /// The terms.
+        terms: Vec<PauliTermSpec>,
+    },
+    /// Ising chain `-J sum_j z_j z_{j+1}` (eq. 12).
+    IsingChain {
+        /// Coupling `J`.
+        coupling: f64,
+    },
+    /// Transverse field `-sum_j x_j` (eq. 13, 6-2).
+    TransverseField,
+    /// Weighted all-to-all `sum_{j<k} w_jk z_j z_k` (eq. 6-1), weights in eq. 6-4 order.
+    WeightedZz {
+        /// `N(N-1)/2` weights.
+        weights: Vec<f64>,
+    },
+    /// Diagonal Hamiltonian with these `2^N` entries.
+    Diagonal {
+        /// Diagonal entries.
+        entries: Vec<f64>,
+    },
+}
+
+impl HamiltonianSpec {
+    /// Build the qsim Hamiltonian on `n_qubits` qubits.
+    pub fn build(&self, n_qubits: usize) -> Result<Hamiltonian> {
+        if n_qubits == 0 || n_qubits > qsim::MAX_QUBITS {
+            return Err(QenvError::InvalidQubitCount {
+                n_qubits,
+                max: qsim::MAX_QUBITS,
+            });
+        }
+        Ok(match self {
+            Self::PauliSum { terms } => {
+                let mut sum = PauliSum::new(n_qubits);
+                for term in terms {
+                    if !term.coeff.is_finite() {
+                        return Err(QenvError::NonFiniteParameter {
+                            what: "Pauli coefficient",
+                        });
+                    }
+                    let string = PauliString::parse(&term.label, n_qubits).map_err(|source| {
+                        QenvError::InvalidObservable {
+                            label: term.label.clone(),
+                            source,
+                        }
+                    })?;
+                    sum.push(term.coeff, string)?;
+                }
+                Hamiltonian::pauli_sum(sum)
+            }
+            Self::IsingChain { coupling } => {
+                if !coupling.is_finite() {
+                    return Err(QenvError::NonFiniteParameter { what: "coupling J" });
+                }
+                models::ising_chain(n_qubits, *coupling)?
+            }
+            Self::TransverseField => models::transverse_field(n_qubits)?,
+            Self::WeightedZz { weights } => {
+                let expected = n_qubits * n_qubits.saturating_sub(1) / 2;
+                if weights.len() != expected {
+                    return Err(QenvError::WrongLength {
+                        what: "ZZ weights",
+                        expected,
+                        found: weights.len(),
+                    });
+                }
+                if weights.iter().any(|w| !w.is_finite()) {
+                    return Err(QenvError::NonFiniteParameter { what: "ZZ weight" });
+                }
+                models::weighted_zz(n_qubits, weights)?
+            }
+            Self::Diagonal { entries } => {
+                let expected = 1usize << n_qubits;
+                if entries.len() != expected {
+                    return Err(QenvError::WrongLength {
+                        what: "diagonal entries",
+                        expected,
+                        found: entries.len(),
+                    });
+                }
+                Hamiltonian::diagonal(n_qubits, entries.clone())?
+            }
+        })
+    }
+}
+
+/// An initial or target state.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum StateSpec {
+    /// Computational basis state `|index>` (qubit 1 is the most significant bit).
+    Basis {
+        /// Basis index in `0..2^N`.
+        index: usize,
+    },
+    /// `|+>^N` (eq. 14, 6-3).
+    Plus,
+    /// Given amplitudes (length `2^N`), normalised on check; `im` may be empty (real state).
+    Amplitudes {
+        /// Real parts.
+        re: Vec<f64>,
+        /// Imaginary parts (empty or length `2^N`).
+        im: Vec<f64>,
+    },
+    /// Ground state of `H0 + H1` of the unperturbed Hamiltonians (eq. 17).
+    GroundStateOfSum,
+    /// Drawn per trajectory: each qubit `a|0> + sqrt(1 - a^2)|1>`, `a ~ U(0,1)`
+    /// (eq. 10-11; a product of such qubits for `N > 1`).
+    RandomReal,
+    /// Drawn per trajectory from the Haar measure.
+    Haar,
+}
+
+/// A fixed perturbation matrix, row-major, Hermitian.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct MatrixSpec {
+    /// Real parts, `dim * dim`, row-major.
+    pub re: Vec<f64>,
+    /// Imaginary parts, `dim * dim`, row-major.
+    pub im: Vec<f64>,
+}
+
+impl MatrixSpec {
+    /// From a qsim Hermitian matrix.
+    pub fn from_hermitian(m: &HermitianMatrix) -> Self {
+        let data = m.as_matrix().to_row_major();
+        Self {
+            re: data.iter().map(|z| z.re).collect(),
+            im: data.iter().map(|z| z.im).collect(),
+        }
+    }
+
+    fn build(&self, dim: usize) -> Result<HermitianMatrix> {
+        let n = dim * dim;
+        for (what, len) in [
+            ("perturbation re", self.re.len()),
+            ("perturbation im", self.im.len()),
+        ] {
+            if len != n {
+                return Err(QenvError::WrongLength {
+                    what,
+                    expected: n,
+                    found: len,
+                });
+            }
+        }
+        let data: Vec<C64> = self
+            .re
+            .iter()
+            .zip(&self.im)
+            .map(|(&re, &im)| C64::new(re, im))
+            .collect();
+        Ok(HermitianMatrix::from_row_major(dim, &data)?)
+    }
+}
+
+/// How the perturbations `H~_0, H~_1` are chosen (Section IV.A).
+#[derive(Clone, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum PerturbationMode {
+    /// A fresh pair per trajectory, drawn from the reset seed (the paper's training and
+    /// testing protocol).
+    #[default]
+    Fresh,
+    /// One pair drawn once from `seed` and used for every trajectory.
+    FixedSeed {
+        /// Seed of the pair.
+        seed: u64,
+    },
+    /// A given pair, used for every trajectory.
+    Fixed {
+        /// `H~_0`.
+        h0: MatrixSpec,
+        /// `H~_1`.
+        h1: MatrixSpec,
+    },
+}
+
+/// Built-in reward models.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum RewardParams {
+    /// [`StateTransferReward`]: needs a target.
+    StateTransfer {
+        /// Scale `sigma > 0`.
+        sigma: f64,
+    },
+    /// [`ObservedEnergyReward`]: one weight per observable.
+    ObservedEnergy {
+        /// Scale `sigma > 0`.
+        sigma: f64,
+        /// Weights `w_i` of `E_obs = sum_i w_i o_i`.
+        weights: Vec<f64>,
+    },
+}
+
+/// Unchecked parameters of a [`crate::ControlEnv`]. Every field is public; call
+/// [`EnvParams::check`] to get an [`EnvConfig`]. The presets in [`crate::presets`] fill
+/// these in for the paper's experiments.
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct EnvParams {
+    /// Number of qubits `N`.
+    pub n_qubits: usize,
+    /// `H0`, applied at odd steps (the first step is `t = 1`).
+    pub h0: HamiltonianSpec,
+    /// `H1`, applied at even steps.
+    pub h1: HamiltonianSpec,
+    /// Control depth `p`: an episode has `2p` steps.
+    pub p: usize,
+    /// Perturbation strength `d >= 0` in `H_k + d H~_k`; at `d = 0` nothing is drawn.
+    pub delta: f64,
+    /// How `H~_0, H~_1` are chosen.
+    pub perturbation: PerturbationMode,
+    /// Initial state `|psi_i>`.
+    pub initial: StateSpec,
+    /// Target state `|psi_f>` (`None` for QAOA, which has no target).
+    pub target: Option<StateSpec>,
+    /// Observation model.
+    pub observation: ObservationParams,
+    /// Reward model.
+    pub reward: RewardParams,
+    /// Lower action bound (duration); the paper uses -5.
+    pub action_low: f64,
+    /// Upper action bound; the paper uses 5.
+    pub action_high: f64,
+    /// What to do with out-of-range actions.
+    pub bounds_policy: BoundsPolicy,
+    /// Report `<H0>` and the approximation ratio in [`crate::Privileged`] (QAOA).
+    pub privileged_energy: bool,
+}
+
+/// Where an initial or target state comes from, after checking.
+#[derive(Clone, Debug)]
+pub(crate) enum StateSource {
+    /// The same state every trajectory.
+    Fixed { state: StateVector },
+    /// eq. 10-11 per qubit, per trajectory.
+    RandomReal,
+    /// Haar-random per trajectory.
+    Haar,
+}
+
+/// The pair `H~_0, H~_1`.
+#[derive(Clone, Debug)]
+pub(crate) struct PerturbationPair {
+    pub(crate) h0: HermitianMatrix,
+    pub(crate) h1: HermitianMatrix,
+}
+
+/// Checked configuration of a [`crate::ControlEnv`]; cheap to clone (the reward model is
+/// shared).
+#[derive(Clone, Debug)]
+pub struct EnvConfig {
+    pub(crate) params: EnvParams,
+    pub(crate) spec: EnvSpec,
+    pub(crate) h0: Hamiltonian,
+    pub(crate) h1: Hamiltonian,
+    pub(crate) fixed_perturbation: Option<PerturbationPair>,
+    pub(crate) initial: StateSource,
+    pub(crate) target: Option<StateSource>,
+    pub(crate) observation: ObservationModel,
+    pub(crate) reward: Arc<dyn RewardModel>,
+    pub(crate) energy_bounds: Option<SpectrumBounds>,
+}
+
+fn check_sigma(sigma: f64) -> Result<()> {
+    if sigma.is_finite() && sigma > 0.0 {
+        Ok(())
+    } else {
+        Err(QenvError::InvalidSigma { sigma })
+    }
+}
+
+impl EnvParams {
+    /// Validate everything and precompute what does not change between trajectories
+    /// (Hamiltonians, fixed states, fixed perturbations, spectrum bounds).
+    pub fn check(&self) -> Result<EnvConfig> {
+        let n = self.n_qubits;
+        let needs_dense = self.delta > 0.0
+            || matches!(self.target, Some(StateSpec::GroundStateOfSum))
+            || matches!(self.initial, StateSpec::GroundStateOfSum);
+        let max = if needs_dense {
+            MAX_DENSE_QUBITS
+        } else {
+            qsim::MAX_QUBITS
+        };
+        if n == 0 || n > max {
+            return Err(QenvError::InvalidQubitCount { n_qubits: n, max });
+        }
+        if !(self.delta.is_finite() && self.delta >= 0.0) {
+            return Err(QenvError::InvalidDelta { delta: self.delta });
+        }
+        let horizon = match self.p.checked_mul(2) {
+            Some(h) if self.p > 0 => h,
+            _ => return Err(QenvError::InvalidDepth { p: self.p }),
+        };
+        if !(self.action_low.is_finite()
+            && self.action_high.is_finite()
+            && self.action_low < self.action_high)
+        {
+            return Err(QenvError::InvalidBounds {
+                low: self.action_low,
+                high: self.action_high,
+            });
+        }
+        let h0 = self.h0.build(n)?;
+        let h1 = self.h1.build(n)?;
+        for (which, h) in [("H0", &h0), ("H1", &h1)] {
+            if h.n_qubits() != n {
+                return Err(QenvError::HamiltonianQubits {
+                    which,
+                    expected: n,
+                    found: h.n_qubits(),
+                });
+            }
+        }
+        let dim = h0.dim();
+        let fixed_perturbation = match &self.perturbation {
+            PerturbationMode::Fresh => None,
+            // At d = 0 the perturbation is never used: do not draw a dense matrix for it.
+            PerturbationMode::FixedSeed { .. } if self.delta == 0.0 => None,
+            PerturbationMode::FixedSeed { seed } => {
+                let mut rng =
+                    crate::control::stream_rng(*seed, crate::control::STREAM_PERTURBATION);
+                Some(PerturbationPair {
+                    h0: HermitianMatrix::random_perturbation(dim, &mut rng),
+                    h1: HermitianMatrix::random_perturbation(dim, &mut rng),
+                })
+            }
+            PerturbationMode::Fixed { h0, h1 } => Some(PerturbationPair {
+                h0: h0.build(dim)?,
+                h1: h1.build(dim)?,
+            }),
+        };
+        let initial = self.state_source(&self.initial, &h0, &h1)?;
+        let target = match &self.target {
+            None => None,
+            Some(spec) => Some(self.state_source(spec, &h0, &h1)?),
+        };
+        let observation = self.observation.check(n)?;
+        if observation.goal_conditioned() && target.is_none() {
+            return Err(QenvError::MissingTarget {
+                reason: "goal-conditioned observations",
+            });
+        }
+        let reward: Arc<dyn RewardModel> = match &self.reward {
+            RewardParams::StateTransfer { sigma } => {
+                check_sigma(*sigma)?;
+                if target.is_none() {
+                    return Err(QenvError::MissingTarget {
+                        reason: "the state-transfer reward",
+                    });
+                }
+                Arc::new(StateTransferReward { sigma: *sigma })
+            }
+            RewardParams::ObservedEnergy { sigma, weights } => {
+                check_sigma(*sigma)?;
+                if weights.len() != observation.len() {
+                    return Err(QenvError::WrongLength {
+                        what: "reward weights",
+                        expected: observation.len(),
+                        found: weights.len(),
+                    });
+                }
+                if weights.iter().any(|w| !w.is_finite()) {
+                    return Err(QenvError::NonFiniteParameter {
+                        what: "reward weight",
+                    });
+                }
+                Arc::new(ObservedEnergyReward {
+                    sigma: *sigma,
+                    weights: weights.clone(),
+                })
+            }
+        };
+        let energy_bounds = if self.privileged_energy {
+            Some(h0.spectrum_bounds()?)
+        } else {
+            None
+        };
+        let spec = EnvSpec {
+            obs_dim: observation.obs_dim(),
+            act_dim: 1,
+            action_low: vec![self.action_low],
+            action_high: vec![self.action_high],
+            horizon,
+        };
+        Ok(EnvConfig {
+            params: self.clone(),
+            spec,
+            h0,
+            h1,
+            fixed_perturbation,
+            initial,
+            target,
+            observation,
+            reward,
+            energy_bounds,
+        })
+    }
+
+    fn state_source(
+        &self,
+        spec: &StateSpec,
+        h0: &Hamiltonian,
+        h1: &Hamiltonian,
+    ) -> Result<StateSource> {
+        let n = self.n_qubits;
+        let dim = 1usize << n;
+        let state = match spec {
+            StateSpec::RandomReal => return Ok(StateSource::RandomReal),
+            StateSpec::Haar => return Ok(StateSource::Haar),
+            StateSpec::Basis { index } => StateVector::basis(n, *index)?,
+            StateSpec::Plus => StateVector::plus(n)?,
+            StateSpec::Amplitudes { re, im } => {
+                if re.len() != dim {
+                    return Err(QenvError::WrongLength {
+                        what: "state amplitudes",
+                        expected: dim,
+                        found: re.len(),
+                    });
+                }
+                if !im.is_empty() && im.len() != dim {
+                    return Err(QenvError::WrongLength {
+                        what: "state amplitudes (imaginary parts)",
+                        expected: dim,
+                        found: im.len(),
+                    });
+                }
+                let amps = (0..dim)
+                    .map(|i| C64::new(re[i], im.get(i).copied().unwrap_or(0.0)))
+                    .collect();
+                StateVector::from_amplitudes_normalized(amps)?
+            }
+            StateSpec::GroundStateOfSum => sum_ground_state(h0, h1)?,
+        };
+        Ok(StateSource::Fixed { state })
+    }
+}
+
+/// Ground state of `H0 + H1` (eq. 17), through dense matrices.
+fn sum_ground_state(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<StateVector> {
+    let a = h0.to_dense().as_matrix().to_row_major();
+    let b = h1.to_dense().as_matrix().to_row_major();
+    let sum: Vec<C64> = a.iter().zip(&b).map(|(x, y)| x + y).collect();
+    let m = HermitianMatrix::from_row_major(h0.dim(), &sum)?;
+    Ok(Hamiltonian::dense(h0.n_qubits(), m)?.ground_state()?.state)
+}
+
+impl EnvConfig {
+    /// The parameters it was checked from.
+    pub fn params(&self) -> &EnvParams {
+        &self.params
+    }
+
+    /// Sizes, bounds and horizon.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// Number of qubits.
+    pub fn n_qubits(&self) -> usize {
+        self.params.n_qubits
+    }
+
+    /// Episode length `2p`.
+    pub fn horizon(&self) -> usize {
+        self.spec.horizon
+    }
+
+    /// Unperturbed `H0`.
+    pub fn h0(&self) -> &Hamiltonian {
+        &self.h0
+    }
+
+    /// Unperturbed `H1`.
+    pub fn h1(&self) -> &Hamiltonian {
+        &self.h1
+    }
+
+    /// The checked observation model.
+    pub fn observation(&self) -> &ObservationModel {
+        &self.observation
+    }
+
+    /// The reward model.
+    pub fn reward_model(&self) -> &Arc<dyn RewardModel> {
+        &self.reward
+    }
+
+    /// `E_min`, `E_max` of the unperturbed `H0`, when `privileged_energy` is on.
+    pub fn energy_bounds(&self) -> Option<SpectrumBounds> {
+        self.energy_bounds
+    }
+
+    /// The QAOA weights `w_jk` (eq. 6-1, eq. 6-4 order) when `H0` is weighted-ZZ.
+    pub fn problem_weights(&self) -> Option<&[f64]> {
+        match &self.params.h0 {
+            HamiltonianSpec::WeightedZz { weights } => Some(weights),
+            _ => None,
+        }
+    }
+
+    /// The target state, when it is the same for every trajectory.
+    pub fn fixed_target(&self) -> Option<&StateVector> {
+        match &self.target {
+            Some(StateSource::Fixed { state }) => Some(state),
+            _ => None,
+        }
+    }
+
+    /// The initial state, when it is the same for every trajectory.
+    pub fn fixed_initial(&self) -> Option<&StateVector> {
+        match &self.initial {
+            StateSource::Fixed { state } => Some(state),
+            _ => None,
+        }
+    }
+
+    /// Replace the reward model by your own.
+    pub fn with_reward(mut self, reward: Arc<dyn RewardModel>) -> Self {
+        self.reward = reward;
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::presets::{self, TwoQubitObservables};
+
+    #[test]
+    fn presets_check_and_describe_the_paper() {
+        let one = presets::single_qubit(0.1).check().unwrap();
+        assert_eq!(one.spec().horizon, 20);
+        assert_eq!(one.spec().action_low, vec![-5.0]);
+        assert_eq!(one.spec().action_high, vec![5.0]);
+        // (|0> + sqrt2|1>)/sqrt3 after normalisation (eq. 8).
+        let t = one.fixed_target().unwrap().amplitudes();
+        assert!((t[0].re - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+        assert!((t[1].re - (2.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        let q = presets::qaoa6(0.0).check().unwrap();
+        assert_eq!(q.spec().horizon, 10);
+        assert_eq!(q.spec().obs_dim, 15);
+        let w = q.problem_weights().unwrap();
+        assert_eq!(
+            w,
+            presets::qaoa_weights(6, presets::QAOA6_INSTANCE_SEED).as_slice()
+        );
+        assert!(w.iter().all(|w| (0.0..1.0).contains(w)));
+        let b = q.energy_bounds().unwrap();
+        assert!(b.min < 0.0 && b.max > 0.0);
+        assert!(
+            presets::single_qubit(0.0)
+                .check()
+                .unwrap()
+                .energy_bounds()
+                .is_none()
+        );
+        assert!(
+            presets::two_qubit(0.0, TwoQubitObservables::O)
+                .check()
+                .unwrap()
+                .problem_weights()
+                .is_none()
+        );
+    }
+
+    #[cfg(feature = "serde")]
+    #[test]
+    fn params_round_trip_through_json() {
+        for params in [
+            presets::qaoa6(0.01),
+            presets::two_qubit(0.05, TwoQubitObservables::O4),
+            presets::single_qubit_random_states(0.1),
+        ] {
+            let json = serde_json::to_string(&params).unwrap();
+            let back: super::EnvParams = serde_json::from_str(&json).unwrap();
+            assert_eq!(back, params);
+        }
+    }
+}
