@@ -72,6 +72,9 @@ pub enum ExperimentError {
     /// The simulation layer reported an error.
     #[error(transparent)]
     Sim(#[from] qsim::QsimError),
+    /// A model-based baseline reported an error.
+    #[error(transparent)]
+    Control(#[from] qcontrol::QcontrolError),
     /// A plot could not be drawn.
     #[error("plotting `{path}`: {message}")]
     Plot {

@@ -18,6 +18,8 @@
 //! * [`run::train`]: a run directory with the resolved config, a JSONL log, a CSV summary,
 //!   resumable checkpoints (written atomically) and PNG/SVG plots.
 //! * [`sweep`] and [`report`]: grids split into shards (Slurm job arrays) and merged tables.
+//! * [`baselines`]: the model-based methods of [`qcontrol`] (GRAPE, ensemble-robust GRAPE,
+//!   SGD, Krotov, TQA) on exactly the problem a preset describes.
 //!
 //! ```no_run
 //! use qrl_experiments::{presets, run};
@@ -30,6 +32,7 @@
 //! # Ok::<(), qrl_experiments::ExperimentError>(())
 //! ```
 
+pub mod baselines;
 pub mod config;
 pub mod envs;
 pub mod error;
@@ -48,4 +51,4 @@ pub use error::{ExperimentError, Result};
 pub use eval::{BatchPolicy, EvalReport, RandomPolicy, ZeroPolicy};
 pub use observers::Verbosity;
 pub use run::{EvalSummary, TrainOptions, TrainOutcome};
-pub use runner::{EpochRecord, Observer, Trainer, TrajectoryRecord};
+pub use runner::{EpochRecord, Observer, StepEvent, Trainer, TrajectoryRecord};

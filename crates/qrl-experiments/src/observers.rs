@@ -216,9 +216,10 @@ impl Observer for ConsoleProgress {
                     r.updates,
                     r.wall_s
                 );
+                // indicatif drops `println` on a hidden bar (output not a terminal).
                 match &self.bar {
-                    Some(bar) => bar.println(line),
-                    None => println!("{line}"),
+                    Some(bar) if !bar.is_hidden() => bar.println(line),
+                    _ => println!("{line}"),
                 }
             }
         }

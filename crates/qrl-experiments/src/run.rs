@@ -374,6 +374,68 @@ pub fn evaluate_run(
     evaluate_with_baselines(&mut policy, &env_cfg, &config)
 }
 
+/// The evaluations of one run at several perturbation strengths.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunEvaluation {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// One summary per tested strength, in the order given.
+    pub results: Vec<EvalSummary>,
+}
+
+/// Plots evaluations: `<stem>.png/.svg` with the agent's mean metric against `d_test`, one
+/// curve per run (the paper's Fig. 7a and 9), and `<stem>_hist.png/.svg` with the metric
+/// histogram of the first run at the first strength (Fig. 7b).
+pub fn plot_evaluations(stem: &Path, runs: &[RunEvaluation]) -> Result<Vec<PathBuf>> {
+    let series: Vec<Series> = runs
+        .iter()
+        .map(|r| {
+            let name = r.run_dir.file_name().map_or_else(
+                || r.run_dir.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            Series {
+                label: name,
+                points: r
+                    .results
+                    .iter()
+                    .map(|s| Point {
+                        x: s.agent.delta,
+                        y: s.agent.mean,
+                    })
+                    .collect(),
+            }
+        })
+        .collect();
+    let mut files = plot::line_plot(
+        stem,
+        &Labels {
+            title: "trained agents tested at other perturbation strengths".to_owned(),
+            x: "d_test".to_owned(),
+            y: "mean metric".to_owned(),
+        },
+        &series,
+    )?;
+    if let Some(first) = runs.first().and_then(|r| r.results.first()) {
+        let name = stem
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        files.extend(plot::histogram_plot(
+            &stem.with_file_name(format!("{name}_hist")),
+            &Labels {
+                title: format!(
+                    "{} trajectories at d_test = {}: {} above 0.95",
+                    first.agent.n, first.agent.delta, first.agent.above_0_95
+                ),
+                x: "metric".to_owned(),
+                y: "trajectories".to_owned(),
+            },
+            &first.agent.histogram,
+        )?);
+    }
+    Ok(files)
+}
+
 fn training_plot(
     paths: &RunPaths,
     state: &TrainState,

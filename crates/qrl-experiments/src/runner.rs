@@ -54,9 +54,28 @@ pub struct EpochRecord {
     pub wall_s: f64,
 }
 
+/// One environment step of a training trajectory.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StepEvent<'a> {
+    /// Zero-based index of the trajectory.
+    pub trajectory: usize,
+    /// One-based step within the trajectory (`t` of the paper).
+    pub t: usize,
+    /// The action taken.
+    pub action: &'a [f32],
+    /// The (observation-based) reward received.
+    pub reward: f64,
+    /// The observation after the step.
+    pub observation: &'a [f32],
+}
+
 /// Receives the events of a training run. Every method has a no-op default, so an
 /// observer implements only what it needs. Returning an error stops the run.
 pub trait Observer {
+    /// After each environment step.
+    fn on_step(&mut self, _event: &StepEvent<'_>) -> Result<()> {
+        Ok(())
+    }
     /// After each trajectory.
     fn on_trajectory(&mut self, _record: &TrajectoryRecord) -> Result<()> {
         Ok(())
@@ -238,6 +257,16 @@ impl<E: qenv::Env> Trainer<E> {
             })?;
             history.push(&obs, &action)?;
             actions.extend_from_slice(&action_f64);
+            let event = StepEvent {
+                trajectory: index,
+                t: actions.len() / action.len().max(1),
+                action: &action,
+                reward: step.reward,
+                observation: &step.observation,
+            };
+            for o in observers.iter_mut() {
+                o.on_step(&event)?;
+            }
             ret += step.reward;
             self.state.env_steps += 1;
             self.maybe_update(&params, observers)?;

@@ -67,6 +67,7 @@ fn train_then_eval_then_report() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("evaluation over 8 trajectories"), "{out}");
 
+    let stem = dir.join("dtest");
     let o = qrl(&[
         "eval",
         run_s,
@@ -77,11 +78,18 @@ fn train_then_eval_then_report() {
         "--set",
         "eval.trajectories=4",
         "--json",
+        "--plot",
+        stem.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v.as_array().unwrap().len(), 2);
-    assert_eq!(v[1]["agent"]["delta"], 0.5);
+    let results = v[0]["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2);
+    assert_eq!(results[1]["agent"]["delta"], 0.5);
+    assert_eq!(results[1]["agent"]["n"], 4);
+    for f in ["dtest.png", "dtest.svg", "dtest_hist.png", "dtest_hist.svg"] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
 
     let o = qrl(&["report", dir.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -90,8 +98,44 @@ fn train_then_eval_then_report() {
 }
 
 #[test]
+fn baselines_print_table_rows() {
+    // GRAPE on the 1-qubit task at d = 0 reaches fidelity 1 (qcontrol's own tests check
+    // > 0.999); with 3 runs this takes well under a second.
+    let o = qrl(&[
+        "baseline",
+        "grape",
+        "--preset",
+        "single_qubit_d0",
+        "--runs",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let row = out.lines().last().unwrap();
+    let mean: f64 = row.split('|').nth(5).unwrap().trim().parse().unwrap();
+    assert!(mean > 0.999, "{out}");
+    // TQA needs a QAOA preset: a clear error otherwise.
+    let o = qrl(&["baseline", "tqa", "--preset", "single_qubit_d0"]);
+    assert_fails_naming(&o, "QAOA");
+    let o = qrl(&[
+        "baseline", "tqa", "--preset", "qaoa6_d0", "--p", "1", "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["kind"], "tqa");
+}
+
+#[test]
 fn help_is_available_for_every_command() {
-    for cmd in ["train", "eval", "sweep", "report", "presets", "show-config"] {
+    for cmd in [
+        "train",
+        "eval",
+        "sweep",
+        "baseline",
+        "report",
+        "presets",
+        "show-config",
+    ] {
         let o = qrl(&[cmd, "--help"]);
         assert!(o.status.success(), "{cmd}: {}", stderr(&o));
         assert!(

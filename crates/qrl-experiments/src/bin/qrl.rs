@@ -28,6 +28,9 @@ enum Command {
     Eval(EvalArgs),
     /// Run (a shard of) a grid of experiments described in a TOML sweep file.
     Sweep(SweepArgs),
+    /// Run a model-based baseline (full state, known model) on a preset's problem and print
+    /// its table row (Tables 1-3): grape, robust-grape, sgd, krotov or tqa.
+    Baseline(BaselineArgs),
     /// Merge run directories into one table (Markdown on stdout, optional CSV).
     Report(ReportArgs),
     /// List the shipped presets.
@@ -97,8 +100,9 @@ struct TrainArgs {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// A finished run directory.
-    run_dir: PathBuf,
+    /// One or more finished run directories (e.g. agents trained at several d).
+    #[arg(required = true)]
+    run_dirs: Vec<PathBuf>,
     /// Perturbation strengths to test at (d_test); the run's own when absent.
     #[arg(long = "delta", value_name = "D")]
     deltas: Vec<f64>,
@@ -108,6 +112,11 @@ struct EvalArgs {
     /// Write the results as JSON to this file.
     #[arg(long)]
     output: Option<PathBuf>,
+    /// Write plots to STEM.png/.svg: the metric against d_test, one curve per run
+    /// (Fig. 7a, 9), and STEM_hist.png/.svg, the metric histogram of the first run at the
+    /// first d_test (Fig. 7b).
+    #[arg(long, value_name = "STEM")]
+    plot: Option<PathBuf>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -128,6 +137,45 @@ struct SweepArgs {
     dry_run: bool,
     #[command(flatten)]
     output: OutputArgs,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum MethodArg {
+    Grape,
+    RobustGrape,
+    Sgd,
+    Krotov,
+    Tqa,
+}
+
+#[derive(Args)]
+struct BaselineArgs {
+    /// The method.
+    #[arg(value_enum)]
+    method: MethodArg,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Independent runs from seeded random initial controls.
+    #[arg(long, default_value_t = 100)]
+    runs: usize,
+    /// Master seed of the initial controls.
+    #[arg(long, default_value_t = 2022)]
+    seed: u64,
+    /// Training-ensemble size of robust GRAPE (perturbations at the preset's d).
+    #[arg(long, default_value_t = 24)]
+    members: usize,
+    /// Fresh perturbations each run is scored on (at the preset's d).
+    #[arg(long, default_value_t = 500)]
+    eval_samples: usize,
+    /// TQA depths (repeatable); default 5 7 9 11 13 15 (Table 3).
+    #[arg(long = "p", value_name = "P")]
+    depths: Vec<usize>,
+    /// Write the full result as JSON to this file.
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Print JSON instead of the table row.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -221,21 +269,29 @@ fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
         args.deltas.iter().copied().map(Some).collect()
     };
     let mut results = Vec::new();
-    for d in deltas {
-        let summary = run::evaluate_run(&args.run_dir, d, &args.set)?;
-        if !args.json {
-            println!(
-                "d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
-                summary.agent.delta,
-                summary.agent.mean,
-                summary.agent.std,
-                summary.agent.n,
-                summary.agent.above_0_95,
-                summary.do_nothing.mean,
-                summary.random.mean
-            );
+    for dir in &args.run_dirs {
+        let mut per_run = Vec::new();
+        for &d in &deltas {
+            let summary = run::evaluate_run(dir, d, &args.set)?;
+            if !args.json {
+                println!(
+                    "{}  d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
+                    dir.display(),
+                    summary.agent.delta,
+                    summary.agent.mean,
+                    summary.agent.std,
+                    summary.agent.n,
+                    summary.agent.above_0_95,
+                    summary.do_nothing.mean,
+                    summary.random.mean
+                );
+            }
+            per_run.push(summary);
         }
-        results.push(summary);
+        results.push(run::RunEvaluation {
+            run_dir: dir.clone(),
+            results: per_run,
+        });
     }
     let text = serde_json::to_string_pretty(&results)?;
     if args.json {
@@ -243,6 +299,13 @@ fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
     }
     if let Some(path) = &args.output {
         fsio::write_atomic(path, text.as_bytes())?;
+    }
+    if let Some(stem) = &args.plot {
+        for p in run::plot_evaluations(stem, &results)? {
+            if !args.json {
+                println!("plot: {}", p.display());
+            }
+        }
     }
     Ok(())
 }
@@ -286,6 +349,37 @@ fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
     Ok(())
 }
 
+fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
+    use qrl_experiments::baselines::{self, BaselineMethod, BaselineOptions};
+    let config = load_config(&args.config)?;
+    let method = match args.method {
+        MethodArg::Grape => BaselineMethod::Grape,
+        MethodArg::RobustGrape => BaselineMethod::RobustGrape,
+        MethodArg::Sgd => BaselineMethod::Sgd,
+        MethodArg::Krotov => BaselineMethod::Krotov,
+        MethodArg::Tqa => BaselineMethod::Tqa,
+    };
+    let mut opts = BaselineOptions::new(method);
+    opts.runs = args.runs;
+    opts.seed = args.seed;
+    opts.members = args.members;
+    opts.eval_samples = args.eval_samples;
+    if !args.depths.is_empty() {
+        opts.tqa_depths = args.depths.clone();
+    }
+    let out = baselines::run(&config, &opts)?;
+    let text = serde_json::to_string_pretty(&out)?;
+    if args.json {
+        println!("{text}");
+    } else {
+        print!("{}", baselines::table(&config, &out));
+    }
+    if let Some(path) = &args.output {
+        fsio::write_atomic(path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
 fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
     let rows = report::collect(&args.dirs)?;
     print!("{}", report::markdown(&rows));
@@ -301,6 +395,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
         Command::Sweep(a) => sweep(a),
+        Command::Baseline(a) => baseline(a),
         Command::Report(a) => report_cmd(a),
         Command::Presets => {
             for p in presets::list() {
