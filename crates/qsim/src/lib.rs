@@ -1,1 +1,98 @@
-//! placeholder
+//! Fast pure-state simulation for robust quantum control (Jiang et al., arXiv 2206.14420).
+//!
+//! # The physics
+//!
+//! A pure state of `N` qubits is a unit vector `|psi> in C^(2^N)`. **Ordering:** qubit 1
+//! of the paper (qubit `0` in this crate's 0-based APIs) is the leftmost tensor factor,
+//! i.e. the most significant bit of the basis index, so `sigma_1^z (x) I` is
+//! `diag(1, 1, -1, -1)` on two qubits, and `|+>^N = 2^(-N/2) (x)_j (|0>_j + |1>_j)`
+//! (eq. 14) is [`StateVector::plus`].
+//!
+//! Controls alternate two Hamiltonians (eq. 1, 7):
+//! `|psi_t> = exp(-i a_t (H_k + delta H~_k)) |psi_{t-1}>`, with the paper's perturbation
+//! `H~` ([`HermitianMatrix::random_perturbation`]: diagonal `U(0,1)`, upper-triangle real
+//! and imaginary parts `U(0,1)`, lower triangle conjugate) and `H(delta) = H + delta H~`
+//! ([`Hamiltonian::perturbed`]). Observations are Pauli expectations
+//! `<psi| sigma_{k_1} (x) ... (x) sigma_{k_N} |psi>` (eq. 6), the generalised Bloch
+//! coordinates ([`bloch_coordinates`]).
+//!
+//! [`Propagator`] computes `exp(-i t H)` exactly for any real `t`:
+//! * diagonal `H`: `psi_b <- exp(-i t H_bb) psi_b`;
+//! * `H = sum_q (a_q X_q + b_q Y_q + c_q Z_q)`: `exp(-i t r n.sigma) = cos(tr) I - i sin(tr)
+//!   n.sigma` on each qubit (the terms on different qubits commute);
+//! * otherwise `H = V diag(lambda) V^dagger` once, then `V diag(exp(-i t lambda)) V^dagger psi`
+//!   per application, O(d^2).
+//!
+//! [`ChebyshevPropagator`] is the diagonalisation-free alternative for large dense `H`:
+//! `exp(-i tau x) = J_0(tau) + 2 sum_k (-i)^k J_k(tau) T_k(x)` on the spectrum mapped to
+//! `[-1, 1]`, about `|t| ||H||` matrix-vector products per application.
+//!
+//! Model Hamiltonians ([`models`]): eq. 9 (single qubit), eq. 12-13 (Ising chain and
+//! transverse field), eq. 6-1 (weighted all-to-all `Z_j Z_k`). The QAOA figure of merit is
+//! [`approximation_ratio`] `R = 1 - (E - E_min) / (E_max - E_min)`.
+//!
+//! # Example
+//!
+//! ```
+//! use qsim::{models, PauliString, Propagator, StateVector};
+//!
+//! # fn main() -> qsim::Result<()> {
+//! // Single-qubit Rabi oscillation: H = -sum_j X_j on one qubit, |0> -> cos t|0> + i sin t|1>.
+//! let h = models::transverse_field(1)?;
+//! let mut prop = Propagator::new(&h)?;
+//! let mut psi = StateVector::zero(1)?;
+//! prop.apply(0.3, &mut psi)?;
+//! let z = PauliString::parse_dense("Z")?.expectation(&psi)?;
+//! assert!((z - (2.0 * 0.3_f64).cos()).abs() < 1e-12); // <Z> = cos 2t
+//! # Ok(())
+//! # }
+//! ```
+
+mod chebyshev;
+mod eigen;
+mod error;
+mod hamiltonian;
+mod matrix;
+pub mod models;
+mod pauli;
+mod propagator;
+mod state;
+
+pub use chebyshev::ChebyshevPropagator;
+pub use error::QsimError;
+pub use hamiltonian::{GroundState, Hamiltonian, SpectrumBounds, approximation_ratio};
+pub use matrix::{DenseMatrix, HERMITIAN_TOLERANCE, HermitianMatrix};
+pub use num_complex::Complex64 as C64;
+pub use pauli::{
+    MAX_BLOCH_QUBITS, Pauli, PauliString, PauliSum, PauliTerm, all_pauli_strings,
+    bloch_coordinates, expectations,
+};
+pub use propagator::{Propagator, PropagatorKind};
+pub use state::{NORM_TOLERANCE, StateVector};
+
+/// The crate's result type.
+pub type Result<T> = std::result::Result<T, QsimError>;
+
+/// The largest qubit count a [`StateVector`] may have: `2^26` amplitudes take 1 GiB.
+pub const MAX_QUBITS: usize = 26;
+
+/// The largest qubit count for which this crate builds a dense `2^N x 2^N` matrix on its
+/// own (eigendecompositions, [`ChebyshevPropagator`]): `4^12 * 16` bytes = 256 MiB.
+/// Larger requests fail with [`QsimError::TooManyQubits`] instead of exhausting memory.
+pub const MAX_DENSE_QUBITS: usize = 12;
+
+/// Fails with [`QsimError::TooManyQubits`] if a dense matrix on `n_qubits` would be too big.
+pub(crate) fn check_dense_qubits(n_qubits: usize) -> Result<()> {
+    if n_qubits > MAX_DENSE_QUBITS {
+        return Err(QsimError::TooManyQubits {
+            requested: n_qubits,
+            max: MAX_DENSE_QUBITS,
+        });
+    }
+    Ok(())
+}
+
+/// Fidelity `|<a|b>|^2` of two pure states.
+pub fn fidelity(a: &StateVector, b: &StateVector) -> Result<f64> {
+    a.fidelity(b)
+}
