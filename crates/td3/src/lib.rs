@@ -1,1 +1,129 @@
-//! placeholder
+//! Memory-based TD3 (LSTM-TD3) for partially observed tasks with continuous actions, on
+//! [candle](https://github.com/huggingface/candle) (CPU, `f32`).
+//!
+//! # The algorithm
+//!
+//! In a POMDP the observation `o_t` alone does not determine the best action, so the agent
+//! also sees its *history* `h_t`: the last `l` (observation, action) pairs **before** `t` in
+//! the current episode, `h_t = ((o_{t-k}, a_{t-k}), ..., (o_{t-1}, a_{t-1}))` with
+//! `k = min(l, t)` (left-aligned, zero padded; `l = 0` is plain TD3). Following LSTM-TD3
+//! (Meng, Gorbet & Kulic 2021), the actor `mu(o_t, h_t)` and the twin critics
+//! `Q_j(o_t, a_t, h_t)` each have
+//!
+//! * a **memory branch**: `Linear + ReLU` on every pair, a [`HistoryEncoder`] (an LSTM read
+//!   at the last valid step by default, or the cheaper [`MlpEncoder`]), optional layers after;
+//! * a **current-feature branch** on `o_t` (actor) or `(o_t, a_t)` (critics);
+//! * **combination layers** on the concatenation, ending in `Linear(-> 1)` for a critic and in
+//!   `mid + half * tanh(.)` for the actor (`mid`, `half`: centre and half-width of the
+//!   [`ActionBounds`], which may be asymmetric).
+//!
+//! One [`Agent::update`] (index `i`) samples a batch `(o, a, r, o', d, h, h')` from the
+//! [`ReplayBuffer`], where `h' = h_{t+1}` ends with `(o_t, a_t)` and `d` is 1 only for a
+//! *terminal* `o'` (a time-limit truncation is an episode boundary but not terminal), then
+//!
+//! 1. target policy smoothing: `a' = clip(mu'(o', h') + clip(eps, -c, c), low, high)`,
+//!    `eps ~ N(0, sigma_target)`;
+//! 2. clipped double-Q backup (no gradient): `y = r + gamma (1 - d) min_j Q'_j(o', a', h')`;
+//! 3. critic step: Adam on `L_Q = mean((Q_1(o,a,h) - y)^2) + mean((Q_2(o,a,h) - y)^2)`;
+//! 4. every `policy_delay`-th update (`i % policy_delay == 0`): actor step on
+//!    `L_mu = -mean(Q_1(o, mu(o, h), h))` (the critic is held fixed, its memory branch is
+//!    evaluated without autograd), then Polyak averaging of all three targets,
+//!    `theta' <- rho theta' + (1 - rho) theta`.
+//!
+//! Acting uses `a_t = clip(mu(o_t, h_t) + N(0, sigma_act), low, high)`; the runner (not this
+//! crate) owns the loop: uniform random actions for `start_steps`, updates after
+//! `update_after` steps, `update_every` updates every `update_every` steps ([`Td3Params`]
+//! carries these knobs).
+//!
+//! # Implementation notes
+//!
+//! * The LSTM recurrence is a fused candle custom op with a hand-written backward pass
+//!   through time. Histories are packed without padding ([`Packing`]), so the pre-encoder
+//!   layers and the LSTM input projection are single matmuls over the valid steps only, and
+//!   recurrence step `s` touches only the samples whose history is still running. An empty history
+//!   (`len = 0`) reads the LSTM output of the first step on the zero-padded pair, as in
+//!   LSTM-TD3. Outputs and gradients agree with `candle_nn::lstm` to 1e-5 (tested).
+//! * All randomness (initial weights: PyTorch's `U(-1/sqrt(fan_in), 1/sqrt(fan_in))`;
+//!   exploration, smoothing noise, replay sampling) comes from one seeded
+//!   `rand_chacha::ChaCha8Rng`: same seed, machine and thread count give bitwise identical
+//!   training. Adam is implemented here so its state can be checkpointed.
+//! * Online and target networks live in separate `VarMap`s and are matched by name.
+//!
+//! # Checkpoints and variable names
+//!
+//! [`Agent::save_checkpoint`] writes `b"TD3CKPT1"`, a length-prefixed JSON header
+//! (parameters, bounds, counters, RNG state) and a length-prefixed safetensors blob holding
+//! every weight (targets prefixed `target.`) and the Adam moments (`adam.actor.m.<name>`,
+//! `adam.critic.v.<name>`, ...). [`Agent::export_policy`] writes the actor only (`TD3POLI1`),
+//! loaded by [`Policy::load`]. The replay buffer serialises separately with
+//! [`ReplayBuffer::to_bytes`]. Weight names follow PyTorch (`weight` is `[out, in]`; LSTM gate
+//! order i, f, g, o), with `<net>` one of `actor`, `critic1`, `critic2`:
+//!
+//! | name | layer |
+//! |------|-------|
+//! | `<net>.mem_pre.<k>.weight` / `.bias` | `k`-th pre-encoder `Linear` |
+//! | `<net>.lstm.weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0` | the LSTM (`nn.LSTM` names) |
+//! | `<net>.mlp_enc.weight` / `.bias` | the MLP encoder (input: window flattened, most recent pair last) |
+//! | `<net>.mem_after.<k>.*`, `<net>.cur.<k>.*`, `<net>.comb.<k>.*` | the other branches |
+//! | `<net>.out.weight` / `.bias` | the output layer |
+//!
+//! # Example
+//!
+//! A one-step task whose best action is `a = -o`:
+//!
+//! ```
+//! use rand::{Rng, SeedableRng};
+//! use td3::{ActionBounds, Agent, History, ReplayBuffer, Td3Params, Transition};
+//!
+//! let params = Td3Params {
+//!     history_len: 0, // plain TD3: the task is fully observed
+//!     hidden: 16,
+//!     cur_layers: vec![16, 16],
+//!     comb_layers: vec![16],
+//!     actor_lr: 3e-3,
+//!     critic_lr: 3e-3,
+//!     batch_size: 32,
+//!     seed: 7,
+//!     ..Td3Params::default()
+//! };
+//! let config = params.check()?;
+//! let mut agent = Agent::new(config, 1, ActionBounds::uniform(1, -1.0, 1.0)?)?;
+//! let mut buffer = ReplayBuffer::new(1, 1, 10_000)?;
+//! let mut env_rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+//! let history = History::new(1, 1, 0);
+//! for step in 0..600 {
+//!     let obs = [env_rng.random_range(-1.0f32..1.0)];
+//!     let action = if step < 100 { agent.random_action() } else { agent.act(&obs, &history, true)? };
+//!     let reward = -(action[0] + obs[0]).powi(2);
+//!     let next_obs = [0.0];
+//!     buffer.push(&Transition {
+//!         obs: &obs, action: &action, reward, next_obs: &next_obs,
+//!         terminated: true, truncated: false,
+//!     })?;
+//!     if step >= 100 {
+//!         agent.update(&buffer)?;
+//!     }
+//! }
+//! let a = agent.act(&[0.5], &history, false)?;
+//! assert!((a[0] + 0.5).abs() < 0.3, "{a:?}");
+//! # Ok::<(), td3::Td3Error>(())
+//! ```
+mod adam;
+mod agent;
+mod buffer;
+mod bytes;
+mod config;
+mod error;
+mod lstm;
+mod nets;
+
+#[cfg(test)]
+mod learning_tests;
+
+pub use agent::{Agent, Policy, UpdateStats};
+pub use buffer::{Batch, History, ReplayBuffer, Transition};
+pub use config::{ActionBounds, EncoderKind, Td3Config, Td3Params};
+pub use error::{Result, Td3Error};
+pub use nets::{
+    GradMode, HistoryEncoder, Linear, LstmEncoder, MlpEncoder, Packing, build_encoder, uniform_var,
+};

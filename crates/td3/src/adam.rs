@@ -1,0 +1,114 @@
+//! Adam (Kingma & Ba) over a fixed, name-sorted set of candle [`Var`]s, with its state exposed
+//! so checkpoints can save and restore it exactly. With zero weight decay this is the update
+//! of candle's `AdamW` and PyTorch's `Adam`:
+//! `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
+//! `theta <- theta - lr (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)`.
+
+use candle_core::{Tensor, Var, backprop::GradStore};
+
+use crate::error::Result;
+
+/// Adam hyperparameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct AdamParams {
+    pub(crate) lr: f64,
+    pub(crate) beta1: f64,
+    pub(crate) beta2: f64,
+    pub(crate) eps: f64,
+}
+
+#[derive(Debug)]
+pub(crate) struct Adam {
+    p: AdamParams,
+    /// `(name, var)` sorted by name: a fixed order independent of `HashMap` iteration.
+    pub(crate) vars: Vec<(String, Var)>,
+    pub(crate) m: Vec<Vec<f32>>,
+    pub(crate) v: Vec<Vec<f32>>,
+    pub(crate) step: u64,
+}
+
+impl Adam {
+    pub(crate) fn new(mut vars: Vec<(String, Var)>, p: AdamParams) -> Self {
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m: Vec<Vec<f32>> = vars
+            .iter()
+            .map(|(_, v)| vec![0.0; v.elem_count()])
+            .collect();
+        let v = m.clone();
+        Self {
+            p,
+            vars,
+            m,
+            v,
+            step: 0,
+        }
+    }
+
+    /// One step on the gradients in `grads`; variables without a gradient are left alone.
+    pub(crate) fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step += 1;
+        let t = self.step as i32;
+        let bc1 = 1.0 - self.p.beta1.powi(t);
+        let bc2 = 1.0 - self.p.beta2.powi(t);
+        let (b1, b2) = (self.p.beta1 as f32, self.p.beta2 as f32);
+        let step_size = (self.p.lr / bc1) as f32;
+        let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
+        let eps = self.p.eps as f32;
+        for (k, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let g = g.flatten_all()?.to_vec1::<f32>()?;
+            let mut w = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            let (m, v) = (&mut self.m[k], &mut self.v[k]);
+            for i in 0..w.len() {
+                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+                w[i] -= step_size * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
+            }
+            var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    /// Two steps on f(w) = sum(w^2 / 2) (gradient w) against the formula evaluated by hand.
+    #[test]
+    fn matches_the_adam_formula() {
+        let w = Var::from_vec(vec![1.0f32, -2.0], 2, &Device::Cpu).unwrap();
+        let p = AdamParams {
+            lr: 0.1,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        };
+        let mut opt = Adam::new(vec![("w".into(), w.clone())], p);
+        let mut expect = [1.0f64, -2.0];
+        let (mut m, mut v) = ([0.0f64; 2], [0.0f64; 2]);
+        for t in 1..=2 {
+            let loss = (w.as_tensor().sqr().unwrap().sum_all().unwrap() * 0.5).unwrap();
+            opt.step(&loss.backward().unwrap()).unwrap();
+            for i in 0..2 {
+                let g = expect[i];
+                m[i] = 0.9 * m[i] + 0.1 * g;
+                v[i] = 0.999 * v[i] + 0.001 * g * g;
+                let mh = m[i] / (1.0 - 0.9f64.powi(t));
+                let vh = v[i] / (1.0 - 0.999f64.powi(t));
+                expect[i] -= 0.1 * mh / (vh.sqrt() + 1e-8);
+            }
+        }
+        let got = w.as_tensor().to_vec1::<f32>().unwrap();
+        for i in 0..2 {
+            assert!(
+                (got[i] as f64 - expect[i]).abs() < 1e-5,
+                "{got:?} vs {expect:?}"
+            );
+        }
+        assert_eq!(opt.step, 2);
+    }
+}

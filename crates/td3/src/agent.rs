@@ -1,0 +1,1219 @@
+//! The TD3 agent: six networks, two optimisers, the update, acting, and checkpoints.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Read, Write};
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::adam::{Adam, AdamParams};
+use crate::buffer::{Batch, History, ReplayBuffer};
+use crate::bytes::{ByteReader, ByteWriter};
+use crate::config::{ActionBounds, Td3Config, Td3Params};
+use crate::error::{Result, Td3Error, check_finite, check_len, corrupt};
+use crate::nets::{GradMode, Net, Packing, Role, param_count};
+
+/// What one [`Agent::update`] did.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct UpdateStats {
+    /// Sum of the two critics' mean squared TD errors.
+    pub critic_loss: f32,
+    /// `-Q1(o, mu(o, h), h).mean()` when this update included the delayed actor step.
+    pub actor_loss: Option<f32>,
+    /// Mean of `Q1(o, a, h)` over the batch (before the critic step).
+    pub q_mean: f32,
+    /// Zero-based index of this update.
+    pub update_index: u64,
+}
+
+const NET_NAMES: [&str; 3] = ["actor", "critic1", "critic2"];
+const CKPT_MAGIC: &[u8; 8] = b"TD3CKPT1";
+const POLICY_MAGIC: &[u8; 8] = b"TD3POLI1";
+const TARGET_PREFIX: &str = "target.";
+/// Largest accepted observation or action size.
+const MAX_DIM: usize = 1 << 20;
+/// Largest accepted parameter count of actor + two critics (1 GiB of `f32`).
+const MAX_PARAMS: u128 = 1 << 28;
+
+fn lock(vm: &VarMap) -> std::sync::MutexGuard<'_, HashMap<String, Var>> {
+    // A poisoned lock only means another thread panicked; the map itself is intact.
+    vm.data().lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Name-sorted `(name, var)` pairs of `vm` whose name starts with `prefix`.
+fn sorted_vars(vm: &VarMap, prefix: &str) -> Vec<(String, Var)> {
+    let mut v: Vec<(String, Var)> = lock(vm)
+        .iter()
+        .filter(|(k, _)| k.starts_with(prefix))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Builds the three networks named actor/critic1/critic2 in `vm`.
+fn build_nets(
+    vm: &VarMap,
+    p: &Td3Params,
+    obs_dim: usize,
+    bounds: &ActionBounds,
+    rng: &mut ChaCha8Rng,
+) -> Result<[Net; 3]> {
+    Ok([
+        Net::new(vm, NET_NAMES[0], Role::Actor, p, obs_dim, bounds, rng)?,
+        Net::new(vm, NET_NAMES[1], Role::Critic, p, obs_dim, bounds, rng)?,
+        Net::new(vm, NET_NAMES[2], Role::Critic, p, obs_dim, bounds, rng)?,
+    ])
+}
+
+/// `y = r + gamma (1 - terminated) min(q1, q2)`, the clipped double-Q backup.
+pub(crate) fn clipped_double_q_backup(
+    reward: &Tensor,
+    terminated: &Tensor,
+    q1: &Tensor,
+    q2: &Tensor,
+    gamma: f64,
+) -> Result<Tensor> {
+    let not_done = terminated.affine(-1.0, 1.0)?;
+    Ok((reward + (q1.minimum(q2)? * not_done)?.affine(gamma, 0.0)?)?.detach())
+}
+
+/// Target policy smoothing: `clip(a + clip(noise, -c, c), low, high)`.
+pub(crate) fn smooth_action(
+    a: &Tensor,
+    noise: &Tensor,
+    clip: f64,
+    low: &Tensor,
+    high: &Tensor,
+) -> Result<Tensor> {
+    let n = noise.clamp(-clip as f32, clip as f32)?;
+    Ok((a + n)?.broadcast_maximum(low)?.broadcast_minimum(high)?)
+}
+
+/// Batch arrays as tensors.
+struct BatchTensors {
+    obs: Tensor,
+    action: Tensor,
+    reward: Tensor,
+    next_obs: Tensor,
+    terminated: Tensor,
+    hist: Tensor,
+    pack: Packing,
+    next_hist: Tensor,
+    next_pack: Packing,
+}
+
+impl BatchTensors {
+    fn new(b: &Batch) -> Result<Self> {
+        let dev = &Device::Cpu;
+        let (n, od, ad, l) = (b.size, b.obs_dim, b.act_dim, b.history_len);
+        let d = od + ad;
+        let pack = Packing::new(&b.hist_len, l);
+        let next_pack = Packing::new(&b.next_hist_len, l);
+        let hist = Tensor::from_vec(pack.pack(&b.hist, d), (pack.total_rows(), d), dev)?;
+        let next_hist = Tensor::from_vec(
+            next_pack.pack(&b.next_hist, d),
+            (next_pack.total_rows(), d),
+            dev,
+        )?;
+        Ok(Self {
+            obs: Tensor::from_slice(&b.obs, (n, od), dev)?,
+            action: Tensor::from_slice(&b.action, (n, ad), dev)?,
+            reward: Tensor::from_slice(&b.reward, n, dev)?,
+            next_obs: Tensor::from_slice(&b.next_obs, (n, od), dev)?,
+            terminated: Tensor::from_slice(&b.terminated, n, dev)?,
+            hist,
+            pack,
+            next_hist,
+            next_pack,
+        })
+    }
+}
+
+/// Deterministic actions of `net` for a batch of (observation, history) pairs.
+fn policy_actions(
+    net: &Net,
+    l: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    obs: &[&[f32]],
+    histories: &[&History],
+) -> Result<Vec<Vec<f32>>> {
+    check_len("histories", obs.len(), histories.len())?;
+    let n = obs.len();
+    if n == 0 {
+        return Ok(vec![]);
+    }
+    let d = obs_dim + act_dim;
+    let mut o = Vec::with_capacity(n * obs_dim);
+    let mut h = vec![0.0f32; n * l * d];
+    let mut lens = Vec::with_capacity(n);
+    for (k, (ob, hi)) in obs.iter().zip(histories).enumerate() {
+        check_len("observation", obs_dim, ob.len())?;
+        check_finite("observation", ob)?;
+        check_len("history observation", obs_dim, hi.obs_dim())?;
+        check_len("history action", act_dim, hi.act_dim())?;
+        o.extend_from_slice(ob);
+        lens.push(hi.write_window(l, &mut h[k * l * d..(k + 1) * l * d]));
+    }
+    let o = Tensor::from_vec(o, (n, obs_dim), &Device::Cpu)?;
+    let pack = Packing::new(&lens, l);
+    let h = Tensor::from_vec(pack.pack(&h, d), (pack.total_rows(), d), &Device::Cpu)?;
+    let a = net.forward(&o, None, &h, &pack, GradMode::Detached)?;
+    Ok(a.to_vec2::<f32>()?)
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RngState {
+    seed: [u8; 32],
+    stream: u64,
+    word_pos: String,
+}
+
+impl RngState {
+    fn of(rng: &ChaCha8Rng) -> Self {
+        Self {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+    fn restore(&self) -> Result<ChaCha8Rng> {
+        let pos: u128 = self
+            .word_pos
+            .parse()
+            .map_err(|_| corrupt("bad RNG word position"))?;
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(pos);
+        Ok(rng)
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CheckpointMeta {
+    params: Td3Params,
+    obs_dim: usize,
+    bounds: ActionBounds,
+    updates_done: u64,
+    actor_adam_steps: u64,
+    critic_adam_steps: u64,
+    rng: RngState,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PolicyMeta {
+    params: Td3Params,
+    obs_dim: usize,
+    bounds: ActionBounds,
+}
+
+/// Serialises `(name, shape, data)` entries in the safetensors format (F32, sorted by name).
+fn safetensors_bytes(entries: &BTreeMap<String, (Vec<usize>, Vec<f32>)>) -> Vec<u8> {
+    let mut header = serde_json::Map::new();
+    let mut off = 0usize;
+    for (name, (shape, data)) in entries {
+        let end = off + 4 * data.len();
+        header.insert(
+            name.clone(),
+            serde_json::json!({"dtype": "F32", "shape": shape, "data_offsets": [off, end]}),
+        );
+        off = end;
+    }
+    let mut h = serde_json::Value::Object(header).to_string().into_bytes();
+    // Pad the header with spaces to 8-byte alignment, as the reference writer does.
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let mut w = ByteWriter::default();
+    w.u64(h.len() as u64);
+    w.buf.extend_from_slice(&h);
+    for (_, data) in entries.values() {
+        w.f32s(data);
+    }
+    w.buf
+}
+
+fn var_entry(v: &Var) -> Result<(Vec<usize>, Vec<f32>)> {
+    Ok((
+        v.dims().to_vec(),
+        v.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+    ))
+}
+
+/// Loads safetensors bytes into a name -> tensor map, as a typed error when malformed.
+fn load_safetensors(bytes: &[u8]) -> Result<HashMap<String, Tensor>> {
+    candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
+        .map_err(|e| corrupt(format!("weights: {e}")))
+}
+
+/// Takes `name` from `map` as F32 data of the given shape.
+fn take_tensor(map: &mut HashMap<String, Tensor>, name: &str, dims: &[usize]) -> Result<Tensor> {
+    let t = map.remove(name).ok_or_else(|| Td3Error::Mismatch {
+        reason: format!("missing tensor `{name}`"),
+    })?;
+    if t.dims() != dims || t.dtype() != candle_core::DType::F32 {
+        return Err(Td3Error::Mismatch {
+            reason: format!(
+                "tensor `{name}`: expected F32 {dims:?}, found {:?} {:?}",
+                t.dtype(),
+                t.dims()
+            ),
+        });
+    }
+    Ok(t)
+}
+
+fn no_extra(map: &HashMap<String, Tensor>) -> Result<()> {
+    if let Some(name) = map.keys().min() {
+        return Err(Td3Error::Mismatch {
+            reason: format!("unexpected tensor `{name}`"),
+        });
+    }
+    Ok(())
+}
+
+fn write_framed<W: Write>(mut w: W, magic: &[u8; 8], meta: &[u8], weights: &[u8]) -> Result<()> {
+    let mut b = ByteWriter::default();
+    b.buf.extend_from_slice(magic);
+    b.bytes(meta);
+    b.bytes(weights);
+    w.write_all(&b.buf)?;
+    w.flush()?;
+    Ok(())
+}
+
+fn read_framed<R: Read>(mut r: R, magic: &[u8; 8]) -> Result<(Vec<u8>, Vec<u8>)> {
+    let mut data = Vec::new();
+    r.read_to_end(&mut data)?;
+    let mut rd = ByteReader::new(&data);
+    if rd.take(8)? != magic {
+        return Err(corrupt("bad magic: not a td3 checkpoint of this kind"));
+    }
+    let meta = rd.bytes()?.to_vec();
+    let weights = rd.bytes()?.to_vec();
+    if !rd.is_at_end() {
+        return Err(corrupt("trailing bytes"));
+    }
+    Ok((meta, weights))
+}
+
+/// A memory-based TD3 agent: actor `mu`, twin critics `Q1`, `Q2`, their targets, and Adam.
+pub struct Agent {
+    config: Td3Config,
+    obs_dim: usize,
+    bounds: ActionBounds,
+    nets: [Net; 3],
+    targets: [Net; 3],
+    online: VarMap,
+    target: VarMap,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    rng: ChaCha8Rng,
+    updates: u64,
+    low: Tensor,
+    high: Tensor,
+}
+
+impl std::fmt::Debug for Agent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Agent")
+            .field("config", &self.config)
+            .field("obs_dim", &self.obs_dim)
+            .field("bounds", &self.bounds)
+            .field("updates", &self.updates)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Agent {
+    /// A fresh agent; weights and all later noise come from `ChaCha8Rng::seed_from_u64(seed)`.
+    /// Targets start as exact copies of the online networks.
+    pub fn new(config: Td3Config, obs_dim: usize, bounds: ActionBounds) -> Result<Self> {
+        bounds.check()?;
+        // The upper limits keep corrupt checkpoints from requesting absurd allocations.
+        for (field, v) in [("obs_dim", obs_dim), ("act_dim", bounds.dim())] {
+            if v == 0 || v > MAX_DIM {
+                return Err(Td3Error::InvalidParameter {
+                    field,
+                    value: v.to_string(),
+                    expected: "in 1..=1048576",
+                });
+            }
+        }
+        let p = config.params().clone();
+        let total: u128 = [Role::Actor, Role::Critic, Role::Critic]
+            .iter()
+            .map(|&r| param_count(&p, obs_dim, bounds.dim(), r))
+            .sum();
+        if total > MAX_PARAMS {
+            return Err(Td3Error::InvalidParameter {
+                field: "hidden",
+                value: format!("{total} parameters per network set"),
+                expected: "networks with at most 2^28 parameters in all",
+            });
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
+        let online = VarMap::new();
+        let nets = build_nets(&online, &p, obs_dim, &bounds, &mut rng)?;
+        let target = VarMap::new();
+        // Target weights are overwritten by the hard copy, so their draws use a throwaway RNG
+        // and do not shift the agent's stream.
+        let targets = build_nets(
+            &target,
+            &p,
+            obs_dim,
+            &bounds,
+            &mut ChaCha8Rng::seed_from_u64(0),
+        )?;
+        let adam = |lr| AdamParams {
+            lr,
+            beta1: p.adam_beta1,
+            beta2: p.adam_beta2,
+            eps: p.adam_eps,
+        };
+        let actor_opt = Adam::new(sorted_vars(&online, "actor."), adam(p.actor_lr));
+        let critic_opt = Adam::new(sorted_vars(&online, "critic"), adam(p.critic_lr));
+        let ad = bounds.dim();
+        let low = Tensor::from_slice(&bounds.low, (1, ad), &Device::Cpu)?;
+        let high = Tensor::from_slice(&bounds.high, (1, ad), &Device::Cpu)?;
+        let agent = Self {
+            config,
+            obs_dim,
+            bounds,
+            nets,
+            targets,
+            online,
+            target,
+            actor_opt,
+            critic_opt,
+            rng,
+            updates: 0,
+            low,
+            high,
+        };
+        agent.soft_update(0.0, "")?;
+        Ok(agent)
+    }
+
+    /// Observation size.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    /// Action size.
+    pub fn act_dim(&self) -> usize {
+        self.bounds.dim()
+    }
+    /// The checked configuration.
+    pub fn config(&self) -> &Td3Config {
+        &self.config
+    }
+    /// The action bounds.
+    pub fn bounds(&self) -> &ActionBounds {
+        &self.bounds
+    }
+    /// Updates performed so far.
+    pub fn updates_done(&self) -> u64 {
+        self.updates
+    }
+    /// A fresh acting window sized for this agent.
+    pub fn new_history(&self) -> History {
+        History::new(self.obs_dim, self.act_dim(), self.config.history_len())
+    }
+
+    /// `target <- rho target + (1 - rho) online` for every target variable whose name starts
+    /// with `prefix`, matched by name (`rho = 0` is a hard copy).
+    fn soft_update(&self, rho: f64, prefix: &str) -> Result<()> {
+        let online = lock(&self.online);
+        for (name, t) in lock(&self.target)
+            .iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+        {
+            let o = online.get(name).ok_or_else(|| Td3Error::Mismatch {
+                reason: format!("target variable `{name}` has no online counterpart"),
+            })?;
+            if rho == 0.0 {
+                t.set(o.as_tensor())?;
+            } else {
+                let new =
+                    (t.as_tensor().affine(rho, 0.0)? + o.as_tensor().affine(1.0 - rho, 0.0)?)?;
+                t.set(&new)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The action for `obs` given the current episode's `history` (the pairs before `obs`).
+    /// With `explore`, adds `N(0, act_noise)` noise from the agent's RNG; always clipped to
+    /// the bounds.
+    pub fn act(&mut self, obs: &[f32], history: &History, explore: bool) -> Result<Vec<f32>> {
+        let l = self.config.history_len();
+        let mut a = policy_actions(
+            &self.nets[0],
+            l,
+            self.obs_dim,
+            self.act_dim(),
+            &[obs],
+            &[history],
+        )?
+        .pop()
+        // One input row gives one output row.
+        .expect("one action");
+        if explore {
+            let sd = self.config.params().act_noise;
+            let normal = Normal::new(0.0, sd).map_err(|_| Td3Error::InvalidParameter {
+                field: "act_noise",
+                value: sd.to_string(),
+                expected: "finite and >= 0",
+            })?;
+            for x in &mut a {
+                *x += normal.sample(&mut self.rng) as f32;
+            }
+        }
+        self.bounds.clamp(&mut a);
+        Ok(a)
+    }
+
+    /// Deterministic actions for many (observation, history) pairs at once.
+    pub fn act_batch(&self, obs: &[&[f32]], histories: &[&History]) -> Result<Vec<Vec<f32>>> {
+        let l = self.config.history_len();
+        policy_actions(
+            &self.nets[0],
+            l,
+            self.obs_dim,
+            self.act_dim(),
+            obs,
+            histories,
+        )
+    }
+
+    /// A uniformly random action within the bounds, from the agent's RNG (warm-up).
+    pub fn random_action(&mut self) -> Vec<f32> {
+        let b = &self.bounds;
+        b.low
+            .iter()
+            .zip(&b.high)
+            .map(|(&l, &h)| l + (h - l) * self.rng.random::<f32>())
+            .collect()
+    }
+
+    /// The TD target `y` for a batch, with the given smoothing noise `[B * act_dim]`
+    /// (before clipping). No autograd.
+    fn td_target(&self, t: &BatchTensors, noise: &Tensor) -> Result<Tensor> {
+        let p = self.config.params();
+        let [ta, tq1, tq2] = &self.targets;
+        let det = GradMode::Detached;
+        let a2 = ta.forward(&t.next_obs, None, &t.next_hist, &t.next_pack, det)?;
+        let a2 = smooth_action(&a2, noise, p.noise_clip, &self.low, &self.high)?;
+        let q1 = tq1.forward(&t.next_obs, Some(&a2), &t.next_hist, &t.next_pack, det)?;
+        let q2 = tq2.forward(&t.next_obs, Some(&a2), &t.next_hist, &t.next_pack, det)?;
+        clipped_double_q_backup(&t.reward, &t.terminated, &q1, &q2, p.gamma)
+    }
+
+    /// One TD3 update on a mini-batch sampled from `buffer` with the agent's RNG: the twin
+    /// critic step every call; the actor step and Polyak averaging of all three targets when
+    /// `update_index % policy_delay == 0`.
+    ///
+    /// A [`Td3Error::NonFiniteLoss`] names the update index; after an actor-loss failure the
+    /// critics of that update have already stepped, so treat the agent as diverged (reload a
+    /// checkpoint) rather than continuing.
+    pub fn update(&mut self, buffer: &ReplayBuffer) -> Result<UpdateStats> {
+        check_len("buffer observation", self.obs_dim, buffer.obs_dim())?;
+        check_len("buffer action", self.act_dim(), buffer.act_dim())?;
+        let p = self.config.params().clone();
+        let idx = self.updates;
+        let batch = buffer.sample_batch(p.batch_size, p.history_len, &mut self.rng)?;
+        let normal = Normal::new(0.0, p.target_noise).map_err(|_| Td3Error::InvalidParameter {
+            field: "target_noise",
+            value: p.target_noise.to_string(),
+            expected: "finite and >= 0",
+        })?;
+        let noise: Vec<f32> = (0..batch.size * self.act_dim())
+            .map(|_| normal.sample(&mut self.rng) as f32)
+            .collect();
+        let noise = Tensor::from_vec(noise, (batch.size, self.act_dim()), &Device::Cpu)?;
+        let t = BatchTensors::new(&batch)?;
+        let y = self.td_target(&t, &noise)?;
+
+        let [actor, q1n, q2n] = &self.nets;
+        let lens = &t.pack;
+        let q1 = q1n.forward(&t.obs, Some(&t.action), &t.hist, lens, GradMode::Track)?;
+        let q2 = q2n.forward(&t.obs, Some(&t.action), &t.hist, lens, GradMode::Track)?;
+        let loss = ((&q1 - &y)?.sqr()?.mean_all()? + (&q2 - &y)?.sqr()?.mean_all()?)?;
+        let critic_loss = loss.to_scalar::<f32>()?;
+        if !critic_loss.is_finite() {
+            return Err(Td3Error::NonFiniteLoss {
+                which: "critic",
+                update_index: idx,
+            });
+        }
+        let q_mean = q1.mean_all()?.to_scalar::<f32>()?;
+        let grads = loss.backward()?;
+        self.critic_opt.step(&grads)?;
+
+        let mut actor_loss = None;
+        if idx % p.policy_delay as u64 == 0 {
+            // The critic is a fixed function here: its memory branch runs without autograd and
+            // its other weights are constants, so gradients reach only the actor.
+            let mem_q = q1n.memory(&t.hist, lens, GradMode::Detached)?;
+            let a = actor.forward(&t.obs, None, &t.hist, lens, GradMode::Track)?;
+            let q = q1n.head(&t.obs, Some(&a), mem_q.as_ref(), GradMode::Detached)?;
+            let loss = q.mean_all()?.neg()?;
+            let v = loss.to_scalar::<f32>()?;
+            if !v.is_finite() {
+                return Err(Td3Error::NonFiniteLoss {
+                    which: "actor",
+                    update_index: idx,
+                });
+            }
+            let grads = loss.backward()?;
+            self.actor_opt.step(&grads)?;
+            self.soft_update(p.polyak, "")?;
+            actor_loss = Some(v);
+        }
+        self.updates += 1;
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            q_mean,
+            update_index: idx,
+        })
+    }
+
+    /// Writes the whole agent: weights of the six networks and the Adam moments (one
+    /// safetensors blob), plus configuration, counters and RNG state (JSON).
+    pub fn save_checkpoint<W: Write>(&self, w: W) -> Result<()> {
+        let mut entries = BTreeMap::new();
+        for (name, v) in sorted_vars(&self.online, "") {
+            entries.insert(name, var_entry(&v)?);
+        }
+        for (name, v) in sorted_vars(&self.target, "") {
+            entries.insert(format!("{TARGET_PREFIX}{name}"), var_entry(&v)?);
+        }
+        for (tag, opt) in [("actor", &self.actor_opt), ("critic", &self.critic_opt)] {
+            for (k, (name, v)) in opt.vars.iter().enumerate() {
+                let dims = v.dims().to_vec();
+                entries.insert(
+                    format!("adam.{tag}.m.{name}"),
+                    (dims.clone(), opt.m[k].clone()),
+                );
+                entries.insert(format!("adam.{tag}.v.{name}"), (dims, opt.v[k].clone()));
+            }
+        }
+        let meta = CheckpointMeta {
+            params: self.config.params().clone(),
+            obs_dim: self.obs_dim,
+            bounds: self.bounds.clone(),
+            updates_done: self.updates,
+            actor_adam_steps: self.actor_opt.step,
+            critic_adam_steps: self.critic_opt.step,
+            rng: RngState::of(&self.rng),
+        };
+        let meta = serde_json::to_vec(&meta).map_err(|e| corrupt(e.to_string()))?;
+        write_framed(w, CKPT_MAGIC, &meta, &safetensors_bytes(&entries))
+    }
+
+    /// Restores an agent written by [`Agent::save_checkpoint`]; training continues exactly as
+    /// if it had not been interrupted (given the same replay buffer).
+    pub fn load_checkpoint<R: Read>(r: R) -> Result<Self> {
+        let (meta, weights) = read_framed(r, CKPT_MAGIC)?;
+        let meta: CheckpointMeta =
+            serde_json::from_slice(&meta).map_err(|e| corrupt(format!("metadata: {e}")))?;
+        let config = meta.params.check()?;
+        let mut agent = Self::new(config, meta.obs_dim, meta.bounds)?;
+        let mut map = load_safetensors(&weights)?;
+        for (vm, prefix) in [(&agent.online, ""), (&agent.target, TARGET_PREFIX)] {
+            for (name, v) in sorted_vars(vm, "") {
+                v.set(&take_tensor(
+                    &mut map,
+                    &format!("{prefix}{name}"),
+                    v.dims(),
+                )?)?;
+            }
+        }
+        for (tag, opt) in [
+            ("actor", &mut agent.actor_opt),
+            ("critic", &mut agent.critic_opt),
+        ] {
+            for k in 0..opt.vars.len() {
+                let (name, v) = &opt.vars[k];
+                let dims = v.dims().to_vec();
+                let m = take_tensor(&mut map, &format!("adam.{tag}.m.{name}"), &dims)?;
+                let vv = take_tensor(&mut map, &format!("adam.{tag}.v.{name}"), &dims)?;
+                opt.m[k] = m.flatten_all()?.to_vec1::<f32>()?;
+                opt.v[k] = vv.flatten_all()?.to_vec1::<f32>()?;
+            }
+        }
+        no_extra(&map)?;
+        agent.actor_opt.step = meta.actor_adam_steps;
+        agent.critic_opt.step = meta.critic_adam_steps;
+        agent.updates = meta.updates_done;
+        agent.rng = meta.rng.restore()?;
+        Ok(agent)
+    }
+
+    /// Writes the actor's weights, the configuration and the bounds: everything
+    /// [`Policy::load`] needs to act.
+    pub fn export_policy<W: Write>(&self, w: W) -> Result<()> {
+        let mut entries = BTreeMap::new();
+        for (name, v) in sorted_vars(&self.online, "actor.") {
+            entries.insert(name, var_entry(&v)?);
+        }
+        let meta = PolicyMeta {
+            params: self.config.params().clone(),
+            obs_dim: self.obs_dim,
+            bounds: self.bounds.clone(),
+        };
+        let meta = serde_json::to_vec(&meta).map_err(|e| corrupt(e.to_string()))?;
+        write_framed(w, POLICY_MAGIC, &meta, &safetensors_bytes(&entries))
+    }
+
+    /// Online (`target = false`) or target network variables as name -> tensor (detached
+    /// copies), for inspection and tests.
+    pub fn named_weights(&self, target: bool) -> Result<BTreeMap<String, Tensor>> {
+        let vm = if target { &self.target } else { &self.online };
+        sorted_vars(vm, "")
+            .into_iter()
+            .map(|(k, v)| Ok((k, v.as_detached_tensor().copy()?)))
+            .collect()
+    }
+}
+
+/// A deterministic policy loaded from [`Agent::export_policy`], for evaluation.
+#[derive(Debug)]
+pub struct Policy {
+    config: Td3Config,
+    obs_dim: usize,
+    bounds: ActionBounds,
+    actor: Net,
+}
+
+impl Policy {
+    /// Reads an exported policy.
+    pub fn load<R: Read>(r: R) -> Result<Self> {
+        let (meta, weights) = read_framed(r, POLICY_MAGIC)?;
+        let meta: PolicyMeta =
+            serde_json::from_slice(&meta).map_err(|e| corrupt(format!("metadata: {e}")))?;
+        let config = meta.params.check()?;
+        meta.bounds.check()?;
+        let vm = VarMap::new();
+        let actor = Net::new(
+            &vm,
+            NET_NAMES[0],
+            Role::Actor,
+            config.params(),
+            meta.obs_dim,
+            &meta.bounds,
+            &mut ChaCha8Rng::seed_from_u64(0),
+        )?;
+        let mut map = load_safetensors(&weights)?;
+        for (name, v) in sorted_vars(&vm, "") {
+            v.set(&take_tensor(&mut map, &name, v.dims())?)?;
+        }
+        no_extra(&map)?;
+        Ok(Self {
+            config,
+            obs_dim: meta.obs_dim,
+            bounds: meta.bounds,
+            actor,
+        })
+    }
+    /// Observation size.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    /// Action size.
+    pub fn act_dim(&self) -> usize {
+        self.bounds.dim()
+    }
+    /// The configuration the policy was trained with.
+    pub fn config(&self) -> &Td3Config {
+        &self.config
+    }
+    /// The action bounds.
+    pub fn bounds(&self) -> &ActionBounds {
+        &self.bounds
+    }
+    /// A fresh acting window sized for this policy.
+    pub fn new_history(&self) -> History {
+        History::new(self.obs_dim, self.act_dim(), self.config.history_len())
+    }
+    /// The deterministic action `mu(obs, history)`.
+    pub fn act(&self, obs: &[f32], history: &History) -> Result<Vec<f32>> {
+        let mut v = self.act_batch(&[obs], &[history])?;
+        // One input row gives one output row.
+        Ok(v.pop().expect("one action"))
+    }
+    /// Deterministic actions for many (observation, history) pairs.
+    pub fn act_batch(&self, obs: &[&[f32]], histories: &[&History]) -> Result<Vec<Vec<f32>>> {
+        let l = self.config.history_len();
+        policy_actions(&self.actor, l, self.obs_dim, self.act_dim(), obs, histories)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::buffer::Transition;
+    use crate::config::EncoderKind;
+
+    fn small_params(l: usize) -> Td3Params {
+        Td3Params {
+            history_len: l,
+            hidden: 8,
+            mem_pre_layers: vec![8],
+            mem_after_layers: vec![6],
+            cur_layers: vec![8, 8],
+            comb_layers: vec![8],
+            batch_size: 16,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            seed: 5,
+            ..Td3Params::default()
+        }
+    }
+
+    fn agent(p: &Td3Params) -> Agent {
+        let b = ActionBounds::new(vec![-1.0, 0.0], vec![1.0, 3.0]).unwrap();
+        Agent::new(p.check().unwrap(), 3, b).unwrap()
+    }
+
+    fn buffer(n: usize, reward_scale: f32) -> ReplayBuffer {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut buf = ReplayBuffer::new(3, 2, 1000).unwrap();
+        let mut o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for i in 0..n {
+            let next: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            buf.push(&Transition {
+                obs: &o,
+                action: &[rng.random_range(-1.0..1.0), rng.random_range(0.0..3.0)],
+                reward: reward_scale * rng.random_range(-1.0f32..1.0),
+                next_obs: &next,
+                terminated: i % 7 == 6,
+                truncated: i % 11 == 10,
+            })
+            .unwrap();
+            o = next;
+        }
+        buf
+    }
+
+    fn weights_equal(a: &BTreeMap<String, Tensor>, b: &BTreeMap<String, Tensor>) -> bool {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|((ka, ta), (kb, tb))| {
+                ka == kb
+                    && ta.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+                        == tb.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            })
+    }
+
+    #[test]
+    fn variable_names_follow_pytorch_conventions() {
+        let a = agent(&small_params(4));
+        let w = a.named_weights(false).unwrap();
+        for name in [
+            "actor.mem_pre.0.weight",
+            "actor.lstm.weight_ih_l0",
+            "actor.lstm.weight_hh_l0",
+            "actor.lstm.bias_ih_l0",
+            "actor.lstm.bias_hh_l0",
+            "actor.mem_after.0.weight",
+            "actor.cur.1.bias",
+            "actor.comb.0.weight",
+            "actor.out.weight",
+            "critic1.cur.0.weight",
+            "critic2.out.bias",
+        ] {
+            assert!(w.contains_key(name), "{name} missing");
+        }
+        assert_eq!(w["actor.lstm.weight_hh_l0"].dims(), &[32, 8]);
+        // The size estimate used to refuse huge networks is exact.
+        let count = |prefix: &str| -> u128 {
+            w.iter()
+                .filter(|(k, _)| k.starts_with(prefix))
+                .map(|(_, t)| t.elem_count() as u128)
+                .sum()
+        };
+        let p = small_params(4);
+        assert_eq!(count("actor."), param_count(&p, 3, 2, Role::Actor));
+        assert_eq!(count("critic1."), param_count(&p, 3, 2, Role::Critic));
+        let mp = Td3Params {
+            encoder: EncoderKind::Mlp,
+            ..small_params(4)
+        };
+        let mw = agent(&mp).named_weights(false).unwrap();
+        let mcount: u128 = mw
+            .iter()
+            .filter(|(k, _)| k.starts_with("critic2."))
+            .map(|(_, t)| t.elem_count() as u128)
+            .sum();
+        assert_eq!(mcount, param_count(&mp, 3, 2, Role::Critic));
+        let huge = Td3Params {
+            hidden: 1 << 16,
+            ..small_params(4)
+        };
+        assert!(matches!(
+            Agent::new(
+                huge.check().unwrap(),
+                3,
+                ActionBounds::uniform(1, -1.0, 1.0).unwrap()
+            ),
+            Err(Td3Error::InvalidParameter {
+                field: "hidden",
+                ..
+            })
+        ));
+        assert_eq!(w["critic1.cur.0.weight"].dims(), &[8, 5]);
+        let mlp = agent(&Td3Params {
+            encoder: EncoderKind::Mlp,
+            ..small_params(4)
+        });
+        assert_eq!(
+            mlp.named_weights(false).unwrap()["actor.mlp_enc.weight"].dims(),
+            &[8, 32]
+        );
+        let plain = agent(&small_params(0));
+        assert!(
+            !plain
+                .named_weights(false)
+                .unwrap()
+                .keys()
+                .any(|k| k.contains("mem"))
+        );
+    }
+
+    #[test]
+    fn targets_start_as_copies_and_follow_polyak() {
+        let p = small_params(3);
+        let mut a = agent(&p);
+        assert!(weights_equal(
+            &a.named_weights(false).unwrap(),
+            &a.named_weights(true).unwrap()
+        ));
+        let buf = buffer(50, 1.0);
+        // Update 0 includes the actor step and the Polyak step on all targets.
+        let before = a.named_weights(true).unwrap();
+        let s = a.update(&buf).unwrap();
+        assert!(s.actor_loss.is_some());
+        let online = a.named_weights(false).unwrap();
+        let after = a.named_weights(true).unwrap();
+        let rho = p.polyak as f32;
+        let mut moved = 0;
+        for (k, t1) in &after {
+            let t0 = before[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let on = online[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for (i, x) in t1
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .enumerate()
+            {
+                let e = rho * t0[i] + (1.0 - rho) * on[i];
+                assert!((x - e).abs() <= 1e-6 * (1.0 + e.abs()), "{k}[{i}]");
+                moved += usize::from(*x != t0[i]);
+            }
+        }
+        assert!(moved > 0);
+        // Update 1 is critic-only: targets do not move.
+        let s = a.update(&buf).unwrap();
+        assert!(s.actor_loss.is_none());
+        assert_eq!(s.update_index, 1);
+        assert!(weights_equal(&after, &a.named_weights(true).unwrap()));
+        assert!(!weights_equal(&online, &a.named_weights(false).unwrap()));
+    }
+
+    #[test]
+    fn backup_and_smoothing_hand_computed() {
+        let t = |v: &[f32]| Tensor::from_slice(v, v.len(), &Device::Cpu).unwrap();
+        let y = clipped_double_q_backup(
+            &t(&[1.0, 2.0, -1.0]),
+            &t(&[0.0, 1.0, 0.0]),
+            &t(&[3.0, 5.0, -2.0]),
+            &t(&[4.0, 1.0, -3.0]),
+            0.5,
+        )
+        .unwrap();
+        assert_eq!(y.to_vec1::<f32>().unwrap(), vec![2.5, 2.0, -2.5]);
+        let m = |v: &[f32]| Tensor::from_slice(v, (2, 2), &Device::Cpu).unwrap();
+        let low = Tensor::from_slice(&[-1.0f32, 0.0], (1, 2), &Device::Cpu).unwrap();
+        let high = Tensor::from_slice(&[1.0f32, 3.0], (1, 2), &Device::Cpu).unwrap();
+        let a = smooth_action(
+            &m(&[0.9, 1.0, 0.0, 2.9]),
+            &m(&[0.3, -2.0, -0.1, 0.05]),
+            0.5,
+            &low,
+            &high,
+        )
+        .unwrap();
+        let got = a.to_vec2::<f32>().unwrap();
+        let want = [[1.0, 0.5], [-0.1, 2.95]];
+        for r in 0..2 {
+            for c in 0..2 {
+                assert!((got[r][c] - want[r][c]).abs() < 1e-6, "{got:?}");
+            }
+        }
+    }
+
+    /// The target the update regresses on equals the formula evaluated sample by sample.
+    #[test]
+    fn td_target_matches_per_sample_evaluation() {
+        let p = Td3Params {
+            gamma: 0.7,
+            ..small_params(3)
+        };
+        let a = agent(&p);
+        let buf = buffer(40, 1.0);
+        let batch = buf.gather(&[0, 6, 9, 10, 20], 3);
+        let t = BatchTensors::new(&batch).unwrap();
+        let noise = Tensor::zeros((5, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let y = a.td_target(&t, &noise).unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(batch.terminated, vec![0.0, 1.0, 0.0, 0.0, 1.0]);
+        for k in 0..5 {
+            let one = buf.gather(&[[0, 6, 9, 10, 20][k]], 3);
+            let t1 = BatchTensors::new(&one).unwrap();
+            let [ta, q1, q2] = &a.targets;
+            let d = GradMode::Detached;
+            let a2 = ta
+                .forward(&t1.next_obs, None, &t1.next_hist, &t1.next_pack, d)
+                .unwrap();
+            let v1: f32 = q1
+                .forward(&t1.next_obs, Some(&a2), &t1.next_hist, &t1.next_pack, d)
+                .unwrap()
+                .to_vec1()
+                .unwrap()[0];
+            let v2: f32 = q2
+                .forward(&t1.next_obs, Some(&a2), &t1.next_hist, &t1.next_pack, d)
+                .unwrap()
+                .to_vec1()
+                .unwrap()[0];
+            let e = one.reward[0] + 0.7 * (1.0 - one.terminated[0]) * v1.min(v2);
+            assert!((y[k] - e).abs() < 1e-5, "sample {k}: {} vs {e}", y[k]);
+        }
+    }
+
+    #[test]
+    fn training_is_deterministic_and_resumes_exactly() {
+        let p = small_params(3);
+        let buf = buffer(60, 1.0);
+        let mut a = agent(&p);
+        let mut b = agent(&p);
+        for _ in 0..3 {
+            assert_eq!(
+                a.update(&buf).unwrap().critic_loss,
+                b.update(&buf).unwrap().critic_loss
+            );
+        }
+        assert!(weights_equal(
+            &a.named_weights(false).unwrap(),
+            &b.named_weights(false).unwrap()
+        ));
+        let other = agent(&Td3Params {
+            seed: 6,
+            ..p.clone()
+        });
+        assert!(!weights_equal(
+            &a.named_weights(false).unwrap(),
+            &other.named_weights(false).unwrap()
+        ));
+
+        let mut ckpt = Vec::new();
+        a.save_checkpoint(&mut ckpt).unwrap();
+        let buf_bytes = buf.to_bytes();
+        let h = a.new_history();
+        let run = |ag: &mut Agent, bf: &ReplayBuffer| {
+            let mut log = vec![];
+            for _ in 0..4 {
+                let s = ag.update(bf).unwrap();
+                log.push((s.critic_loss, s.actor_loss, s.q_mean, s.update_index));
+            }
+            (
+                log,
+                ag.act(&[0.1, 0.2, 0.3], &h, true).unwrap(),
+                ag.random_action(),
+            )
+        };
+        let cont = run(&mut a, &buf);
+        let mut resumed = Agent::load_checkpoint(ckpt.as_slice()).unwrap();
+        assert_eq!(resumed.updates_done(), 3);
+        let rbuf = ReplayBuffer::from_bytes(&buf_bytes).unwrap();
+        let res = run(&mut resumed, &rbuf);
+        assert_eq!(cont, res);
+        assert!(weights_equal(
+            &a.named_weights(false).unwrap(),
+            &resumed.named_weights(false).unwrap()
+        ));
+        assert!(weights_equal(
+            &a.named_weights(true).unwrap(),
+            &resumed.named_weights(true).unwrap()
+        ));
+    }
+
+    #[test]
+    fn policy_export_acts_like_the_agent() {
+        let mut a = agent(&small_params(3));
+        let buf = buffer(30, 1.0);
+        a.update(&buf).unwrap();
+        let mut bytes = Vec::new();
+        a.export_policy(&mut bytes).unwrap();
+        let pol = Policy::load(bytes.as_slice()).unwrap();
+        let mut h1 = pol.new_history();
+        let h0 = pol.new_history();
+        h1.push(&[0.5, -0.5, 0.1], &[0.2, 1.0]).unwrap();
+        let obs: [&[f32]; 2] = [&[0.1, 0.2, 0.3], &[-1.0, 0.0, 1.0]];
+        let want = a.act_batch(&obs, &[&h0, &h1]).unwrap();
+        assert_eq!(pol.act_batch(&obs, &[&h0, &h1]).unwrap(), want);
+        assert_eq!(pol.act(obs[1], &h1).unwrap(), want[1]);
+        assert_eq!(a.act(obs[1], &h1, false).unwrap(), want[1]);
+        for act in &want {
+            assert!((-1.0..=1.0).contains(&act[0]) && (0.0..=3.0).contains(&act[1]));
+        }
+        // The history changes the action: the memory branch is live.
+        assert_ne!(a.act_batch(&[obs[1]], &[&h0]).unwrap()[0], want[1]);
+        assert!(matches!(
+            Agent::load_checkpoint(bytes.as_slice()),
+            Err(Td3Error::Corrupt { .. })
+        ));
+    }
+
+    #[test]
+    fn random_and_exploring_actions_stay_in_bounds() {
+        let mut a = agent(&Td3Params {
+            act_noise: 5.0,
+            ..small_params(2)
+        });
+        let h = a.new_history();
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..200 {
+            for act in [
+                a.random_action(),
+                a.act(&[0.3, 0.1, -0.2], &h, true).unwrap(),
+            ] {
+                assert!(
+                    (-1.0..=1.0).contains(&act[0]) && (0.0..=3.0).contains(&act[1]),
+                    "{act:?}"
+                );
+                seen.insert(act[0].to_bits());
+            }
+        }
+        // Noise that large must hit both clip limits and many values in between.
+        assert!(seen.contains(&(-1.0f32).to_bits()) && seen.contains(&1.0f32.to_bits()));
+        assert!(seen.len() > 100);
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        let mut a = agent(&small_params(2));
+        let h = a.new_history();
+        assert!(matches!(
+            a.act(&[0.0; 2], &h, false),
+            Err(Td3Error::DimensionMismatch { .. })
+        ));
+        assert!(matches!(
+            a.act(&[0.0, f32::NAN, 0.0], &h, false),
+            Err(Td3Error::NonFinite { .. })
+        ));
+        let wrong_h = History::new(3, 1, 2);
+        assert!(matches!(
+            a.act(&[0.0; 3], &wrong_h, false),
+            Err(Td3Error::DimensionMismatch { .. })
+        ));
+        assert!(matches!(
+            a.act_batch(&[&[0.0; 3]], &[]),
+            Err(Td3Error::DimensionMismatch { .. })
+        ));
+        assert!(matches!(
+            a.update(&ReplayBuffer::new(3, 2, 5).unwrap()),
+            Err(Td3Error::EmptyBuffer)
+        ));
+        assert!(matches!(
+            a.update(&ReplayBuffer::new(2, 2, 5).unwrap()),
+            Err(Td3Error::DimensionMismatch { .. })
+        ));
+        // Finite but enormous rewards overflow the squared error.
+        let huge = buffer(20, 3e38);
+        a.update(&buffer(20, 1.0)).unwrap();
+        match a.update(&huge) {
+            Err(Td3Error::NonFiniteLoss {
+                which: "critic",
+                update_index,
+            }) => assert_eq!(update_index, 1),
+            other => panic!("expected a non-finite loss, got {other:?}"),
+        }
+        assert!(
+            Agent::new(
+                small_params(2).check().unwrap(),
+                0,
+                ActionBounds::uniform(1, -1.0, 1.0).unwrap()
+            )
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn corrupt_or_mismatched_checkpoints_are_rejected() {
+        let a = agent(&small_params(2));
+        let mut bytes = Vec::new();
+        a.save_checkpoint(&mut bytes).unwrap();
+        assert!(Agent::load_checkpoint(bytes.as_slice()).is_ok());
+        for cut in [0, 7, 20, bytes.len() / 2, bytes.len() - 1] {
+            assert!(
+                matches!(
+                    Agent::load_checkpoint(&bytes[..cut]),
+                    Err(Td3Error::Corrupt { .. })
+                ),
+                "cut {cut}"
+            );
+        }
+        let mut bad = bytes.clone();
+        bad[0] ^= 1;
+        assert!(matches!(
+            Agent::load_checkpoint(bad.as_slice()),
+            Err(Td3Error::Corrupt { .. })
+        ));
+        // Metadata of one agent with the weights of a differently sized one.
+        let other = agent(&Td3Params {
+            hidden: 4,
+            ..small_params(2)
+        });
+        let mut ob = Vec::new();
+        other.save_checkpoint(&mut ob).unwrap();
+        let (meta, _) = read_framed(bytes.as_slice(), CKPT_MAGIC).unwrap();
+        let (_, weights) = read_framed(ob.as_slice(), CKPT_MAGIC).unwrap();
+        let mut mixed = Vec::new();
+        write_framed(&mut mixed, CKPT_MAGIC, &meta, &weights).unwrap();
+        assert!(matches!(
+            Agent::load_checkpoint(mixed.as_slice()),
+            Err(Td3Error::Mismatch { .. })
+        ));
+        // Garbage inside the safetensors blob.
+        let mut junk = Vec::new();
+        write_framed(&mut junk, CKPT_MAGIC, &meta, b"not safetensors").unwrap();
+        assert!(matches!(
+            Agent::load_checkpoint(junk.as_slice()),
+            Err(Td3Error::Corrupt { .. })
+        ));
+        // Corrupting any sampled byte gives an error or a loadable agent, never a panic.
+        for k in 0..300 {
+            let pos = (k * 7919) % bytes.len();
+            let mut b = bytes.clone();
+            b[pos] ^= 0x5a;
+            let _ = Agent::load_checkpoint(b.as_slice());
+        }
+        // Bad JSON metadata.
+        let mut js = Vec::new();
+        write_framed(&mut js, CKPT_MAGIC, b"{", &weights).unwrap();
+        assert!(matches!(
+            Agent::load_checkpoint(js.as_slice()),
+            Err(Td3Error::Corrupt { .. })
+        ));
+    }
+}
