@@ -14,7 +14,8 @@ use std::process::ExitCode;
 
 use qrl_experiments::{TrainOptions, presets, run};
 
-const USAGE: &str = "usage: qaoa6 [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
+const USAGE: &str =
+    "usage: qaoa6 [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
     let args = match support::parse_args(USAGE) {
@@ -24,7 +25,11 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let preset = if args.paper { "qaoa6_d0.01" } else { "qaoa6_quick" };
+    let preset = if args.paper {
+        "qaoa6_d0.01"
+    } else {
+        "qaoa6_quick"
+    };
     let result = presets::load(preset, &args.overrides).and_then(|config| {
         println!(
             "6-qubit QAOA (p = {}, d = {}), preset `{preset}`: {} trajectories",

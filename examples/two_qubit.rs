@@ -14,7 +14,8 @@ use std::process::ExitCode;
 
 use qrl_experiments::{TrainOptions, presets, run};
 
-const USAGE: &str = "usage: two_qubit [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
+const USAGE: &str =
+    "usage: two_qubit [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
     let args = match support::parse_args(USAGE) {
@@ -24,12 +25,15 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let preset = if args.paper { "two_qubit_d0.01" } else { "two_qubit_quick" };
+    let preset = if args.paper {
+        "two_qubit_d0.01"
+    } else {
+        "two_qubit_quick"
+    };
     let result = presets::load(preset, &args.overrides).and_then(|config| {
         println!(
             "2-qubit spin chain (d = {}), preset `{preset}`: {} trajectories",
-            config.env.delta,
-            config.train.trajectories
+            config.env.delta, config.train.trajectories
         );
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
         let outcome = run::train(&config, &TrainOptions::new(dir))?;

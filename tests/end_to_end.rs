@@ -53,7 +53,10 @@ fn a_tiny_run_writes_every_output_and_they_parse() {
 
     // log.jsonl: 24 trajectory lines and 3 epoch lines, each valid JSON with a kind.
     let log = std::fs::read_to_string(dir.join("log.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     let count = |k: &str| lines.iter().filter(|v| v["kind"] == k).count();
     assert_eq!(count("trajectory"), 24);
     assert_eq!(count("epoch"), 3);
@@ -74,10 +77,21 @@ fn a_tiny_run_writes_every_output_and_they_parse() {
     let eval: run::EvalSummary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap();
     assert_eq!(eval.agent.n, 16);
-    assert!((eval.do_nothing.mean - 1.0 / 3.0).abs() < 1e-9, "{}", eval.do_nothing.mean);
+    assert!(
+        (eval.do_nothing.mean - 1.0 / 3.0).abs() < 1e-9,
+        "{}",
+        eval.do_nothing.mean
+    );
     assert!(eval.do_nothing.std < 1e-9);
 
-    for f in ["summary.json", "policy.ckpt", "checkpoint.bin", "training.png", "training.svg", "eval_hist.png"] {
+    for f in [
+        "summary.json",
+        "policy.ckpt",
+        "checkpoint.bin",
+        "training.png",
+        "training.svg",
+        "eval_hist.png",
+    ] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     std::fs::remove_dir_all(&dir).unwrap();
@@ -132,7 +146,10 @@ fn resuming_with_another_configuration_is_refused_and_changes_nothing() {
     let mut r = quiet(&dir);
     r.resume = true;
     let err = run::train(&other, &r).unwrap_err();
-    assert!(matches!(err, qrl_experiments::ExperimentError::ResumeMismatch { .. }), "{err}");
+    assert!(
+        matches!(err, qrl_experiments::ExperimentError::ResumeMismatch { .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("delta"), "{err}");
     assert_eq!(std::fs::read(dir.join("checkpoint.bin")).unwrap(), before);
     // A fresh run into the same directory is refused too.

@@ -15,15 +15,28 @@ fn shipped_sweep_files_expand_into_valid_jobs() {
         files += 1;
         let text = std::fs::read_to_string(&path).unwrap();
         let spec = SweepSpec::from_toml_str(&path.display().to_string(), &text).unwrap();
-        let jobs = spec.jobs().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let jobs = spec
+            .jobs()
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         assert!(!jobs.is_empty());
         let mut names: Vec<&str> = jobs.iter().map(|j| j.name.as_str()).collect();
         names.sort_unstable();
         names.dedup();
-        assert_eq!(names.len(), jobs.len(), "{}: job names collide", path.display());
+        assert_eq!(
+            names.len(),
+            jobs.len(),
+            "{}: job names collide",
+            path.display()
+        );
         let shards = [Shard { index: 0, count: 2 }, Shard { index: 1, count: 2 }];
-        let covered: usize = shards.iter().map(|s| jobs.iter().filter(|j| s.contains(j.index)).count()).sum();
+        let covered: usize = shards
+            .iter()
+            .map(|s| jobs.iter().filter(|j| s.contains(j.index)).count())
+            .sum();
         assert_eq!(covered, jobs.len());
     }
-    assert!(files >= 4, "expected the paper's sweep files, found {files}");
+    assert!(
+        files >= 4,
+        "expected the paper's sweep files, found {files}"
+    );
 }

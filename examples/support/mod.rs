@@ -24,11 +24,16 @@ pub fn parse_args(usage: &str) -> Result<ExampleArgs, String> {
     };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
-        let mut value = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value\n{usage}"));
+        let mut value = |name: &str| {
+            it.next()
+                .ok_or_else(|| format!("{name} needs a value\n{usage}"))
+        };
         match a.as_str() {
             "--paper" => args.paper = true,
             "--set" => args.overrides.push(value("--set")?),
-            "--trajectories" => args.overrides.push(format!("train.trajectories={}", value("--trajectories")?)),
+            "--trajectories" => args
+                .overrides
+                .push(format!("train.trajectories={}", value("--trajectories")?)),
             "--seed" => args.overrides.push(format!("seed={}", value("--seed")?)),
             "--out" => args.out = PathBuf::from(value("--out")?),
             "-h" | "--help" => return Err(usage.to_owned()),
@@ -62,11 +67,25 @@ pub fn print_results(outcome: &TrainOutcome, metric: &str) -> Result<(), Experim
             e.agent.n
         );
         println!("  agent       {:.4} ± {:.4}", e.agent.mean, e.agent.std);
-        println!("  do nothing  {:.4} ± {:.4}", e.do_nothing.mean, e.do_nothing.std);
+        println!(
+            "  do nothing  {:.4} ± {:.4}",
+            e.do_nothing.mean, e.do_nothing.std
+        );
         println!("  random      {:.4} ± {:.4}", e.random.mean, e.random.std);
-        let coeffs: Vec<String> = e.agent.mean_actions.iter().map(|a| format!("{a:.5}")).collect();
-        println!("  coefficients (per-step mean action): {}", coeffs.join(", "));
-        println!("  total duration sum|a_t| (mean): {:.5}", e.agent.mean_total_duration);
+        let coeffs: Vec<String> = e
+            .agent
+            .mean_actions
+            .iter()
+            .map(|a| format!("{a:.5}"))
+            .collect();
+        println!(
+            "  coefficients (per-step mean action): {}",
+            coeffs.join(", ")
+        );
+        println!(
+            "  total duration sum|a_t| (mean): {:.5}",
+            e.agent.mean_total_duration
+        );
     }
     println!("outputs: {}", outcome.run_dir.display());
     for p in &outcome.plots {

@@ -53,6 +53,9 @@ pub struct EnvSection {
     /// Symmetric readout-error probability for finite-shot observations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub readout_error: Option<f64>,
+    /// Symmetric action bound `A`: durations are confined to `[-A, A]` (the paper: 5).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_bound: Option<f64>,
     /// Draw initial and target states per trajectory (eq. 10-11, Fig. 7b).
     #[serde(default)]
     pub random_states: bool,

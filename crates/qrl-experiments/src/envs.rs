@@ -79,6 +79,16 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         params.initial = qenv::StateSpec::RandomReal;
         params.target = Some(qenv::StateSpec::RandomReal);
     }
+    if let Some(a) = section.action_bound {
+        if !(a.is_finite() && a > 0.0) {
+            return Err(ExperimentError::invalid(
+                "env.action_bound",
+                format!("must be finite and > 0, got {a}"),
+            ));
+        }
+        params.action_low = -a;
+        params.action_high = a;
+    }
     params.observation.goal_conditioned = section.goal_conditioned;
     Ok(params)
 }

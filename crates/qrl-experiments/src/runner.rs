@@ -165,7 +165,7 @@ impl<E: qenv::Env> Trainer<E> {
         ))
     }
 
-    /// A run restored from its parts (see [`Trainer::parts`]).
+    /// A run restored from its parts (see [`Trainer::checkpoint`]).
     pub fn from_parts(
         env: E,
         agent: Agent,

@@ -124,7 +124,7 @@ struct EvalArgs {
 
 #[derive(Args)]
 struct SweepArgs {
-    /// The sweep file (TOML: base, set, [grid]).
+    /// The sweep file (TOML: `base`, `set`, `[grid]`).
     file: PathBuf,
     /// Directory that receives one run directory per job.
     #[arg(long, default_value = "runs/sweep")]
