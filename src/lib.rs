@@ -10,11 +10,14 @@
 //! * [`qenv`]: POMDP control environments with partial, noise-masked or finite-shot
 //!   observations and observation-only rewards.
 //! * [`td3`]: memory-based TD3 (LSTM-TD3) for any POMDP with continuous actions.
+//! * [`qcontrol`]: model-based baselines on the same problems (GRAPE, ensemble-robust
+//!   GRAPE, SGD, Krotov, TQA).
 //! * [`qrl_experiments`]: the training loop, evaluation, presets, the `qrl` command line,
 //!   logs and plots.
 //!
 //! The main job is `cargo run --example qaoa6`; see the README.
 
+pub use qcontrol;
 pub use qenv;
 pub use qrl_experiments;
 pub use qsim;

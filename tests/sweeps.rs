@@ -28,7 +28,7 @@ fn shipped_sweep_files_expand_into_valid_jobs() {
             "{}: job names collide",
             path.display()
         );
-        let shards = [Shard { index: 0, count: 2 }, Shard { index: 1, count: 2 }];
+        let shards = [Shard::new(0, 2).unwrap(), Shard::new(1, 2).unwrap()];
         let covered: usize = shards
             .iter()
             .map(|s| jobs.iter().filter(|j| s.contains(j.index)).count())

@@ -20,15 +20,20 @@ pub struct PerturbationPair {
 
 impl PerturbationPair {
     /// Draws `H~_0` then `H~_1` from `rng` (the order qenv's environments use).
-    pub fn random<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Self {
-        let h0 = HermitianMatrix::random_perturbation(dim, rng);
-        let h1 = HermitianMatrix::random_perturbation(dim, rng);
-        Self { h0, h1 }
+    ///
+    /// Fails (with [`qsim::QsimError::TooManyQubits`]) if `dim > 2^MAX_DENSE_QUBITS`
+    /// ([`qsim::MAX_DENSE_QUBITS`]).
+    pub fn random<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Result<Self> {
+        let h0 = HermitianMatrix::random_perturbation(dim, rng)?;
+        let h1 = HermitianMatrix::random_perturbation(dim, rng)?;
+        Ok(Self { h0, h1 })
     }
 }
 
 /// `n` perturbation pairs from one `ChaCha8Rng::seed_from_u64(seed)` stream.
-pub fn sample_perturbations(dim: usize, n: usize, seed: u64) -> Vec<PerturbationPair> {
+///
+/// Fails as [`PerturbationPair::random`] does.
+pub fn sample_perturbations(dim: usize, n: usize, seed: u64) -> Result<Vec<PerturbationPair>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|_| PerturbationPair::random(dim, &mut rng))
@@ -96,7 +101,7 @@ impl Ensemble {
         seed: u64,
     ) -> Result<Self> {
         let dim = problem.h0().dim();
-        Self::from_perturbations(problem, delta, &sample_perturbations(dim, members, seed))
+        Self::from_perturbations(problem, delta, &sample_perturbations(dim, members, seed)?)
     }
 
     /// One member per perturbation pair, `H_k + delta H~_k`.
@@ -518,5 +523,22 @@ mod tests {
         assert!((s.mean - 2.5).abs() < 1e-15 && (s.std - 1.118033988749895).abs() < 1e-15);
         assert_eq!((s.min, s.max, s.n), (1.0, 4.0, 4));
         assert!(Stats::of(&[]).is_err());
+    }
+
+    #[test]
+    fn huge_perturbations_are_typed_errors() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        assert!(matches!(
+            PerturbationPair::random(1 << 20, &mut rng),
+            Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits {
+                requested: 20,
+                ..
+            }))
+        ));
+        assert!(matches!(
+            sample_perturbations(usize::MAX, 2, 0),
+            Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits { .. }))
+        ));
+        assert_eq!(sample_perturbations(4, 3, 0).unwrap().len(), 3);
     }
 }

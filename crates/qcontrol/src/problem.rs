@@ -362,7 +362,7 @@ fn sum_of(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<Hamiltonian> {
             terms,
         )?));
     }
-    let (a, b) = (h0.to_dense(), h1.to_dense());
+    let (a, b) = (h0.to_dense()?, h1.to_dense()?);
     let d = a.dim();
     let (ra, rb) = (a.as_matrix().to_row_major(), b.as_matrix().to_row_major());
     let data: Vec<_> = ra.iter().zip(&rb).map(|(x, y)| x + y).collect();

@@ -327,8 +327,8 @@ impl Env for ControlEnv {
             let mut rng = stream_rng(seed, STREAM_PERTURBATION);
             let dim = config.h0.dim();
             let pair = PerturbationPair {
-                h0: HermitianMatrix::random_perturbation(dim, &mut rng),
-                h1: HermitianMatrix::random_perturbation(dim, &mut rng),
+                h0: HermitianMatrix::random_perturbation(dim, &mut rng)?,
+                h1: HermitianMatrix::random_perturbation(dim, &mut rng)?,
             };
             Some(Propagators::perturbed(
                 &config.h0,

@@ -370,8 +370,8 @@ impl EnvParams {
                 let mut rng =
                     crate::control::stream_rng(*seed, crate::control::STREAM_PERTURBATION);
                 Some(PerturbationPair {
-                    h0: HermitianMatrix::random_perturbation(dim, &mut rng),
-                    h1: HermitianMatrix::random_perturbation(dim, &mut rng),
+                    h0: HermitianMatrix::random_perturbation(dim, &mut rng)?,
+                    h1: HermitianMatrix::random_perturbation(dim, &mut rng)?,
                 })
             }
             PerturbationMode::Fixed { h0, h1 } => Some(PerturbationPair {
@@ -487,8 +487,8 @@ impl EnvParams {
 
 /// Ground state of `H0 + H1` (eq. 17), through dense matrices.
 fn sum_ground_state(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<StateVector> {
-    let a = h0.to_dense().as_matrix().to_row_major();
-    let b = h1.to_dense().as_matrix().to_row_major();
+    let a = h0.to_dense()?.as_matrix().to_row_major();
+    let b = h1.to_dense()?.as_matrix().to_row_major();
     let sum: Vec<C64> = a.iter().zip(&b).map(|(x, y)| x + y).collect();
     let m = HermitianMatrix::from_row_major(h0.dim(), &sum)?;
     Ok(Hamiltonian::dense(h0.n_qubits(), m)?.ground_state()?.state)

@@ -56,6 +56,10 @@ pub struct EnvSection {
     /// Symmetric action bound `A`: durations are confined to `[-A, A]` (the paper: 5).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_bound: Option<f64>,
+    /// Make every observed coordinate a real measurement (no `U(-1,1)` noise masking): an
+    /// ablation of the QAOA task's 60 % real observations (eq. 6-5).
+    #[serde(default)]
+    pub unmasked: bool,
     /// Draw initial and target states per trajectory (eq. 10-11, Fig. 7b).
     #[serde(default)]
     pub random_states: bool,

@@ -89,6 +89,9 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         params.action_low = -a;
         params.action_high = a;
     }
+    if section.unmasked {
+        params.observation.mask = qenv::Mask::None;
+    }
     params.observation.goal_conditioned = section.goal_conditioned;
     Ok(params)
 }

@@ -92,9 +92,9 @@ impl RunPaths {
     pub fn summary_json(&self) -> PathBuf {
         self.root.join("summary.json")
     }
-    /// A plot file in the run directory, e.g. `training.png`.
-    pub fn plot(&self, stem: &str, ext: &str) -> PathBuf {
-        self.root.join(format!("{stem}.{ext}"))
+    /// The stem of a plot in the run directory, e.g. `training` for `training.png`/`.svg`.
+    pub fn plot_stem(&self, stem: &str) -> PathBuf {
+        self.root.join(stem)
     }
 }
 

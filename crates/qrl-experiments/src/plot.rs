@@ -63,6 +63,15 @@ const COLORS: [RGBColor; 8] = [
     RGBColor(127, 127, 127),
 ];
 
+/// `stem` with `.ext` appended (not `with_extension`, which would eat a dotted stem such as
+/// `single_qubit_d0.1`).
+fn with_suffix(stem: &Path, ext: &str) -> PathBuf {
+    let mut s = stem.as_os_str().to_owned();
+    s.push(".");
+    s.push(ext);
+    PathBuf::from(s)
+}
+
 fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
     ExperimentError::Plot {
         path: path.to_owned(),
@@ -181,8 +190,8 @@ fn draw_histogram<DB: DrawingBackend>(
 /// Writes a line plot as `<stem>.png` and `<stem>.svg`; returns both paths.
 pub fn line_plot(stem: &Path, labels: &Labels, series: &[Series]) -> Result<Vec<PathBuf>> {
     register_font();
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
+    let png = with_suffix(stem, "png");
+    let svg = with_suffix(stem, "svg");
     {
         let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
         draw_lines(&root, labels, series).map_err(|e| plot_err(&png, e))?;
@@ -197,8 +206,8 @@ pub fn line_plot(stem: &Path, labels: &Labels, series: &[Series]) -> Result<Vec<
 /// Writes a histogram as `<stem>.png` and `<stem>.svg`; returns both paths.
 pub fn histogram_plot(stem: &Path, labels: &Labels, bins: &[HistogramBin]) -> Result<Vec<PathBuf>> {
     register_font();
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
+    let png = with_suffix(stem, "png");
+    let svg = with_suffix(stem, "svg");
     {
         let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
         draw_histogram(&root, labels, bins).map_err(|e| plot_err(&png, e))?;
@@ -232,7 +241,8 @@ mod tests {
                 })
                 .collect(),
         };
-        let files = line_plot(&dir.join("curve"), &labels, &[s]).unwrap();
+        let files = line_plot(&dir.join("curve_d0.1"), &labels, &[s]).unwrap();
+        assert!(files[0].ends_with("curve_d0.1.png"), "{files:?}");
         for f in &files {
             assert!(std::fs::metadata(f).unwrap().len() > 1000, "{f:?}");
         }

@@ -222,7 +222,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
                 serde_json::to_string_pretty(&summary)?.as_bytes(),
             )?;
             plots.extend(plot::histogram_plot(
-                &paths.plot("eval_hist", "png"),
+                &paths.plot_stem("eval_hist"),
                 &Labels {
                     title: format!(
                         "{}: {} over {} evaluation trajectories",
@@ -465,7 +465,7 @@ fn training_plot(
             .collect(),
     };
     plot::line_plot(
-        &paths.plot("training", "png"),
+        &paths.plot_stem("training"),
         &Labels {
             title: format!("{name}: {metric} during training"),
             x: "trajectories".to_owned(),

@@ -45,15 +45,34 @@ pub struct SweepJob {
 /// Which share of the jobs this process runs: jobs `i` with `i % count == index`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Shard {
-    /// Zero-based shard index, `< count`.
-    pub index: usize,
-    /// Number of shards, `>= 1`.
-    pub count: usize,
+    index: usize,
+    count: usize,
 }
 
 impl Shard {
     /// The whole sweep.
     pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    /// Shard `index` of `count` (zero-based `index < count`).
+    pub fn new(index: usize, count: usize) -> Result<Self> {
+        if count == 0 || index >= count {
+            return Err(ExperimentError::invalid(
+                "--shard",
+                format!("{index}/{count} is not K/N with 0 <= K < N"),
+            ));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// Zero-based shard index.
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// Number of shards.
+    pub fn count(&self) -> usize {
+        self.count
+    }
 
     /// Parses `K/N` (zero-based `K < N`).
     pub fn parse(s: &str) -> Result<Self> {
@@ -62,10 +81,7 @@ impl Shard {
         let (k, n) = s.split_once('/').ok_or_else(bad)?;
         let index: usize = k.trim().parse().map_err(|_| bad())?;
         let count: usize = n.trim().parse().map_err(|_| bad())?;
-        if count == 0 || index >= count {
-            return Err(bad());
-        }
-        Ok(Self { index, count })
+        Self::new(index, count).map_err(|_| bad())
     }
 
     /// The shard of a Slurm job array (`SLURM_ARRAY_TASK_ID`, `SLURM_ARRAY_TASK_COUNT`),
@@ -92,6 +108,7 @@ impl Shard {
 
     /// Whether job `i` belongs to this shard.
     pub fn contains(&self, i: usize) -> bool {
+        // `count >= 1` is guaranteed by the only constructors (`new`, `parse`, `ALL`).
         i % self.count == self.index
     }
 }
@@ -114,8 +131,18 @@ impl SweepSpec {
 
     /// All jobs, in their fixed order, each configuration resolved and validated.
     pub fn jobs(&self) -> Result<Vec<SweepJob>> {
+        if let Some((key, _)) = self.grid.iter().find(|(_, v)| v.is_empty()) {
+            return Err(ExperimentError::invalid(
+                format!("grid.{key}"),
+                "needs at least one value",
+            ));
+        }
         let keys: Vec<&String> = self.grid.keys().collect();
-        let total: usize = self.grid.values().map(Vec::len).product();
+        let total = self
+            .grid
+            .values()
+            .try_fold(1usize, |acc, v| acc.checked_mul(v.len()))
+            .ok_or_else(|| ExperimentError::invalid("grid", "too many jobs"))?;
         let base_name = crate::presets::load(&self.base, &self.set)?.name;
         let mut jobs = Vec::with_capacity(total);
         for index in 0..total {
@@ -178,7 +205,7 @@ mod tests {
         assert_eq!(jobs[3].config.env.delta, 0.5);
         assert_eq!(jobs[5].name, "single_qubit_delta0.5_seed3");
         assert!(jobs.iter().all(|j| j.config.train.trajectories == 10));
-        let shards: Vec<Shard> = (0..4).map(|k| Shard { index: k, count: 4 }).collect();
+        let shards: Vec<Shard> = (0..4).map(|k| Shard::new(k, 4).unwrap()).collect();
         for i in 0..jobs.len() {
             assert_eq!(shards.iter().filter(|s| s.contains(i)).count(), 1);
         }
@@ -189,7 +216,16 @@ mod tests {
         assert!(Shard::parse("3/3").is_err());
         assert!(Shard::parse("1").is_err());
         assert!(Shard::parse("a/2").is_err());
-        assert_eq!(Shard::parse("1/3").unwrap(), Shard { index: 1, count: 3 });
+        assert_eq!(Shard::parse("1/3").unwrap(), Shard::new(1, 3).unwrap());
+        assert!(Shard::new(0, 0).is_err());
+    }
+
+    #[test]
+    fn empty_grid_values_are_an_error_not_a_panic() {
+        let mut spec =
+            SweepSpec::from_toml_str("t", "base = \"qaoa6\"\n[grid]\nseed = [1]\n").unwrap();
+        spec.grid.insert("seed".into(), vec![]);
+        assert!(spec.jobs().unwrap_err().to_string().contains("grid.seed"));
     }
 
     #[test]

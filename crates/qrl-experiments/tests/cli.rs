@@ -209,6 +209,10 @@ fn bad_input_is_reported_clearly() {
         before
     );
 
+    // `--set` with `--resume` applies to the saved configuration: a change is refused.
+    let o = qrl(&["train", "--resume", &run, "--set", "env.delta=0.3"]);
+    assert_fails_naming(&o, "different configuration");
+
     // A corrupt checkpoint is an error naming it, not a panic.
     std::fs::write(Path::new(&run).join("checkpoint.bin"), b"garbage").unwrap();
     let o = qrl(&["train", "--resume", &run, "--quiet"]);

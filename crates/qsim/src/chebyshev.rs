@@ -41,7 +41,7 @@ impl ChebyshevPropagator {
     /// Prepares `h` (densified; `O(d^2)` memory): spectrum bounds from Gershgorin discs.
     pub fn new(h: &Hamiltonian) -> Result<Self> {
         crate::check_dense_qubits(h.n_qubits())?;
-        let dense = h.to_dense();
+        let dense = h.to_dense()?;
         let m = dense.as_matrix();
         let d = m.dim();
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -319,7 +319,8 @@ mod tests {
         for h in &hs {
             let mut cheb = ChebyshevPropagator::new(h).unwrap();
             let mut eig =
-                Propagator::new(&Hamiltonian::dense(h.n_qubits(), h.to_dense()).unwrap()).unwrap();
+                Propagator::new(&Hamiltonian::dense(h.n_qubits(), h.to_dense().unwrap()).unwrap())
+                    .unwrap();
             for &t in &[0.0, 1e-9, 0.3, -2.2, 5.0, -41.0] {
                 let psi0 = StateVector::haar_random(h.n_qubits(), &mut rng).unwrap();
                 let (mut a, mut b) = (psi0.clone(), psi0.clone());

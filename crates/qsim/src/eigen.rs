@@ -758,33 +758,48 @@ mod tests {
         assert!((e.values[0] + 1.0).abs() < 1e-15 && (e.values[1] - 1.0).abs() < 1e-15);
         check(&y, 1e-14);
         check(
-            &HermitianMatrix::new(DenseMatrix::identity(5)).unwrap(),
+            &HermitianMatrix::new(DenseMatrix::identity(5).unwrap()).unwrap(),
             1e-14,
         );
-        check(&HermitianMatrix::new(DenseMatrix::zeros(4)).unwrap(), 1e-14);
+        check(
+            &HermitianMatrix::new(DenseMatrix::zeros(4).unwrap()).unwrap(),
+            1e-14,
+        );
     }
 
     #[test]
     fn random_and_degenerate_matrices() {
         let mut rng = ChaCha8Rng::seed_from_u64(17);
         for n in [3, 4, 7, 16, 64] {
-            check(&HermitianMatrix::random_perturbation(n, &mut rng), 1e-13);
+            check(
+                &HermitianMatrix::random_perturbation(n, &mut rng).unwrap(),
+                1e-13,
+            );
         }
         // Exactly degenerate spectra (global spin-flip symmetry of sum w Z_j Z_k, and the
         // transverse field's binomial degeneracies), densified.
         let w = models::random_weights(4, &mut rng);
-        check(&models::weighted_zz(4, &w).unwrap().to_dense(), 1e-13);
-        check(&models::transverse_field(5).unwrap().to_dense(), 1e-13);
-        check(&models::ising_chain(4, 1.0).unwrap().to_dense(), 1e-13);
+        check(
+            &models::weighted_zz(4, &w).unwrap().to_dense().unwrap(),
+            1e-13,
+        );
+        check(
+            &models::transverse_field(5).unwrap().to_dense().unwrap(),
+            1e-13,
+        );
+        check(
+            &models::ising_chain(4, 1.0).unwrap().to_dense().unwrap(),
+            1e-13,
+        );
         // The QAOA case: diagonal plus a small dense perturbation.
         let h = models::weighted_zz(6, &models::random_weights(6, &mut rng))
             .unwrap()
             .with_random_perturbation(0.01, &mut rng)
             .unwrap();
-        check(&h.to_dense(), 1e-13);
+        check(&h.to_dense().unwrap(), 1e-13);
         // Columns that are already reduced (tau = 0) before dense ones: zero column 0
         // below the subdiagonal, and an arrow-free block structure.
-        let base = HermitianMatrix::random_perturbation(9, &mut rng);
+        let base = HermitianMatrix::random_perturbation(9, &mut rng).unwrap();
         let mut rows = base.as_matrix().to_row_major();
         for i in 2..9 {
             rows[i * 9] = C64::new(0.0, 0.0);
@@ -798,7 +813,7 @@ mod tests {
         }
         check(&HermitianMatrix::from_row_major(9, &rows).unwrap(), 1e-13);
         // Badly scaled entries.
-        let big = HermitianMatrix::random_perturbation(8, &mut rng);
+        let big = HermitianMatrix::random_perturbation(8, &mut rng).unwrap();
         let scaled = HermitianMatrix::from_row_major(
             8,
             &big.as_matrix()
@@ -820,7 +835,8 @@ mod tests {
             .unwrap()
             .with_random_perturbation(0.01, &mut rng)
             .unwrap()
-            .to_dense();
+            .to_dense()
+            .unwrap();
         let a = Eigen::decompose_impl::<false>(&h).unwrap();
         let b = Eigen::decompose(&h).unwrap();
         let r = eigenvalues_impl::<false>(&h).unwrap();

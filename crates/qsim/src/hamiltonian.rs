@@ -101,19 +101,24 @@ impl Hamiltonian {
     }
 
     /// The dense matrix (memory `16 * 4^N` bytes).
-    pub fn to_dense(&self) -> HermitianMatrix {
-        match &self.repr {
+    ///
+    /// A diagonal or Pauli-sum Hamiltonian fails with [`QsimError::TooManyQubits`] if
+    /// `N > MAX_DENSE_QUBITS` ([`MAX_DENSE_QUBITS`](crate::MAX_DENSE_QUBITS)); a dense one
+    /// is returned as stored (a copy of the caller's matrix).
+    pub fn to_dense(&self) -> Result<HermitianMatrix> {
+        Ok(match &self.repr {
             Repr::Dense(m) => m.clone(),
             Repr::Diagonal(d) => {
-                let mut m = DenseMatrix::zeros(d.len());
+                crate::check_dense_qubits(self.n_qubits)?;
+                let mut m = DenseMatrix::zeros(d.len())?;
                 for (i, &v) in d.iter().enumerate() {
                     m.set(i, i, C64::new(v, 0.0));
                 }
                 HermitianMatrix::from_trusted(m)
             }
             // A real combination of Hermitian Pauli strings is exactly Hermitian.
-            Repr::PauliSum(s) => HermitianMatrix::from_trusted(s.to_matrix()),
-        }
+            Repr::PauliSum(s) => HermitianMatrix::from_trusted(s.to_matrix()?),
+        })
     }
 
     /// The diagonal, if `H` is diagonal in the computational basis (diagonal storage or a
@@ -173,7 +178,8 @@ impl Hamiltonian {
     }
 
     /// `H(delta) = H + delta * H~` (paper, Section II and IV.A); `delta >= 0` finite.
-    /// `delta = 0` returns `H` unchanged, keeping its fast representation.
+    /// `delta = 0` returns `H` unchanged, keeping its fast representation; otherwise the
+    /// result is dense and fails as [`to_dense`](Self::to_dense) does.
     pub fn perturbed(&self, delta: f64, perturbation: &HermitianMatrix) -> Result<Hamiltonian> {
         if !delta.is_finite() || delta < 0.0 {
             return Err(QsimError::InvalidParameter {
@@ -193,7 +199,7 @@ impl Hamiltonian {
         }
         Ok(Self {
             n_qubits: self.n_qubits,
-            repr: Repr::Dense(self.to_dense().add_scaled(delta, perturbation)?),
+            repr: Repr::Dense(self.to_dense()?.add_scaled(delta, perturbation)?),
         })
     }
 
@@ -206,13 +212,14 @@ impl Hamiltonian {
         rng: &mut R,
     ) -> Result<Hamiltonian> {
         crate::check_dense_qubits(self.n_qubits)?;
-        let p = HermitianMatrix::random_perturbation(self.dim(), rng);
+        let p = HermitianMatrix::random_perturbation(self.dim(), rng)?;
         self.perturbed(delta, &p)
     }
 
     /// `self + other` in the cheapest representation that holds both (Pauli sums stay
     /// symbolic, two diagonals stay diagonal, anything else becomes dense); e.g. the
-    /// target `H0 + H1` of eq. 17.
+    /// target `H0 + H1` of eq. 17. A dense result fails as [`to_dense`](Self::to_dense)
+    /// does.
     pub fn checked_add(&self, other: &Hamiltonian) -> Result<Hamiltonian> {
         if other.n_qubits != self.n_qubits {
             return Err(QsimError::DimensionMismatch {
@@ -231,7 +238,7 @@ impl Hamiltonian {
             (Repr::Diagonal(a), Repr::Diagonal(b)) => {
                 Repr::Diagonal(a.iter().zip(b).map(|(x, y)| x + y).collect())
             }
-            _ => Repr::Dense(self.to_dense().add_scaled(1.0, &other.to_dense())?),
+            _ => Repr::Dense(self.to_dense()?.add_scaled(1.0, &other.to_dense()?)?),
         };
         Ok(Self {
             n_qubits: self.n_qubits,
@@ -248,7 +255,7 @@ impl Hamiltonian {
             return Ok(SpectrumBounds { min, max });
         }
         crate::check_dense_qubits(self.n_qubits)?;
-        let ev = eigenvalues(&self.to_dense())?;
+        let ev = eigenvalues(&self.to_dense()?)?;
         // Eigenvalues come sorted ascending; the dimension is >= 2.
         Ok(SpectrumBounds {
             min: ev[0],
@@ -274,7 +281,7 @@ impl Hamiltonian {
             });
         }
         crate::check_dense_qubits(self.n_qubits)?;
-        let eig = Eigen::decompose(&self.to_dense())?;
+        let eig = Eigen::decompose(&self.to_dense()?)?;
         let v0 = eig.eigenvector(0);
         Ok(GroundState {
             energy: eig.values[0],
@@ -344,7 +351,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let psi = StateVector::haar_random(3, &mut rng).unwrap();
         let h = Hamiltonian::pauli_sum(mixed_sum(3));
-        let dense = h.to_dense();
+        let dense = h.to_dense().unwrap();
         let e = h.expectation(&psi).unwrap();
         assert!((e - dense_energy(&dense, &psi)).abs() < 1e-13);
         let hd = Hamiltonian::dense(3, dense.clone()).unwrap();
@@ -357,7 +364,7 @@ mod tests {
         // Diagonal representation.
         let w = models::random_weights(3, &mut rng);
         let hz = models::weighted_zz(3, &w).unwrap();
-        let hzd = Hamiltonian::dense(3, hz.to_dense()).unwrap();
+        let hzd = Hamiltonian::dense(3, hz.to_dense().unwrap()).unwrap();
         assert!((hz.expectation(&psi).unwrap() - hzd.expectation(&psi).unwrap()).abs() < 1e-13);
         hz.apply_into(&psi, &mut o1).unwrap();
         hzd.apply_into(&psi, &mut o2).unwrap();
@@ -380,7 +387,7 @@ mod tests {
             Hamiltonian::diagonal(1, vec![0.0, f64::NAN]),
             Err(QsimError::NonFinite { .. })
         ));
-        let m = HermitianMatrix::new(crate::DenseMatrix::identity(4)).unwrap();
+        let m = HermitianMatrix::new(crate::DenseMatrix::identity(4).unwrap()).unwrap();
         assert!(Hamiltonian::dense(3, m.clone()).is_err());
         assert!(Hamiltonian::dense(2, m).is_ok());
     }
@@ -389,11 +396,11 @@ mod tests {
     fn perturbation() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let h = models::transverse_field(2).unwrap();
-        let p = HermitianMatrix::random_perturbation(4, &mut rng);
+        let p = HermitianMatrix::random_perturbation(4, &mut rng).unwrap();
         let hp = h.perturbed(0.5, &p).unwrap();
         assert!(hp.diagonal_entries().is_none());
-        let expect = h.to_dense().as_matrix().get(1, 2) + p.as_matrix().get(1, 2) * 0.5;
-        assert!((hp.to_dense().as_matrix().get(1, 2) - expect).norm() < 1e-15);
+        let expect = h.to_dense().unwrap().as_matrix().get(1, 2) + p.as_matrix().get(1, 2) * 0.5;
+        assert!((hp.to_dense().unwrap().as_matrix().get(1, 2) - expect).norm() < 1e-15);
         // delta = 0 keeps the symbolic representation.
         assert!(h.perturbed(0.0, &p).unwrap().as_pauli_sum().is_some());
         for bad in [-0.1, f64::NAN, f64::INFINITY] {
@@ -402,7 +409,7 @@ mod tests {
                 Err(QsimError::InvalidParameter { .. })
             ));
         }
-        let p3 = HermitianMatrix::random_perturbation(8, &mut rng);
+        let p3 = HermitianMatrix::random_perturbation(8, &mut rng).unwrap();
         assert!(matches!(
             h.perturbed(0.1, &p3),
             Err(QsimError::DimensionMismatch { .. })
@@ -414,7 +421,7 @@ mod tests {
         let b = h
             .with_random_perturbation(0.1, &mut ChaCha8Rng::seed_from_u64(5))
             .unwrap();
-        assert_eq!(a.to_dense(), b.to_dense());
+        assert_eq!(a.to_dense().unwrap(), b.to_dense().unwrap());
     }
 
     #[test]
@@ -466,6 +473,45 @@ mod tests {
                 .checked_add(&models::single_qubit_h0())
                 .is_err()
         );
+    }
+
+    #[test]
+    fn to_dense_and_checked_add_refuse_huge_matrices() {
+        // 20 qubits: a dense matrix would take 16 TiB.
+        let tf = models::transverse_field(20).unwrap();
+        assert!(matches!(
+            tf.to_dense(),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
+        let diag = Hamiltonian::diagonal(20, vec![0.5; 1 << 20]).unwrap();
+        assert!(matches!(
+            diag.to_dense(),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
+        // Mixed representations go dense; two diagonals stay diagonal.
+        assert!(matches!(
+            tf.checked_add(&diag),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
+        assert!(
+            diag.checked_add(&diag)
+                .unwrap()
+                .diagonal_entries()
+                .is_some()
+        );
+        // Dense storage is returned as stored.
+        let h = models::single_qubit_h0();
+        let d = Hamiltonian::dense(1, h.to_dense().unwrap()).unwrap();
+        assert_eq!(d.to_dense().unwrap(), h.to_dense().unwrap());
     }
 
     #[test]

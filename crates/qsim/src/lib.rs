@@ -92,6 +92,19 @@ pub(crate) fn check_dense_qubits(n_qubits: usize) -> Result<()> {
     Ok(())
 }
 
+/// Fails with [`QsimError::TooManyQubits`] if a `dim x dim` dense matrix is larger than one
+/// on [`MAX_DENSE_QUBITS`] qubits (`dim > 2^MAX_DENSE_QUBITS`); `requested` is the qubit
+/// count `ceil(log2(dim))` that `dim` would need.
+pub(crate) fn check_dense_dim(dim: usize) -> Result<()> {
+    if dim > 1usize << MAX_DENSE_QUBITS {
+        return Err(QsimError::TooManyQubits {
+            requested: (usize::BITS - (dim - 1).leading_zeros()) as usize,
+            max: MAX_DENSE_QUBITS,
+        });
+    }
+    Ok(())
+}
+
 /// Fidelity `|<a|b>|^2` of two pure states.
 pub fn fidelity(a: &StateVector, b: &StateVector) -> Result<f64> {
     a.fidelity(b)

@@ -18,17 +18,25 @@ impl PartialEq for DenseMatrix {
 
 impl DenseMatrix {
     /// The `dim x dim` zero matrix.
-    pub fn zeros(dim: usize) -> Self {
-        Self {
+    ///
+    /// Fails with [`QsimError::TooManyQubits`] if `dim > 2^MAX_DENSE_QUBITS`
+    /// ([`MAX_DENSE_QUBITS`](crate::MAX_DENSE_QUBITS)).
+    pub fn zeros(dim: usize) -> Result<Self> {
+        crate::check_dense_dim(dim)?;
+        Ok(Self {
             m: Mat::zeros(dim, dim),
-        }
+        })
     }
 
     /// The `dim x dim` identity.
-    pub fn identity(dim: usize) -> Self {
-        Self {
+    ///
+    /// Fails with [`QsimError::TooManyQubits`] if `dim > 2^MAX_DENSE_QUBITS`
+    /// ([`MAX_DENSE_QUBITS`](crate::MAX_DENSE_QUBITS)).
+    pub fn identity(dim: usize) -> Result<Self> {
+        crate::check_dense_dim(dim)?;
+        Ok(Self {
             m: Mat::identity(dim, dim),
-        }
+        })
     }
 
     /// From `dim * dim` finite entries in row-major order (`data[i * dim + j] = A_ij`).
@@ -215,7 +223,11 @@ impl HermitianMatrix {
     ///
     /// Draw order (fixed, so a seed fixes the matrix): the `dim` diagonal entries, then the
     /// upper triangle row by row, real part before imaginary part.
-    pub fn random_perturbation<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Self {
+    ///
+    /// Fails with [`QsimError::TooManyQubits`] if `dim > 2^MAX_DENSE_QUBITS`
+    /// ([`MAX_DENSE_QUBITS`](crate::MAX_DENSE_QUBITS)), before drawing anything.
+    pub fn random_perturbation<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Result<Self> {
+        crate::check_dense_dim(dim)?;
         // Column-major buffer; entry (i, j) lives at j * dim + i.
         let mut buf = vec![C64::new(0.0, 0.0); dim * dim];
         for i in 0..dim {
@@ -229,9 +241,9 @@ impl HermitianMatrix {
                 buf[i * dim + j] = C64::new(re, -im);
             }
         }
-        Self {
+        Ok(Self {
             m: DenseMatrix::from_col_major(dim, &buf),
-        }
+        })
     }
 
     /// The dimension.
@@ -297,8 +309,8 @@ mod tests {
             DenseMatrix::from_row_major(2, &bad),
             Err(QsimError::NonFinite { .. })
         ));
-        assert_eq!(DenseMatrix::identity(3).get(2, 2), c(1., 0.));
-        assert_eq!(DenseMatrix::zeros(3).get(2, 2), c(0., 0.));
+        assert_eq!(DenseMatrix::identity(3).unwrap().get(2, 2), c(1., 0.));
+        assert_eq!(DenseMatrix::zeros(3).unwrap().get(2, 2), c(0., 0.));
     }
 
     #[test]
@@ -342,7 +354,7 @@ mod tests {
     #[test]
     fn random_perturbation_follows_the_recipe() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let h = HermitianMatrix::random_perturbation(16, &mut rng);
+        let h = HermitianMatrix::random_perturbation(16, &mut rng).unwrap();
         let m = h.as_matrix();
         assert!(m.is_hermitian(0.0));
         let mut mean_re = 0.0;
@@ -358,6 +370,55 @@ mod tests {
         // Mean of 120 U(0,1) draws: 0.5 +- 0.026 (sd); 4 sd margin.
         assert!((mean_re - 0.5).abs() < 0.11);
         let mut r2 = ChaCha8Rng::seed_from_u64(1);
-        assert_eq!(HermitianMatrix::random_perturbation(16, &mut r2), h);
+        assert_eq!(
+            HermitianMatrix::random_perturbation(16, &mut r2).unwrap(),
+            h
+        );
+    }
+
+    #[test]
+    fn dense_builders_refuse_huge_dimensions() {
+        let too_many =
+            |r: Result<DenseMatrix>| matches!(r, Err(QsimError::TooManyQubits { max: 12, .. }));
+        assert!(too_many(DenseMatrix::zeros(usize::MAX)));
+        assert!(too_many(DenseMatrix::identity(usize::MAX)));
+        // One past 2^12 needs 13 qubits.
+        assert!(matches!(
+            DenseMatrix::zeros((1 << 12) + 1),
+            Err(QsimError::TooManyQubits {
+                requested: 13,
+                max: 12
+            })
+        ));
+        assert!(matches!(
+            DenseMatrix::identity(1 << 20),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
+        assert_eq!(DenseMatrix::zeros(0).unwrap().dim(), 0);
+    }
+
+    #[test]
+    fn random_perturbation_refuses_huge_dimensions() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        assert!(matches!(
+            HermitianMatrix::random_perturbation(usize::MAX, &mut rng),
+            Err(QsimError::TooManyQubits { max: 12, .. })
+        ));
+        assert!(matches!(
+            HermitianMatrix::random_perturbation(1 << 20, &mut rng),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
+        // Nothing was drawn from the stream.
+        let mut fresh = ChaCha8Rng::seed_from_u64(3);
+        assert_eq!(
+            HermitianMatrix::random_perturbation(4, &mut rng).unwrap(),
+            HermitianMatrix::random_perturbation(4, &mut fresh).unwrap()
+        );
     }
 }

@@ -122,13 +122,21 @@ mod tests {
 
     #[test]
     fn single_qubit_models_match_eq_9() {
-        let h0 = single_qubit_h0().to_dense();
+        let h0 = single_qubit_h0().to_dense().unwrap();
         // -1/2 Z + 2 X = [[-1/2, 2], [2, 1/2]].
         let m = h0.as_matrix();
         assert_eq!(m.get(0, 0).re, -0.5);
         assert_eq!(m.get(1, 1).re, 0.5);
         assert_eq!(m.get(0, 1).re, 2.0);
-        assert_eq!(single_qubit_h1().to_dense().as_matrix().get(1, 0).re, -2.0);
+        assert_eq!(
+            single_qubit_h1()
+                .to_dense()
+                .unwrap()
+                .as_matrix()
+                .get(1, 0)
+                .re,
+            -2.0
+        );
     }
 
     #[test]

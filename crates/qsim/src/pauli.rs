@@ -278,14 +278,18 @@ impl PauliString {
     }
 
     /// The dense `2^N x 2^N` matrix (for tests and interop; memory `16 * 4^N` bytes).
-    pub fn to_matrix(&self) -> DenseMatrix {
+    ///
+    /// Fails with [`QsimError::TooManyQubits`] if `N > MAX_DENSE_QUBITS`
+    /// ([`MAX_DENSE_QUBITS`](crate::MAX_DENSE_QUBITS)).
+    pub fn to_matrix(&self) -> Result<DenseMatrix> {
+        crate::check_dense_qubits(self.n_qubits)?;
         let dim = 1usize << self.n_qubits;
-        let mut m = DenseMatrix::zeros(dim);
+        let mut m = DenseMatrix::zeros(dim)?;
         for b in 0..dim {
             let (target, phase) = self.act(b);
             m.set(target, b, phase);
         }
-        m
+        Ok(m)
     }
 
     /// `out += coeff * P psi` (crate-internal, dimensions already checked).
@@ -559,17 +563,21 @@ impl PauliSum {
             .sum())
     }
 
-    /// The dense `2^N x 2^N` matrix (for tests and interop).
-    pub fn to_matrix(&self) -> DenseMatrix {
+    /// The dense `2^N x 2^N` matrix (for tests and interop; memory `16 * 4^N` bytes).
+    ///
+    /// Fails with [`QsimError::TooManyQubits`] if `N > MAX_DENSE_QUBITS`
+    /// ([`MAX_DENSE_QUBITS`](crate::MAX_DENSE_QUBITS)).
+    pub fn to_matrix(&self) -> Result<DenseMatrix> {
+        crate::check_dense_qubits(self.n_qubits)?;
         let dim = 1usize << self.n_qubits;
-        let mut m = DenseMatrix::zeros(dim);
+        let mut m = DenseMatrix::zeros(dim)?;
         for t in &self.terms {
             for b in 0..dim {
                 let (target, phase) = t.string.act(b);
                 m.add(target, b, phase * t.coeff);
             }
         }
-        m
+        Ok(m)
     }
 
     /// True if every term is diagonal in the computational basis.
@@ -645,7 +653,7 @@ mod tests {
                 .map(|ch| Pauli::from_char(ch).unwrap())
                 .collect();
             assert_eq!(
-                p.to_matrix().to_row_major(),
+                p.to_matrix().unwrap().to_row_major(),
                 kron_reference(&paulis),
                 "{label}"
             );
@@ -694,7 +702,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let psi = StateVector::haar_random(4, &mut rng).unwrap();
         for p in all_pauli_strings(4).unwrap() {
-            let mp = p.to_matrix().apply(&psi).unwrap();
+            let mp = p.to_matrix().unwrap().apply(&psi).unwrap();
             let dense: C64 = psi
                 .amplitudes()
                 .iter()
@@ -861,7 +869,7 @@ mod tests {
         ));
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let psi = StateVector::haar_random(2, &mut rng).unwrap();
-        let m = s.to_matrix();
+        let m = s.to_matrix().unwrap();
         let hp = m.apply(&psi).unwrap();
         let dense: C64 = psi
             .amplitudes()
@@ -921,5 +929,26 @@ mod tests {
             prop_assert_eq!(&PauliString::parse(&p.sparse_label(), 7).unwrap(), &p);
             prop_assert_eq!(&PauliString::parse(&p.dense_label(), 7).unwrap(), &p);
         }
+    }
+
+    #[test]
+    fn to_matrix_refuses_huge_matrices() {
+        let p = PauliString::parse_sparse("X1 Z20", 20).unwrap();
+        assert!(matches!(
+            p.to_matrix(),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
+        let mut s = PauliSum::new(20);
+        s.push(0.5, p).unwrap();
+        assert!(matches!(
+            s.to_matrix(),
+            Err(QsimError::TooManyQubits {
+                requested: 20,
+                max: 12
+            })
+        ));
     }
 }

@@ -91,7 +91,7 @@ impl Propagator {
         let m = match h.repr_dense() {
             Some(m) => m,
             None => {
-                dense = h.to_dense();
+                dense = h.to_dense()?;
                 &dense
             }
         };
@@ -225,7 +225,7 @@ mod tests {
             }
             out
         };
-        let mut e = DenseMatrix::identity(d).to_row_major();
+        let mut e = DenseMatrix::identity(d).unwrap().to_row_major();
         let mut term = e.clone();
         for k in 1..30 {
             term = matmul(&term, &a).iter().map(|z| z / k as f64).collect();
@@ -252,7 +252,8 @@ mod tests {
         let h = models::transverse_field(1).unwrap();
         let mut local = Propagator::new(&h).unwrap();
         assert_eq!(local.kind(), PropagatorKind::LocalRotations);
-        let mut eigen = Propagator::new(&Hamiltonian::dense(1, h.to_dense()).unwrap()).unwrap();
+        let mut eigen =
+            Propagator::new(&Hamiltonian::dense(1, h.to_dense().unwrap()).unwrap()).unwrap();
         assert_eq!(eigen.kind(), PropagatorKind::Eigen);
         let z = PauliString::parse_dense("Z").unwrap();
         for &t in &[0.0, 0.4, -1.1, 3.0, 12.5] {
@@ -359,7 +360,7 @@ mod tests {
             assert_eq!(p.n_qubits(), n);
             for &t in &[0.37, -2.9, 5.0] {
                 let psi0 = StateVector::haar_random(n, &mut rng).unwrap();
-                let want = taylor_expm_apply(&h.to_dense(), t, psi0.amplitudes());
+                let want = taylor_expm_apply(&h.to_dense().unwrap(), t, psi0.amplitudes());
                 let mut psi = psi0.clone();
                 p.apply(t, &mut psi).unwrap();
                 assert!(max_diff(psi.amplitudes(), &want) < 1e-11, "{kind:?} t={t}");
@@ -378,7 +379,7 @@ mod tests {
         let mut p = Propagator::new(&h0).unwrap();
         assert_eq!(p.kind(), PropagatorKind::Eigen);
         let psi0 = StateVector::plus(6).unwrap();
-        let want = taylor_expm_apply(&h0.to_dense(), -3.3, psi0.amplitudes());
+        let want = taylor_expm_apply(&h0.to_dense().unwrap(), -3.3, psi0.amplitudes());
         let mut psi = psi0.clone();
         p.apply(-3.3, &mut psi).unwrap();
         assert!(max_diff(psi.amplitudes(), &want) < 1e-10);

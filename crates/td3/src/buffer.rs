@@ -48,7 +48,9 @@ impl History {
             obs_dim,
             act_dim,
             max_len,
-            pairs: VecDeque::with_capacity(max_len * (obs_dim + act_dim)),
+            // Grows on demand: a huge `max_len` must not become a huge (or overflowing)
+            // up-front allocation.
+            pairs: VecDeque::new(),
         }
     }
     /// Appends the pair `(obs, action)`, dropping the oldest pair when full.

@@ -68,7 +68,8 @@ pub struct Td3Params {
     pub start_steps: usize,
     /// Runner knob: environment steps before the first update.
     pub update_after: usize,
-    /// Runner knob: run `update_every` updates every `update_every` environment steps.
+    /// Runner knob: update in blocks every `update_every` environment steps, one update per
+    /// step on average (LSTM-TD3's schedule; a runner may scale the number per block).
     pub update_every: usize,
     /// Seed of the agent's random number generator (weights, noise, sampling).
     pub seed: u64,

@@ -32,8 +32,8 @@
 //!
 //! Acting uses `a_t = clip(mu(o_t, h_t) + N(0, sigma_act), low, high)`; the runner (not this
 //! crate) owns the loop: uniform random actions for `start_steps`, updates after
-//! `update_after` steps, `update_every` updates every `update_every` steps ([`Td3Params`]
-//! carries these knobs).
+//! `update_after` steps, then blocks of updates every `update_every` steps, one update per
+//! step on average ([`Td3Params`] carries these knobs; a runner may scale the block size).
 //!
 //! # Implementation notes
 //!

@@ -106,7 +106,9 @@ struct EvalArgs {
     /// Perturbation strengths to test at (d_test); the run's own when absent.
     #[arg(long = "delta", value_name = "D")]
     deltas: Vec<f64>,
-    /// Override evaluation fields, e.g. `--set eval.trajectories=10000`.
+    /// Override fields of the run's configuration before evaluating, e.g.
+    /// `--set eval.trajectories=10000`, or `--set env.random_states=true` for Fig. 7b; the
+    /// observation and action sizes must stay those the policy was trained with.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// Write the results as JSON to this file.
@@ -234,12 +236,14 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
 fn train(args: TrainArgs) -> Result<(), ExperimentError> {
     let verbosity = args.output.verbosity();
     let (config, opts) = if let Some(dir) = &args.resume {
-        let saved = fsio::read_to_string(&fsio::RunPaths::new(dir).config())?;
-        let saved = ExperimentConfig::from_toml_str(&dir.display().to_string(), &saved, &[])?;
         let config = if args.config.preset.is_some() || args.config.config.is_some() {
             load_config(&args.config)?
         } else {
-            saved
+            // `--set` alone applies to the saved configuration, so a changed value is
+            // refused by the resume check instead of being silently ignored.
+            let path = fsio::RunPaths::new(dir).config();
+            let saved = fsio::read_to_string(&path)?;
+            ExperimentConfig::from_toml_str(&path.display().to_string(), &saved, &args.config.set)?
         };
         let mut opts = TrainOptions::new(dir);
         opts.resume = true;
