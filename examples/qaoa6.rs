@@ -18,19 +18,13 @@ const USAGE: &str =
     "usage: qaoa6 [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
-    let args = match support::parse_args(USAGE) {
-        Ok(a) => a,
-        Err(msg) => {
-            eprintln!("{msg}");
-            return ExitCode::FAILURE;
-        }
-    };
-    let preset = if args.paper {
-        "qaoa6_d0.01"
-    } else {
-        "qaoa6_quick"
-    };
-    let result = presets::load(preset, &args.overrides).and_then(|config| {
+    support::main(USAGE, |args| {
+        let preset = if args.paper {
+            "qaoa6_d0.01"
+        } else {
+            "qaoa6_quick"
+        };
+        let config = presets::load(preset, &args.overrides)?;
         println!(
             "6-qubit QAOA (p = {}, d = {}), preset `{preset}`: {} trajectories",
             config.env.p.unwrap_or(5),
@@ -40,12 +34,5 @@ fn main() -> ExitCode {
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
         let outcome = run::train(&config, &TrainOptions::new(dir))?;
         support::print_results(&outcome, "approximation ratio")
-    });
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    })
 }

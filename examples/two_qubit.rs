@@ -18,19 +18,13 @@ const USAGE: &str =
     "usage: two_qubit [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
-    let args = match support::parse_args(USAGE) {
-        Ok(a) => a,
-        Err(msg) => {
-            eprintln!("{msg}");
-            return ExitCode::FAILURE;
-        }
-    };
-    let preset = if args.paper {
-        "two_qubit_d0.01"
-    } else {
-        "two_qubit_quick"
-    };
-    let result = presets::load(preset, &args.overrides).and_then(|config| {
+    support::main(USAGE, |args| {
+        let preset = if args.paper {
+            "two_qubit_d0.01"
+        } else {
+            "two_qubit_quick"
+        };
+        let config = presets::load(preset, &args.overrides)?;
         println!(
             "2-qubit spin chain (d = {}), preset `{preset}`: {} trajectories",
             config.env.delta, config.train.trajectories
@@ -38,12 +32,5 @@ fn main() -> ExitCode {
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
         let outcome = run::train(&config, &TrainOptions::new(dir))?;
         support::print_results(&outcome, "fidelity")
-    });
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    })
 }

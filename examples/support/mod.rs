@@ -2,6 +2,7 @@
 //! (A module of the examples, not an example of its own.)
 
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use qrl_experiments::{ExperimentError, TrainOutcome};
 
@@ -92,4 +93,26 @@ pub fn print_results(outcome: &TrainOutcome, metric: &str) -> Result<(), Experim
         println!("  plot: {}", p.display());
     }
     Ok(())
+}
+
+/// Parses the arguments, runs `body`, and turns its outcome into an exit status with the
+/// error printed.
+pub fn main(
+    usage: &str,
+    body: impl FnOnce(ExampleArgs) -> Result<(), ExperimentError>,
+) -> ExitCode {
+    let args = match parse_args(usage) {
+        Ok(a) => a,
+        Err(msg) => {
+            eprintln!("{msg}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match body(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }

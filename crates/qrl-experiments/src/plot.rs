@@ -187,36 +187,65 @@ fn draw_histogram<DB: DrawingBackend>(
     root.present().map_err(|e| e.to_string())
 }
 
-/// Writes a line plot as `<stem>.png` and `<stem>.svg`; returns both paths.
-pub fn line_plot(stem: &Path, labels: &Labels, series: &[Series]) -> Result<Vec<PathBuf>> {
+/// Something drawable on any plotters backend, so one figure is rendered as PNG and SVG
+/// by the same code.
+trait Figure {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String>;
+}
+
+struct Lines<'a> {
+    labels: &'a Labels,
+    series: &'a [Series],
+}
+
+impl Figure for Lines<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        draw_lines(root, self.labels, self.series)
+    }
+}
+
+struct Histogram<'a> {
+    labels: &'a Labels,
+    bins: &'a [HistogramBin],
+}
+
+impl Figure for Histogram<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        draw_histogram(root, self.labels, self.bins)
+    }
+}
+
+/// Renders `figure` to `<stem>.png` and `<stem>.svg`; returns both paths.
+fn render(stem: &Path, figure: &impl Figure) -> Result<Vec<PathBuf>> {
     register_font();
     let png = with_suffix(stem, "png");
     let svg = with_suffix(stem, "svg");
-    {
-        let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
-        draw_lines(&root, labels, series).map_err(|e| plot_err(&png, e))?;
-    }
-    {
-        let root = SVGBackend::new(&svg, (900, 560)).into_drawing_area();
-        draw_lines(&root, labels, series).map_err(|e| plot_err(&svg, e))?;
-    }
+    figure
+        .draw(&BitMapBackend::new(&png, (900, 560)).into_drawing_area())
+        .map_err(|e| plot_err(&png, e))?;
+    figure
+        .draw(&SVGBackend::new(&svg, (900, 560)).into_drawing_area())
+        .map_err(|e| plot_err(&svg, e))?;
     Ok(vec![png, svg])
+}
+
+/// Writes a line plot as `<stem>.png` and `<stem>.svg`; returns both paths.
+pub fn line_plot(stem: &Path, labels: &Labels, series: &[Series]) -> Result<Vec<PathBuf>> {
+    render(stem, &Lines { labels, series })
 }
 
 /// Writes a histogram as `<stem>.png` and `<stem>.svg`; returns both paths.
 pub fn histogram_plot(stem: &Path, labels: &Labels, bins: &[HistogramBin]) -> Result<Vec<PathBuf>> {
-    register_font();
-    let png = with_suffix(stem, "png");
-    let svg = with_suffix(stem, "svg");
-    {
-        let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
-        draw_histogram(&root, labels, bins).map_err(|e| plot_err(&png, e))?;
-    }
-    {
-        let root = SVGBackend::new(&svg, (900, 560)).into_drawing_area();
-        draw_histogram(&root, labels, bins).map_err(|e| plot_err(&svg, e))?;
-    }
-    Ok(vec![png, svg])
+    render(stem, &Histogram { labels, bins })
 }
 
 #[cfg(test)]

@@ -15,6 +15,8 @@ pub(crate) struct AdamParams {
     pub(crate) beta1: f64,
     pub(crate) beta2: f64,
     pub(crate) eps: f64,
+    /// Decoupled (AdamW) weight decay; 0 gives plain Adam.
+    pub(crate) weight_decay: f64,
 }
 
 #[derive(Debug)]
@@ -54,6 +56,8 @@ impl Adam {
         let step_size = (self.p.lr / bc1) as f32;
         let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
         let eps = self.p.eps as f32;
+        // Decoupled decay (Loshchilov & Hutter): applied to the weights, not the gradient.
+        let keep = (1.0 - self.p.lr * self.p.weight_decay) as f32;
         for (k, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
@@ -64,7 +68,7 @@ impl Adam {
             for i in 0..w.len() {
                 m[i] = b1 * m[i] + (1.0 - b1) * g[i];
                 v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                w[i] -= step_size * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
+                w[i] = keep * w[i] - step_size * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
             }
             var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
         }
@@ -86,6 +90,7 @@ mod tests {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-8,
+            weight_decay: 0.0,
         };
         let mut opt = Adam::new(vec![("w".into(), w.clone())], p);
         let mut expect = [1.0f64, -2.0];
@@ -110,5 +115,36 @@ mod tests {
             );
         }
         assert_eq!(opt.step, 2);
+    }
+
+    #[test]
+    fn weight_decay_is_decoupled() {
+        // With a zero gradient Adam's step is 0, so only the decay acts:
+        // w <- (1 - lr * wd) w, here (1 - 0.1 * 0.5) = 0.95 per step.
+        let w = Var::from_vec(vec![2.0f32, -4.0], 2, &Device::Cpu).unwrap();
+        let p = AdamParams {
+            lr: 0.1,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.5,
+        };
+        let mut opt = Adam::new(vec![("w".into(), w.clone())], p);
+        for _ in 0..2 {
+            // (w - stop_grad(w))^2 has gradient exactly 0 but keeps w in the graph.
+            let c = w.as_tensor().detach();
+            let loss = w
+                .as_tensor()
+                .sub(&c)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap();
+            opt.step(&loss.backward().unwrap()).unwrap();
+        }
+        let got = w.as_tensor().to_vec1::<f32>().unwrap();
+        assert!((got[0] - 2.0 * 0.9025).abs() < 1e-6, "{got:?}");
+        assert!((got[1] + 4.0 * 0.9025).abs() < 1e-6, "{got:?}");
     }
 }

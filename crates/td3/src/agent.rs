@@ -373,14 +373,21 @@ impl Agent {
             &bounds,
             &mut ChaCha8Rng::seed_from_u64(0),
         )?;
-        let adam = |lr| AdamParams {
+        let adam = |lr, weight_decay| AdamParams {
             lr,
             beta1: p.adam_beta1,
             beta2: p.adam_beta2,
             eps: p.adam_eps,
+            weight_decay,
         };
-        let actor_opt = Adam::new(sorted_vars(&online, "actor."), adam(p.actor_lr));
-        let critic_opt = Adam::new(sorted_vars(&online, "critic"), adam(p.critic_lr));
+        let actor_opt = Adam::new(
+            sorted_vars(&online, "actor."),
+            adam(p.actor_lr, p.actor_weight_decay),
+        );
+        let critic_opt = Adam::new(
+            sorted_vars(&online, "critic"),
+            adam(p.critic_lr, p.critic_weight_decay),
+        );
         let ad = bounds.dim();
         let low = Tensor::from_slice(&bounds.low, (1, ad), &Device::Cpu)?;
         let high = Tensor::from_slice(&bounds.high, (1, ad), &Device::Cpu)?;

@@ -52,6 +52,12 @@ pub struct Td3Params {
     pub adam_beta2: f64,
     /// Adam `epsilon`.
     pub adam_eps: f64,
+    /// Decoupled weight decay of the actor's optimiser (AdamW: `w <- w - lr * wd * w` each
+    /// step); 0 is plain Adam, the default. Shrinks weights the critic gives no consistent
+    /// signal for, such as those on observation channels that are pure noise.
+    pub actor_weight_decay: f64,
+    /// Decoupled weight decay of the critics' optimiser; 0 (plain Adam) by default.
+    pub critic_weight_decay: f64,
     /// Mini-batch size.
     pub batch_size: usize,
     /// Replay capacity in transitions (FIFO eviction).
@@ -92,6 +98,8 @@ impl Default for Td3Params {
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
+            actor_weight_decay: 0.0,
+            critic_weight_decay: 0.0,
             batch_size: 100,
             buffer_capacity: 1_000_000,
             act_noise: 0.1,
@@ -180,6 +188,8 @@ impl Td3Params {
         unit_interval("adam_beta1", self.adam_beta1, false)?;
         unit_interval("adam_beta2", self.adam_beta2, false)?;
         positive_finite("adam_eps", self.adam_eps)?;
+        non_negative("actor_weight_decay", self.actor_weight_decay)?;
+        non_negative("critic_weight_decay", self.critic_weight_decay)?;
         positive("batch_size", self.batch_size)?;
         bounded("batch_size", self.batch_size)?;
         positive("buffer_capacity", self.buffer_capacity)?;
