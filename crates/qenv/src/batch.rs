@@ -91,44 +91,44 @@ impl BatchEnv {
 
     /// Step environment `i` with `actions[i]`.
     pub fn step(&mut self, actions: &[Vec<f64>]) -> Result<Vec<Step>> {
-        if actions.len() != self.envs.len() {
-            return Err(QenvError::BatchLength {
-                what: "actions",
-                expected: self.envs.len(),
-                found: actions.len(),
-            });
-        }
+        self.check_len("actions", actions.len())?;
         let durations = self
             .envs
             .iter()
             .zip(actions)
             .map(|(env, a)| env.validate(a))
             .collect::<Result<Vec<f64>>>()?;
-        let min_len = self.min_len();
-        self.envs
-            .par_iter_mut()
-            .zip(durations.par_iter())
-            .with_min_len(min_len)
-            .map(|(env, &a)| env.step_validated(a))
-            .collect()
+        self.step_all_validated(&durations)
     }
 
     /// [`BatchEnv::step`] for one-dimensional actions: environment `i` gets duration
     /// `durations[i]`, without building a `Vec` per action.
     pub fn step_durations(&mut self, durations: &[f64]) -> Result<Vec<Step>> {
-        if durations.len() != self.envs.len() {
-            return Err(QenvError::BatchLength {
-                what: "actions",
-                expected: self.envs.len(),
-                found: durations.len(),
-            });
-        }
+        self.check_len("actions", durations.len())?;
         let durations = self
             .envs
             .iter()
             .zip(durations)
             .map(|(env, a)| env.validate(std::slice::from_ref(a)))
             .collect::<Result<Vec<f64>>>()?;
+        self.step_all_validated(&durations)
+    }
+
+    fn check_len(&self, what: &'static str, found: usize) -> Result<()> {
+        if found == self.envs.len() {
+            Ok(())
+        } else {
+            Err(QenvError::BatchLength {
+                what,
+                expected: self.envs.len(),
+                found,
+            })
+        }
+    }
+
+    /// Steps every environment with an already validated duration (validation happens
+    /// first for the whole batch, so a rejected action leaves every environment untouched).
+    fn step_all_validated(&mut self, durations: &[f64]) -> Result<Vec<Step>> {
         let min_len = self.min_len();
         self.envs
             .par_iter_mut()

@@ -112,6 +112,14 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     let env = qenv::ControlEnv::new(env_cfg.clone())?;
     let config_text = config.to_toml_string()?;
 
+    let fresh = |env| {
+        Trainer::new(
+            env,
+            build_agent(config, &spec)?,
+            config.train.clone(),
+            config.seed,
+        )
+    };
     let (mut trainer, log_keep) = if opts.resume {
         let saved_text = fsio::read_to_string(&paths.config())?;
         let saved = ExperimentConfig::from_toml_str(
@@ -140,15 +148,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             )
         } else {
             // Killed before its first checkpoint: start over in the same directory.
-            (
-                Trainer::new(
-                    env,
-                    build_agent(config, &spec)?,
-                    config.train.clone(),
-                    config.seed,
-                )?,
-                Some(0),
-            )
+            (fresh(env)?, Some(0))
         }
     } else {
         if paths.config().exists() {
@@ -162,15 +162,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         }
         fsio::create_dir_all(&paths.root)?;
         fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
-        (
-            Trainer::new(
-                env,
-                build_agent(config, &spec)?,
-                config.train.clone(),
-                config.seed,
-            )?,
-            Some(0),
-        )
+        (fresh(env)?, Some(0))
     };
 
     let metric_name = envs::metric_name(&config.env);
