@@ -10,7 +10,10 @@
 //!   and two eigendecompositions per trajectory, 10 steps, 15 ⟨ZZ⟩ per step) against
 //!   `shared/reference/qaoa6_env_step_bench.py` (NumPy), per step.
 //! * `td3`: one complete TD3 update at LSTM-TD3 shapes (batch 100, history 20, 128 units,
-//!   obs 2, act 1) against `shared/reference/lstm_td3_update_bench.py --threads 1` (PyTorch).
+//!   obs 2, act 1) against `shared/reference/lstm_td3_update_bench.py --threads 1` (PyTorch),
+//!   with per-transition windows (the default, as PyTorch does it) and with episode batching
+//!   (`Batching::Episodes`: 5 whole episodes of 20 steps, one LSTM pass each), both also as
+//!   transitions learned per second against PyTorch's (100 transitions per update).
 //!
 //! The Python side is skipped with a message when the script or its packages are missing.
 //! The reference scripts are looked up in `$QRL_REFERENCE_DIR`, else `../shared/reference`.
@@ -91,7 +94,7 @@ fn env_bench() {
 }
 
 fn td3_bench() {
-    use td3::{ActionBounds, Agent, ReplayBuffer, Td3Params, Transition};
+    use td3::{ActionBounds, Agent, Batching, ReplayBuffer, Td3Params, Transition};
     println!("LSTM-TD3 update, batch 100, history 20, 128 units, obs 2, act 1");
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut buf = ReplayBuffer::new(2, 1, 4000).expect("buffer");
@@ -109,20 +112,44 @@ fn td3_bench() {
         .expect("push");
         o = next;
     }
-    let params = Td3Params::default();
     let bounds = ActionBounds::uniform(1, -5.0, 5.0).expect("bounds");
-    let mut agent =
-        Agent::new(params.check().expect("defaults are valid"), 2, bounds).expect("agent");
-    for _ in 0..4 {
-        agent.update(&buf).expect("update");
-    }
-    let n = 30;
-    let t0 = Instant::now();
-    for _ in 0..n {
-        agent.update(&buf).expect("update");
-    }
-    let ours = t0.elapsed().as_secs_f64() * 1e3 / n as f64;
+    // Mean ms per update over `n` updates after 4 warm-up ones.
+    let time_updates = |params: Td3Params, n: usize| {
+        let mut agent =
+            Agent::new(params.check().expect("valid"), 2, bounds.clone()).expect("agent");
+        for _ in 0..4 {
+            agent.update(&buf).expect("update");
+        }
+        let t0 = Instant::now();
+        for _ in 0..n {
+            agent.update(&buf).expect("update");
+        }
+        t0.elapsed().as_secs_f64() * 1e3 / n as f64
+    };
+    let params = Td3Params::default();
+    let ours = time_updates(params.clone(), 30);
     println!("  rust:   {ours:.1} ms/update");
+    // Episode batching: the batch is every step of round(100 * E / N) whole episodes.
+    let sample = buf
+        .sample_episodes(params.batch_size, &mut rng)
+        .expect("episodes");
+    let (episodes, per_update) = (sample.episode_len.len(), sample.transitions.size);
+    let episodic = time_updates(
+        Td3Params {
+            batching: Batching::Episodes,
+            ..params.clone()
+        },
+        30,
+    );
+    let tps = |transitions: usize, ms: f64| transitions as f64 * 1e3 / ms;
+    let (tps_win, tps_ep) = (tps(params.batch_size, ours), tps(per_update, episodic));
+    println!(
+        "  rust:   {episodic:.1} ms/update with episode batching ({episodes} episodes, {per_update} transitions)"
+    );
+    println!(
+        "  rust:   {tps_win:.0} transitions/s (windows), {tps_ep:.0} transitions/s (episodes): episodes {:.2}x windows",
+        tps_ep / tps_win
+    );
     if let Some(py) = python_figure(
         "lstm_td3_update_bench.py",
         &[
@@ -144,6 +171,12 @@ fn td3_bench() {
         "ms/update",
     ) {
         println!("  ratio:  rust takes {:.2}x the time of PyTorch", ours / py);
+        let tps_py = tps(100, py);
+        println!(
+            "  ratio:  transitions/s vs PyTorch's {tps_py:.0}: windows {:.2}x, episodes {:.2}x",
+            tps_win / tps_py,
+            tps_ep / tps_py
+        );
     }
 }
 

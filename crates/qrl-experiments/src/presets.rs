@@ -126,6 +126,35 @@ mod tests {
     }
 
     #[test]
+    fn agent_batching_is_an_override_with_checked_values() {
+        let cfg = load("single_qubit_quick", &[]).unwrap();
+        assert_eq!(cfg.agent.batching, td3::Batching::Windows);
+        let set = |v: &str| vec![format!("agent.batching={v}")];
+        let cfg = load("single_qubit_quick", &set("episodes")).unwrap();
+        assert_eq!(cfg.agent.batching, td3::Batching::Episodes);
+        // The run directory's config.toml spells it back the same way.
+        let text = cfg.to_toml_string().unwrap();
+        assert!(text.contains("batching = \"episodes\""), "{text}");
+        let err = load("single_qubit_quick", &set("sometimes"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("sometimes") && err.contains("episodes"),
+            "{err}"
+        );
+        // Episodes longer than the history are refused before any training.
+        let spec = crate::envs::env_config(&cfg.env).unwrap().spec().clone();
+        assert!(crate::run::build_agent(&cfg, &spec).is_ok());
+        let mut short = set("episodes");
+        short.push(format!("agent.history_len={}", spec.horizon - 1));
+        let cfg = load("single_qubit_quick", &short).unwrap();
+        let err = crate::run::build_agent(&cfg, &spec)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("history_len"), "{err}");
+    }
+
+    #[test]
     fn misspelt_override_names_the_key() {
         let err = load("qaoa6", &["env.deltaa=0.1".to_owned()])
             .unwrap_err()

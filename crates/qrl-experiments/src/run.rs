@@ -92,7 +92,9 @@ struct RunnerFile {
 
 const RUNNER_FORMAT: u32 = 1;
 
-/// The agent a configuration describes, for an environment of the given sizes.
+/// The agent a configuration describes, for an environment of the given sizes. With
+/// `agent.batching = "episodes"` the environment's horizon must not exceed
+/// `agent.history_len` ([`td3::Td3Error::EpisodeTooLong`] otherwise).
 pub fn build_agent(config: &ExperimentConfig, spec: &qenv::EnvSpec) -> Result<td3::Agent> {
     let mut params = config.agent.clone();
     // The run seed drives everything; the agent's stream is derived from it.
@@ -101,7 +103,10 @@ pub fn build_agent(config: &ExperimentConfig, spec: &qenv::EnvSpec) -> Result<td
         low: spec.action_low.iter().map(|&x| x as f32).collect(),
         high: spec.action_high.iter().map(|&x| x as f32).collect(),
     };
-    Ok(td3::Agent::new(params.check()?, spec.obs_dim, bounds)?)
+    let checked = params.check()?;
+    // Episode batching needs whole episodes within the history: refuse before training.
+    checked.check_episode_len(spec.horizon)?;
+    Ok(td3::Agent::new(checked, spec.obs_dim, bounds)?)
 }
 
 /// Trains (or resumes) the run described by `config` in `opts.run_dir`.

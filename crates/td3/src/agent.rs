@@ -11,11 +11,11 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamParams};
-use crate::buffer::{Batch, History, ReplayBuffer};
+use crate::buffer::{Batch, EpisodeBatch, History, ReplayBuffer};
 use crate::bytes::{ByteReader, ByteWriter};
-use crate::config::{ActionBounds, Td3Config, Td3Params};
+use crate::config::{ActionBounds, Batching, Td3Config, Td3Params};
 use crate::error::{Result, Td3Error, check_finite, check_len, corrupt};
-use crate::nets::{GradMode, Net, Packing, Role, param_count};
+use crate::nets::{EpisodeLayout, GradMode, Net, Packing, Role, param_count};
 
 /// What one [`Agent::update`] did.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -94,24 +94,62 @@ pub(crate) fn smooth_action(
     Ok((a + n)?.broadcast_maximum(low)?.broadcast_minimum(high)?)
 }
 
+/// The memory-branch inputs of a batch.
+enum MemoryInput {
+    /// Per-transition windows `h_t` and `h_{t+1}`, packed ([`Batching::Windows`]).
+    Windows {
+        hist: Tensor,
+        pack: Packing,
+        next_hist: Tensor,
+        next_pack: Packing,
+    },
+    /// The pairs of whole episodes, one recurrent pass each ([`Batching::Episodes`]).
+    Episodes {
+        pairs: Tensor,
+        layout: EpisodeLayout,
+    },
+}
+
+/// Which history of a transition a memory branch reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Hist {
+    /// `h_t`, for the online networks.
+    Current,
+    /// `h_{t+1}`, for the TD target.
+    Next,
+}
+
 /// Batch arrays as tensors.
 struct BatchTensors {
+    size: usize,
     obs: Tensor,
     action: Tensor,
     reward: Tensor,
     next_obs: Tensor,
     terminated: Tensor,
-    hist: Tensor,
-    pack: Packing,
-    next_hist: Tensor,
-    next_pack: Packing,
+    mem: MemoryInput,
 }
 
 impl BatchTensors {
+    /// The transition part of `b` with the given memory inputs.
+    fn with_memory(b: &Batch, mem: MemoryInput) -> Result<Self> {
+        let dev = &Device::Cpu;
+        let (n, od, ad) = (b.size, b.obs_dim, b.act_dim);
+        Ok(Self {
+            size: n,
+            obs: Tensor::from_slice(&b.obs, (n, od), dev)?,
+            action: Tensor::from_slice(&b.action, (n, ad), dev)?,
+            reward: Tensor::from_slice(&b.reward, n, dev)?,
+            next_obs: Tensor::from_slice(&b.next_obs, (n, od), dev)?,
+            terminated: Tensor::from_slice(&b.terminated, n, dev)?,
+            mem,
+        })
+    }
+
+    /// A window batch ([`Batching::Windows`]).
     fn new(b: &Batch) -> Result<Self> {
         let dev = &Device::Cpu;
-        let (n, od, ad, l) = (b.size, b.obs_dim, b.act_dim, b.history_len);
-        let d = od + ad;
+        let (l, d) = (b.history_len, b.obs_dim + b.act_dim);
         let pack = Packing::new(&b.hist_len, l);
         let next_pack = Packing::new(&b.next_hist_len, l);
         let hist = Tensor::from_vec(pack.pack(&b.hist, d), (pack.total_rows(), d), dev)?;
@@ -120,17 +158,66 @@ impl BatchTensors {
             (next_pack.total_rows(), d),
             dev,
         )?;
-        Ok(Self {
-            obs: Tensor::from_slice(&b.obs, (n, od), dev)?,
-            action: Tensor::from_slice(&b.action, (n, ad), dev)?,
-            reward: Tensor::from_slice(&b.reward, n, dev)?,
-            next_obs: Tensor::from_slice(&b.next_obs, (n, od), dev)?,
-            terminated: Tensor::from_slice(&b.terminated, n, dev)?,
+        let mem = MemoryInput::Windows {
             hist,
             pack,
             next_hist,
             next_pack,
-        })
+        };
+        Self::with_memory(b, mem)
+    }
+
+    /// An episode batch ([`Batching::Episodes`]) for history length `l`: every episode must
+    /// be at most `l` long, else [`Td3Error::EpisodeTooLong`].
+    fn episodes(eb: &EpisodeBatch, l: usize) -> Result<Self> {
+        let b = &eb.transitions;
+        if let Some(&len) = eb.episode_len.iter().find(|&&len| len > l) {
+            return Err(Td3Error::EpisodeTooLong {
+                len,
+                history_len: l,
+            });
+        }
+        let total: usize = eb.episode_len.iter().sum();
+        if eb.episode_len.contains(&0) || total != b.size {
+            return Err(Td3Error::DimensionMismatch {
+                what: "episode lengths (each >= 1) summed",
+                expected: b.size,
+                got: total,
+            });
+        }
+        let (od, ad) = (b.obs_dim, b.act_dim);
+        let d = od + ad;
+        // Row k: the pair (o_t, a_t) of transition k; the last row: the zero pair.
+        let mut pairs = Vec::with_capacity((b.size + 1) * d);
+        for k in 0..b.size {
+            pairs.extend_from_slice(&b.obs[k * od..(k + 1) * od]);
+            pairs.extend_from_slice(&b.action[k * ad..(k + 1) * ad]);
+        }
+        pairs.extend(std::iter::repeat_n(0.0, d));
+        let layout = EpisodeLayout::new(&eb.episode_len, l)?;
+        let pairs = Tensor::from_vec(pairs, (b.size + 1, d), &Device::Cpu)?;
+        Self::with_memory(b, MemoryInput::Episodes { pairs, layout })
+    }
+
+    /// Memory-branch features of `net` for `h_t` or `h_{t+1}` of every transition.
+    fn memory(&self, net: &Net, which: Hist, mode: GradMode) -> Result<Option<Tensor>> {
+        match &self.mem {
+            MemoryInput::Windows {
+                hist,
+                pack,
+                next_hist,
+                next_pack,
+            } => match which {
+                Hist::Current => net.memory(hist, pack, mode),
+                Hist::Next => net.memory(next_hist, next_pack, mode),
+            },
+            MemoryInput::Episodes { pairs, layout } => Ok(net
+                .episode_memory(pairs, layout, mode)?
+                .map(|(cur, next)| match which {
+                    Hist::Current => cur,
+                    Hist::Next => next,
+                })),
+        }
     }
 }
 
@@ -517,10 +604,13 @@ impl Agent {
         let p = self.config.params();
         let [ta, tq1, tq2] = &self.targets;
         let det = GradMode::Detached;
-        let a2 = ta.forward(&t.next_obs, None, &t.next_hist, &t.next_pack, det)?;
+        let m = t.memory(ta, Hist::Next, det)?;
+        let a2 = ta.head(&t.next_obs, None, m.as_ref(), det)?;
         let a2 = smooth_action(&a2, noise, p.noise_clip, &self.low, &self.high)?;
-        let q1 = tq1.forward(&t.next_obs, Some(&a2), &t.next_hist, &t.next_pack, det)?;
-        let q2 = tq2.forward(&t.next_obs, Some(&a2), &t.next_hist, &t.next_pack, det)?;
+        let m = t.memory(tq1, Hist::Next, det)?;
+        let q1 = tq1.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
+        let m = t.memory(tq2, Hist::Next, det)?;
+        let q2 = tq2.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
         clipped_double_q_backup(&t.reward, &t.terminated, &q1, &q2, p.gamma)
     }
 
@@ -528,31 +618,75 @@ impl Agent {
     /// critic step every call; the actor step and Polyak averaging of all three targets when
     /// `update_index % policy_delay == 0`.
     ///
+    /// With [`Batching::Windows`] the batch is `batch_size` transitions with their windows
+    /// ([`ReplayBuffer::sample_batch`]); with [`Batching::Episodes`] it is every step of
+    /// whole episodes ([`ReplayBuffer::sample_episodes`]), about `batch_size` transitions,
+    /// and a sampled episode longer than `history_len` is a [`Td3Error::EpisodeTooLong`].
+    ///
     /// A [`Td3Error::NonFiniteLoss`] names the update index; after an actor-loss failure the
     /// critics of that update have already stepped, so treat the agent as diverged (reload a
     /// checkpoint) rather than continuing.
     pub fn update(&mut self, buffer: &ReplayBuffer) -> Result<UpdateStats> {
         check_len("buffer observation", self.obs_dim, buffer.obs_dim())?;
         check_len("buffer action", self.act_dim(), buffer.act_dim())?;
+        let p = self.config.params();
+        let (bs, l, batching) = (p.batch_size, p.history_len, p.batching);
+        match batching {
+            Batching::Windows => {
+                let batch = buffer.sample_batch(bs, l, &mut self.rng)?;
+                self.update_on_windows(&batch)
+            }
+            Batching::Episodes => {
+                let batch = buffer.sample_episodes(bs, &mut self.rng)?;
+                self.update_on_episodes(&batch)
+            }
+        }
+    }
+
+    /// The update of [`Agent::update`] on a given window batch (test hook).
+    pub(crate) fn update_on_windows(&mut self, batch: &Batch) -> Result<UpdateStats> {
+        check_len(
+            "batch history length",
+            self.config.history_len(),
+            batch.history_len,
+        )?;
+        self.update_on(|| BatchTensors::new(batch), batch.size)
+    }
+
+    /// The update of [`Agent::update`] on a given episode batch (test hook).
+    pub(crate) fn update_on_episodes(&mut self, batch: &EpisodeBatch) -> Result<UpdateStats> {
+        let l = self.config.history_len();
+        self.update_on(|| BatchTensors::episodes(batch, l), batch.transitions.size)
+    }
+
+    /// Draws the smoothing noise for `size` transitions, then builds the batch tensors and
+    /// runs the TD3 steps on them.
+    fn update_on(
+        &mut self,
+        tensors: impl FnOnce() -> Result<BatchTensors>,
+        size: usize,
+    ) -> Result<UpdateStats> {
         let p = self.config.params().clone();
         let idx = self.updates;
-        let batch = buffer.sample_batch(p.batch_size, p.history_len, &mut self.rng)?;
         let normal = Normal::new(0.0, p.target_noise).map_err(|_| Td3Error::InvalidParameter {
             field: "target_noise",
             value: p.target_noise.to_string(),
             expected: "finite and >= 0",
         })?;
-        let noise: Vec<f32> = (0..batch.size * self.act_dim())
+        let noise: Vec<f32> = (0..size * self.act_dim())
             .map(|_| normal.sample(&mut self.rng) as f32)
             .collect();
-        let noise = Tensor::from_vec(noise, (batch.size, self.act_dim()), &Device::Cpu)?;
-        let t = BatchTensors::new(&batch)?;
+        let noise = Tensor::from_vec(noise, (size, self.act_dim()), &Device::Cpu)?;
+        let t = tensors()?;
+        check_len("batch size", size, t.size)?;
         let y = self.td_target(&t, &noise)?;
 
         let [actor, q1n, q2n] = &self.nets;
-        let lens = &t.pack;
-        let q1 = q1n.forward(&t.obs, Some(&t.action), &t.hist, lens, GradMode::Track)?;
-        let q2 = q2n.forward(&t.obs, Some(&t.action), &t.hist, lens, GradMode::Track)?;
+        let track = GradMode::Track;
+        let m1 = t.memory(q1n, Hist::Current, track)?;
+        let q1 = q1n.head(&t.obs, Some(&t.action), m1.as_ref(), track)?;
+        let m2 = t.memory(q2n, Hist::Current, track)?;
+        let q2 = q2n.head(&t.obs, Some(&t.action), m2.as_ref(), track)?;
         let loss = ((&q1 - &y)?.sqr()?.mean_all()? + (&q2 - &y)?.sqr()?.mean_all()?)?;
         let critic_loss = loss.to_scalar::<f32>()?;
         if !critic_loss.is_finite() {
@@ -569,8 +703,9 @@ impl Agent {
         if idx % p.policy_delay as u64 == 0 {
             // The critic is a fixed function here: its memory branch runs without autograd and
             // its other weights are constants, so gradients reach only the actor.
-            let mem_q = q1n.memory(&t.hist, lens, GradMode::Detached)?;
-            let a = actor.forward(&t.obs, None, &t.hist, lens, GradMode::Track)?;
+            let mem_q = t.memory(q1n, Hist::Current, GradMode::Detached)?;
+            let mem_a = t.memory(actor, Hist::Current, track)?;
+            let a = actor.head(&t.obs, None, mem_a.as_ref(), track)?;
             let q = q1n.head(&t.obs, Some(&a), mem_q.as_ref(), GradMode::Detached)?;
             let loss = q.mean_all()?.neg()?;
             let v = loss.to_scalar::<f32>()?;
@@ -989,16 +1124,24 @@ mod tests {
             let t1 = BatchTensors::new(&one).unwrap();
             let [ta, q1, q2] = &a.targets;
             let d = GradMode::Detached;
+            let MemoryInput::Windows {
+                next_hist,
+                next_pack,
+                ..
+            } = &t1.mem
+            else {
+                panic!("a window batch");
+            };
             let a2 = ta
-                .forward(&t1.next_obs, None, &t1.next_hist, &t1.next_pack, d)
+                .forward(&t1.next_obs, None, next_hist, next_pack, d)
                 .unwrap();
             let v1: f32 = q1
-                .forward(&t1.next_obs, Some(&a2), &t1.next_hist, &t1.next_pack, d)
+                .forward(&t1.next_obs, Some(&a2), next_hist, next_pack, d)
                 .unwrap()
                 .to_vec1()
                 .unwrap()[0];
             let v2: f32 = q2
-                .forward(&t1.next_obs, Some(&a2), &t1.next_hist, &t1.next_pack, d)
+                .forward(&t1.next_obs, Some(&a2), next_hist, next_pack, d)
                 .unwrap()
                 .to_vec1()
                 .unwrap()[0];
@@ -1221,6 +1364,268 @@ mod tests {
         assert!(matches!(
             Agent::load_checkpoint(js.as_slice()),
             Err(Td3Error::Corrupt { .. })
+        ));
+    }
+
+    /// Episodes of lengths 5, 3, 4, 1, 5 (ends alternating between termination and
+    /// truncation) and an open one of 2, in a buffer of 18: the first episode keeps only its
+    /// last 3 transitions.
+    fn episode_buffer() -> ReplayBuffer {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let mut buf = ReplayBuffer::new(3, 2, 18).unwrap();
+        for (e, &len) in [5usize, 3, 4, 1, 5, 2].iter().enumerate() {
+            let mut o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            for t in 0..len {
+                let next: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let last = t + 1 == len && e < 5;
+                buf.push(&Transition {
+                    obs: &o,
+                    action: &[rng.random_range(-1.0..1.0), rng.random_range(0.0..3.0)],
+                    reward: rng.random_range(-1.0f32..1.0),
+                    next_obs: &next,
+                    terminated: last && e % 2 == 0,
+                    truncated: last && e % 2 == 1,
+                })
+                .unwrap();
+                o = next;
+            }
+        }
+        assert_eq!((buf.len(), buf.num_episodes()), (18, 6));
+        buf
+    }
+
+    fn episodes_params(l: usize) -> Td3Params {
+        Td3Params {
+            batching: Batching::Episodes,
+            ..small_params(l)
+        }
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    /// The same transitions as an episode batch and as a window batch (every stored episode,
+    /// one of them twice, in shuffled order).
+    fn both_batches(buf: &ReplayBuffer, l: usize) -> (EpisodeBatch, Batch) {
+        let eps = [2, 0, 5, 1, 3, 4, 2];
+        let eb = buf.gather_episodes(&eps);
+        let wb = buf.gather(&buf.episode_transitions(&eps), l);
+        assert_eq!(eb.episode_len, vec![4, 3, 2, 3, 1, 5, 4]);
+        assert_eq!(eb.transitions.size, wb.size);
+        (eb, wb)
+    }
+
+    /// One pass per episode gives, for every step, the encodings of `h_t` and `h_{t+1}` that
+    /// the per-transition windows give, and the same gradients w.r.t. the memory weights.
+    #[test]
+    fn episode_pass_matches_windows_forward_and_gradients() {
+        let l = 5;
+        let a = agent(&episodes_params(l));
+        let buf = episode_buffer();
+        let (eb, wb) = both_batches(&buf, l);
+        let te = BatchTensors::episodes(&eb, l).unwrap();
+        let tw = BatchTensors::new(&wb).unwrap();
+        for (x, y) in [
+            (&te.obs, &tw.obs),
+            (&te.action, &tw.action),
+            (&te.reward, &tw.reward),
+            (&te.next_obs, &tw.next_obs),
+            (&te.terminated, &tw.terminated),
+        ] {
+            assert_eq!(max_diff(x, y), 0.0);
+        }
+        // Step 0 of each episode has an empty history, the rest do not.
+        assert_eq!(wb.hist_len.iter().filter(|&&n| n == 0).count(), 7);
+        assert_eq!(*wb.next_hist_len.iter().max().unwrap(), l);
+        let n = wb.size;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (k, net) in a.nets.iter().enumerate() {
+            let name = NET_NAMES[k];
+            for which in [Hist::Current, Hist::Next] {
+                let e = te.memory(net, which, GradMode::Detached).unwrap().unwrap();
+                let w = tw.memory(net, which, GradMode::Detached).unwrap().unwrap();
+                assert_eq!(e.dims(), &[n, 6]);
+                let d = max_diff(&e, &w);
+                assert!(d < 1e-5, "{name} {which:?}: encodings differ by {d}");
+            }
+            // A loss reading both encodings of every step.
+            let p = Tensor::from_vec(
+                (0..n * 6).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+                (n, 6),
+                &Device::Cpu,
+            )
+            .unwrap();
+            let q = p.sqr().unwrap().affine(1.0, -0.3).unwrap();
+            let loss = |t: &BatchTensors| {
+                let c = t
+                    .memory(net, Hist::Current, GradMode::Track)
+                    .unwrap()
+                    .unwrap();
+                let x = t.memory(net, Hist::Next, GradMode::Track).unwrap().unwrap();
+                ((c * &p).unwrap().sum_all().unwrap() + (x * &q).unwrap().sum_all().unwrap())
+                    .unwrap()
+                    .backward()
+                    .unwrap()
+            };
+            let (ge, gw) = (loss(&te), loss(&tw));
+            let mut checked = 0;
+            for (vname, v) in sorted_vars(&a.online, &format!("{name}.")) {
+                if !["mem_pre", "lstm", "mem_after"]
+                    .iter()
+                    .any(|m| vname.contains(m))
+                {
+                    continue;
+                }
+                let (x, y) = (ge.get(v.as_tensor()), gw.get(v.as_tensor()));
+                let d = max_diff(x.unwrap(), y.unwrap());
+                assert!(d < 1e-5, "gradient of {vname} differs by {d}");
+                checked += 1;
+            }
+            // mem_pre (2), the LSTM (4), mem_after (2).
+            assert_eq!(checked, 8);
+        }
+    }
+
+    /// A whole update (critic, actor, Polyak), then a critic-only one, on the same
+    /// transitions gives the same weights whichever way the memory is batched.
+    #[test]
+    fn episode_update_matches_window_update() {
+        let l = 5;
+        let buf = episode_buffer();
+        let (eb, wb) = both_batches(&buf, l);
+        // A fast Polyak step, so that the targets move measurably too.
+        let pw = Td3Params {
+            polyak: 0.5,
+            ..small_params(l)
+        };
+        let pe = Td3Params {
+            batching: Batching::Episodes,
+            ..pw.clone()
+        };
+        let mut by_windows = agent(&pw);
+        let mut by_episodes = agent(&pe);
+        for _ in 0..2 {
+            let sw = by_windows.update_on_windows(&wb).unwrap();
+            let se = by_episodes.update_on_episodes(&eb).unwrap();
+            assert!((sw.critic_loss - se.critic_loss).abs() < 1e-5 * (1.0 + sw.critic_loss));
+            assert!((sw.q_mean - se.q_mean).abs() < 1e-5);
+            assert_eq!(sw.actor_loss.is_some(), se.actor_loss.is_some());
+            if let (Some(x), Some(y)) = (sw.actor_loss, se.actor_loss) {
+                assert!((x - y).abs() < 1e-5);
+            }
+        }
+        let mut worst = 0.0f32;
+        for target in [false, true] {
+            let ww = by_windows.named_weights(target).unwrap();
+            let we = by_episodes.named_weights(target).unwrap();
+            assert_eq!(ww.len(), we.len());
+            let before = agent(&pw).named_weights(target).unwrap();
+            for (k, w) in &ww {
+                let d = max_diff(w, &we[k]);
+                worst = worst.max(d);
+                assert!(d < 1e-5, "{k} (target {target}) differs by {d}");
+            }
+            // The updates did move the weights (well beyond the tolerance).
+            let moved = ww
+                .iter()
+                .map(|(k, w)| max_diff(w, &before[k]))
+                .fold(0.0f32, f32::max);
+            assert!(moved > 1e-4, "target {target}: moved {moved}");
+        }
+        eprintln!("largest weight difference {worst}");
+    }
+
+    #[test]
+    fn episode_batching_samples_episodes_and_resumes_exactly() {
+        let p = Td3Params {
+            batch_size: 10,
+            ..episodes_params(5)
+        };
+        let buf = episode_buffer();
+        let mut a = agent(&p);
+        let mut b = agent(&p);
+        for _ in 0..3 {
+            let (x, y) = (a.update(&buf).unwrap(), b.update(&buf).unwrap());
+            assert_eq!((x.critic_loss, x.actor_loss), (y.critic_loss, y.actor_loss));
+        }
+        assert!(weights_equal(
+            &a.named_weights(false).unwrap(),
+            &b.named_weights(false).unwrap()
+        ));
+        let mut ckpt = Vec::new();
+        a.save_checkpoint(&mut ckpt).unwrap();
+        let mut resumed = Agent::load_checkpoint(ckpt.as_slice()).unwrap();
+        assert_eq!(resumed.config().batching(), Batching::Episodes);
+        for _ in 0..3 {
+            let (x, y) = (a.update(&buf).unwrap(), resumed.update(&buf).unwrap());
+            assert_eq!((x.critic_loss, x.q_mean), (y.critic_loss, y.q_mean));
+        }
+        assert!(weights_equal(
+            &a.named_weights(true).unwrap(),
+            &resumed.named_weights(true).unwrap()
+        ));
+        // Windows and episodes draw different batches from the same stream.
+        let mut w = agent(&Td3Params {
+            batch_size: 10,
+            ..small_params(5)
+        });
+        let mut e = agent(&p);
+        assert_ne!(
+            w.update(&buf).unwrap().critic_loss,
+            e.update(&buf).unwrap().critic_loss
+        );
+    }
+
+    #[test]
+    fn episodes_longer_than_the_history_are_typed_errors() {
+        let buf = episode_buffer();
+        // The longest stored episode has 5 transitions.
+        let mut a = agent(&episodes_params(4));
+        let mut seen = false;
+        for _ in 0..20 {
+            match a.update(&buf) {
+                Ok(_) => {}
+                Err(Td3Error::EpisodeTooLong { len, history_len }) => {
+                    assert_eq!((len, history_len), (5, 4));
+                    seen = true;
+                    break;
+                }
+                Err(other) => panic!("unexpected {other:?}"),
+            }
+        }
+        assert!(seen);
+        let c = episodes_params(4).check().unwrap();
+        assert!(matches!(
+            c.check_episode_len(5),
+            Err(Td3Error::EpisodeTooLong {
+                len: 5,
+                history_len: 4
+            })
+        ));
+        assert!(c.check_episode_len(4).is_ok());
+        assert!(
+            small_params(4)
+                .check()
+                .unwrap()
+                .check_episode_len(500)
+                .is_ok()
+        );
+        let (eb, _) = both_batches(&buf, 5);
+        let mut bad = eb.clone();
+        bad.episode_len[0] += 1;
+        assert!(matches!(
+            BatchTensors::episodes(&bad, 6),
+            Err(Td3Error::DimensionMismatch { .. })
         ));
     }
 }

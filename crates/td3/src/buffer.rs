@@ -139,6 +139,21 @@ pub struct Batch {
     pub next_hist_len: Vec<usize>,
 }
 
+/// A mini-batch of whole episodes ([`ReplayBuffer::sample_episodes`]), for
+/// [`crate::Batching::Episodes`].
+///
+/// `transitions` holds every stored step of the sampled episodes, episode after episode, each
+/// in time order; it carries no windows (`history_len = 0`, `hist` and `next_hist` empty,
+/// lengths zero): the histories are the episode's own earlier rows. Episode `e` is rows
+/// `episode_len[..e].sum() ..` of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeBatch {
+    /// The transitions, `transitions.size = episode_len.iter().sum()`.
+    pub transitions: Batch,
+    /// `[E]` stored transitions of each sampled episode (each `>= 1`).
+    pub episode_len: Vec<usize>,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Episode {
     /// Global index of the first stored transition.
@@ -389,6 +404,55 @@ impl ReplayBuffer {
             .map(|_| self.head + rng.random_range(0..self.len as u64))
             .collect();
         Ok(self.gather(&idx, history_len))
+    }
+
+    /// Samples whole episodes uniformly (with replacement): `K = round(batch_size * E / N)`
+    /// of them (nearest integer, halves up, at least 1) for `E` stored episodes and `N`
+    /// stored transitions, so that the batch holds about `batch_size` transitions: `K`
+    /// episodes of mean length `N / E`. For episodes of a fixed length `T` that is
+    /// `round(batch_size / T)` episodes (batch 100, `T = 20`: 5 episodes, 100 transitions),
+    /// and a partially evicted oldest episode or a short open newest one does not change it
+    /// while `N` is large. Sampling episodes uniformly gives every stored transition the same
+    /// expected number of appearances, as [`ReplayBuffer::sample_batch`] does. Those two
+    /// episodes are used as stored.
+    pub fn sample_episodes<R: Rng + ?Sized>(
+        &self,
+        batch_size: usize,
+        rng: &mut R,
+    ) -> Result<EpisodeBatch> {
+        if self.len == 0 {
+            return Err(Td3Error::EmptyBuffer);
+        }
+        // Only an open last episode can be empty (see `evict_oldest`): never sample it.
+        let n_ep =
+            self.episodes.len() - usize::from(self.episodes.back().is_some_and(|e| e.len == 0));
+        let (b, e, n) = (batch_size as u128, n_ep as u128, self.len as u128);
+        // round(b e / n) = floor((2 b e + n) / 2n); E <= N keeps it <= batch_size.
+        let k = ((2 * b * e + n) / (2 * n)).max(1) as usize;
+        let eps: Vec<usize> = (0..k).map(|_| rng.random_range(0..n_ep)).collect();
+        Ok(self.gather_episodes(&eps))
+    }
+
+    /// Global indices of every stored transition of the given episodes (positions in the
+    /// episode records), episode after episode.
+    pub(crate) fn episode_transitions(&self, episodes: &[usize]) -> Vec<u64> {
+        let mut idx = Vec::new();
+        for &ei in episodes {
+            let e = self.episodes[ei];
+            idx.extend(e.start..e.start + u64::from(e.len));
+        }
+        idx
+    }
+
+    /// The episode batch of the given episode records (each non-empty).
+    pub(crate) fn gather_episodes(&self, episodes: &[usize]) -> EpisodeBatch {
+        EpisodeBatch {
+            transitions: self.gather(&self.episode_transitions(episodes), 0),
+            episode_len: episodes
+                .iter()
+                .map(|&ei| self.episodes[ei].len as usize)
+                .collect(),
+        }
     }
 
     /// Builds the batch for the given global indices (all stored).
@@ -666,6 +730,57 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Episode batches hold whole stored episodes, in time order, with the transition data
+    /// the window path gathers; their number is `round(batch_size * E / N)`.
+    #[test]
+    fn sample_episodes_draws_whole_stored_episodes() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        assert!(matches!(
+            ReplayBuffer::new(1, 1, 4)
+                .unwrap()
+                .sample_episodes(8, &mut rng),
+            Err(Td3Error::EmptyBuffer)
+        ));
+        // 9 stored of 10 pushed: the first episode keeps 3 of its 4 transitions.
+        let mut buf = ReplayBuffer::new(1, 1, 9).unwrap();
+        let log = fill(&mut buf, &[(4, true), (2, false), (3, false), (1, true)]);
+        let stored = [3usize, 2, 3, 1];
+        let mut seen = [0usize; 4];
+        for batch_size in [1, 5, 9, 20] {
+            let eb = buf.sample_episodes(batch_size, &mut rng).unwrap();
+            // E = 4 episodes over N = 9 transitions: 4/9, 20/9, 36/9, 80/9 round to
+            // 0 (then 1), 2, 4, 9.
+            let want = [(1, 1), (5, 2), (9, 4), (20, 9)];
+            assert!(want.contains(&(batch_size, eb.episode_len.len())));
+            assert_eq!(eb.transitions.size, eb.episode_len.iter().sum::<usize>());
+            assert_eq!(eb.transitions.history_len, 0);
+            assert!(eb.transitions.hist.is_empty() && eb.transitions.next_hist.is_empty());
+            let mut row = 0;
+            for &len in &eb.episode_len {
+                let first = eb.transitions.obs[row];
+                let k = log.iter().position(|x| x.0 == first).unwrap();
+                let ei = log[k].1;
+                assert_eq!(len, stored[ei]);
+                seen[ei] += 1;
+                // The episode's first stored transition, then the following ones.
+                let start = log.len() - buf.len();
+                assert!(k == start || log[k - 1].1 != ei);
+                let idx: Vec<u64> = (k..k + len).map(|g| g as u64).collect();
+                let want = buf.gather(&idx, 0);
+                let rows = row..row + len;
+                assert_eq!(&eb.transitions.obs[rows.clone()], &want.obs[..]);
+                assert_eq!(&eb.transitions.next_obs[rows.clone()], &want.next_obs[..]);
+                assert_eq!(
+                    &eb.transitions.terminated[rows.clone()],
+                    &want.terminated[..]
+                );
+                assert_eq!(&eb.transitions.reward[rows], &want.reward[..]);
+                row += len;
+            }
+        }
+        assert!(seen.iter().all(|&n| n > 0), "{seen:?}");
     }
 
     #[test]

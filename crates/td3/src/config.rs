@@ -16,6 +16,27 @@ pub enum EncoderKind {
     Mlp,
 }
 
+/// How [`crate::Agent::update`] forms its mini-batch and runs the memory branch.
+///
+/// Serialised in lower case (`"windows"`, `"episodes"`); a configuration without the field
+/// means [`Batching::Windows`].
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Batching {
+    /// `batch_size` transitions sampled uniformly, each with its own history windows `h_t`
+    /// and `h_{t+1}`, each window encoded from scratch (LSTM-TD3). Default.
+    #[default]
+    Windows,
+    /// Whole stored episodes sampled uniformly, `round(batch_size * episodes / transitions)`
+    /// of them (`round(batch_size / T)` for episodes of fixed length `T`), and every step of
+    /// them trained on; one LSTM pass per episode yields the histories of all its steps.
+    /// Exact (the same encodings as [`Batching::Windows`]) because every episode is at
+    /// most `history_len` long: an update that samples a longer one fails with
+    /// [`crate::Td3Error::EpisodeTooLong`] (check up front with
+    /// [`Td3Config::check_episode_len`]). Needs the LSTM encoder and `history_len > 0`.
+    Episodes,
+}
+
 /// Unchecked hyperparameters. Build one (field by field or from JSON/TOML via serde; missing
 /// fields take their defaults, unknown fields are rejected), then call [`Td3Params::check`].
 ///
@@ -38,6 +59,9 @@ pub struct Td3Params {
     pub comb_layers: Vec<usize>,
     /// History encoder.
     pub encoder: EncoderKind,
+    /// How updates batch the memory branch: per-transition windows (default) or whole
+    /// episodes with one recurrent pass each (see [`Batching`]).
+    pub batching: Batching,
     /// Discount factor `gamma` in `[0, 1]`.
     pub gamma: f64,
     /// Polyak coefficient `rho` in `[0, 1)`: `target <- rho target + (1 - rho) online`.
@@ -91,6 +115,7 @@ impl Default for Td3Params {
             cur_layers: vec![128, 128],
             comb_layers: vec![128],
             encoder: EncoderKind::Lstm,
+            batching: Batching::Windows,
             gamma: 0.99,
             polyak: 0.995,
             actor_lr: 1e-5,
@@ -198,6 +223,15 @@ impl Td3Params {
         non_negative("noise_clip", self.noise_clip)?;
         positive("policy_delay", self.policy_delay)?;
         positive("update_every", self.update_every)?;
+        if self.batching == Batching::Episodes
+            && (self.history_len == 0 || self.encoder != EncoderKind::Lstm)
+        {
+            return Err(invalid(
+                "batching",
+                self.batching,
+                "`windows` unless history_len > 0 and encoder = Lstm",
+            ));
+        }
         Ok(Td3Config {
             params: self.clone(),
         })
@@ -242,6 +276,24 @@ impl Td3Config {
     /// Seed of the agent's RNG.
     pub fn seed(&self) -> u64 {
         self.params.seed
+    }
+    /// How updates batch the memory branch.
+    pub fn batching(&self) -> Batching {
+        self.params.batching
+    }
+    /// Checks that episodes of up to `max_episode_len` transitions can be trained on: always
+    /// true for [`Batching::Windows`]; for [`Batching::Episodes`] it needs
+    /// `max_episode_len <= history_len`, else [`Td3Error::EpisodeTooLong`]. A runner that
+    /// knows its environment's horizon calls this before training, instead of meeting the
+    /// error at the first update that samples a long episode.
+    pub fn check_episode_len(&self, max_episode_len: usize) -> Result<()> {
+        if self.params.batching == Batching::Episodes && max_episode_len > self.params.history_len {
+            return Err(Td3Error::EpisodeTooLong {
+                len: max_episode_len,
+                history_len: self.params.history_len,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -440,6 +492,64 @@ mod tests {
             .check()
             .is_ok()
         );
+    }
+
+    #[test]
+    fn batching_parses_defaults_and_is_checked() {
+        // Configurations and checkpoints from before the option mean windows.
+        let old: Td3Params = serde_json::from_str(r#"{"history_len":20}"#).unwrap();
+        assert_eq!(old.batching, Batching::Windows);
+        assert_eq!(old, Td3Params::default());
+        for (text, want) in [
+            (r#"{"batching":"episodes"}"#, Batching::Episodes),
+            (r#"{"batching":"windows"}"#, Batching::Windows),
+        ] {
+            let p: Td3Params = serde_json::from_str(text).unwrap();
+            assert_eq!(p.batching, want, "{text}");
+            assert_eq!(p.check().unwrap().batching(), want);
+        }
+        let err = serde_json::from_str::<Td3Params>(r#"{"batching":"episode"}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("unknown variant `episode`, expected `windows` or `episodes`"),
+            "{err}"
+        );
+        let json = serde_json::to_string(&Td3Params {
+            batching: Batching::Episodes,
+            ..Td3Params::default()
+        })
+        .unwrap();
+        assert!(json.contains(r#""batching":"episodes""#), "{json}");
+        let d = Td3Params::default;
+        let ep = Batching::Episodes;
+        let no_memory = Td3Params {
+            batching: ep,
+            history_len: 0,
+            ..d()
+        };
+        assert_eq!(field_of(&no_memory), "batching");
+        let mlp = Td3Params {
+            batching: ep,
+            encoder: EncoderKind::Mlp,
+            ..d()
+        };
+        assert_eq!(field_of(&mlp), "batching");
+        let c = Td3Params {
+            batching: ep,
+            ..d()
+        }
+        .check()
+        .unwrap();
+        assert!(c.check_episode_len(20).is_ok());
+        assert!(matches!(
+            c.check_episode_len(21),
+            Err(Td3Error::EpisodeTooLong {
+                len: 21,
+                history_len: 20
+            })
+        ));
+        assert!(d().check().unwrap().check_episode_len(1000).is_ok());
     }
 
     #[test]

@@ -56,6 +56,19 @@ pub enum Td3Error {
         /// What did not line up.
         reason: String,
     },
+    /// Episode batching ([`crate::Batching::Episodes`]) met an episode longer than the
+    /// history: its late steps would need windows that drop early pairs, which one pass over
+    /// the whole episode does not compute. Use a `history_len` of at least the episode length,
+    /// or [`crate::Batching::Windows`].
+    #[error(
+        "episode of {len} transitions is longer than history_len = {history_len}: episode batching needs history_len >= episode length"
+    )]
+    EpisodeTooLong {
+        /// Stored transitions of the episode.
+        len: usize,
+        /// The configured history length `l`.
+        history_len: usize,
+    },
     /// The replay buffer holds no transitions to sample from.
     #[error("the replay buffer is empty")]
     EmptyBuffer,

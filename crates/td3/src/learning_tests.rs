@@ -4,7 +4,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{ActionBounds, Agent, EncoderKind, ReplayBuffer, Td3Params, Transition};
+use crate::{ActionBounds, Agent, Batching, EncoderKind, ReplayBuffer, Td3Params, Transition};
 
 /// A tiny episodic environment.
 trait ToyEnv {
@@ -171,6 +171,23 @@ fn mlp_encoder_solves_the_cue_task() {
         ..small(4, 3)
     };
     let mut agent = train(&mut env, &p, 2500);
+    let ret = evaluate(&mut env, &mut agent, 20);
+    eprintln!("return {ret}");
+    assert!(ret > -0.6, "return {ret}");
+}
+
+/// Episode batching (one LSTM pass per sampled episode, every step trained on) learns the
+/// cue task as the window path does: the cue episodes have 4 steps, history 4, and a batch of
+/// 32 transitions is 8 whole episodes. 1500 environment steps (1200 updates) suffice.
+#[test]
+fn episode_batching_solves_the_cue_task() {
+    let mut env = Cue { c: 0.0, t: 0 };
+    let p = Td3Params {
+        batching: Batching::Episodes,
+        ..small(4, 2)
+    };
+    p.check().unwrap().check_episode_len(4).unwrap();
+    let mut agent = train(&mut env, &p, 1500);
     let ret = evaluate(&mut env, &mut agent, 20);
     eprintln!("return {ret}");
     assert!(ret > -0.6, "return {ret}");

@@ -35,6 +35,55 @@
 //! `update_after` steps, then blocks of updates every `update_every` steps, one update per
 //! step on average ([`Td3Params`] carries these knobs; a runner may scale the block size).
 //!
+//! # Episode batching
+//!
+//! With the default [`Batching::Windows`] every sampled transition brings its own windows
+//! `h_t` and `h_{t+1}`, and each window runs through the LSTM from the zero state: a pass of
+//! one network over the batch costs `sum_b max(len_b, 1)` recurrence steps, about `B * l / 2`
+//! for episodes of length `T = l` (the mean window is half the episode). With
+//! [`Batching::Episodes`] (`batching = "episodes"`) the update instead samples whole stored
+//! episodes, uniformly with replacement, `K = round(batch_size * E / N)` of them for `E`
+//! stored episodes and `N` stored transitions (`round(batch_size / T)` for a fixed length
+//! `T`: the paper's 20-step episodes and batch 100 give 5 episodes, 100 transitions), and
+//! trains on every step of them, with one LSTM pass per episode: `B + 1` recurrence steps
+//! per network pass instead of about `B * l / 2`.
+//!
+//! **Why it is exact.** Write `x_s = pre(o_s, a_s)` for the pairs of an episode after the
+//! pre-encoder layers and `(y_s, c_s) = cell(x_s, y_{s-1}, c_{s-1})` for the LSTM step with
+//! `y_{-1} = c_{-1} = 0`. The window encoder reads `h_t` from the zero state and returns the
+//! state at its last pair, so the encoding of a window `x_a, ..., x_b` is `Y(a, b)`, the
+//! output after feeding exactly those inputs. In an episode of stored length `T <= l` no
+//! window is ever cut at `l`: for every step `t < T`, `h_t` is pairs `0 .. t-1` and `h_{t+1}`
+//! is pairs `0 ..= t`, both *prefixes* of the same sequence, and `Y(0, b) = y_b` is what
+//! a single pass over `x_0, ..., x_{T-1}` computes at step `b`. Hence, for every `t`,
+//!
+//! * `enc(h_{t+1}) = y_t` (the next-history encoding of the TD target, from the target
+//!   network's own pass);
+//! * `enc(h_t) = y_{t-1}` for `t >= 1`, the same pass shifted by one;
+//! * `enc(h_0) = cell(pre(0), 0, 0)`, the empty-history convention of the window path (the
+//!   output of one step on the zero pair), computed once per batch as an extra
+//!   length-one sequence and shared by every episode's first step.
+//!
+//! The layers after the encoder act row by row, so they are applied once per `y_s`. Both
+//! paths therefore compute the same function of the weights for every encoding; the episode
+//! graph only shares the common prefixes, so the gradient of any loss over the encodings is
+//! the same too (the backward pass through time accumulates, into each shared `y_s`, the
+//! gradient of every window that contains it). Everything after the memory branch (TD
+//! target, smoothing noise per transition, critic and delayed actor losses as means over the
+//! batch, Polyak averaging) is unchanged. Tests check encodings and gradients against the
+//! window path to 1e-5 and a whole update on the same transitions to the same weights.
+//!
+//! An episode **longer than `l`** would need windows that drop its first pairs, which the
+//! prefix pass does not compute: such an update fails with [`Td3Error::EpisodeTooLong`]
+//! (a runner that knows its horizon checks up front with [`Td3Config::check_episode_len`]).
+//! The option needs the LSTM encoder and `l > 0` ([`Td3Params::check`]). Statistically the
+//! batch differs from `B` independent transitions: every transition still has the same
+//! expected number of appearances (episodes are drawn uniformly), but the steps of one
+//! episode come together, and the batch holds whole episodes (about, not exactly,
+//! `batch_size` transitions when lengths vary). Updates are deterministic given the seed, as
+//! in the window path, and the default keeps old configurations and checkpoints loading and
+//! training bit for bit as before.
+//!
 //! # Implementation notes
 //!
 //! * The LSTM recurrence is a fused candle custom op with a hand-written backward pass
@@ -42,7 +91,8 @@
 //!   layers and the LSTM input projection are single matmuls over the valid steps only, and
 //!   recurrence step `s` touches only the samples whose history is still running. An empty history
 //!   (`len = 0`) reads the LSTM output of the first step on the zero-padded pair, as in
-//!   LSTM-TD3. Outputs and gradients agree with `candle_nn::lstm` to 1e-5 (tested).
+//!   LSTM-TD3. Outputs and gradients agree with `candle_nn::lstm` to 1e-5 (tested), also in
+//!   the every-step mode that episode batching uses.
 //! * All randomness (initial weights: PyTorch's `U(-1/sqrt(fan_in), 1/sqrt(fan_in))`;
 //!   exploration, smoothing noise, replay sampling) comes from one seeded
 //!   `rand_chacha::ChaCha8Rng`: same seed, machine and thread count give bitwise identical
@@ -121,8 +171,8 @@ mod nets;
 mod learning_tests;
 
 pub use agent::{Agent, Policy, UpdateStats};
-pub use buffer::{Batch, History, ReplayBuffer, Transition};
-pub use config::{ActionBounds, EncoderKind, Td3Config, Td3Params};
+pub use buffer::{Batch, EpisodeBatch, History, ReplayBuffer, Transition};
+pub use config::{ActionBounds, Batching, EncoderKind, Td3Config, Td3Params};
 pub use error::{Result, Td3Error};
 pub use nets::{
     GradMode, HistoryEncoder, Linear, LstmEncoder, MlpEncoder, Packing, build_encoder, uniform_var,

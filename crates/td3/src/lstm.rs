@@ -5,8 +5,11 @@
 //! by the caller on *packed* histories (the steps of sample `b` are rows
 //! `offsets[b] .. offsets[b] + steps[b]`, no padding); this op takes those projections
 //! `gx [N, 4H]`, `W_hh [4H, H]` (PyTorch gate order i, f, g, o) and the summed bias
-//! `b_ih + b_hh [4H]`, and returns `h` at each sample's last step, `[B, H]`. Rows are processed sorted by length so step `s` touches only the rows still
-//! active; each step is one `[n_s, H] x [H, 4H]` product. Activations are cached during the
+//! `b_ih + b_hh [4H]`, and returns `h` at each sample's last step, `[B, H]`, or, built with
+//! [`LstmSeqOp::all_steps`], `h` at every step, `[N, H]` (row `offsets[b] + s` is `h_s` of
+//! sample `b`: the encoding of its first `s + 1` rows). Rows are processed sorted by length
+//! so step `s` touches only the rows still active; each step is one `[n_s, H] x [H, 4H]`
+//! product. Activations are cached during the
 //! forward pass so the backward pass does not recompute them.
 
 use std::sync::Mutex;
@@ -76,6 +79,8 @@ pub(crate) struct LstmSeqOp {
     offsets: Vec<usize>,
     steps: Vec<usize>,
     keep_cache: bool,
+    /// Output `h` of every step `[N, H]` instead of the last one per sample `[B, H]`.
+    all_steps: bool,
     cache: Mutex<Option<Cache>>,
 }
 
@@ -86,8 +91,15 @@ impl LstmSeqOp {
             offsets: offsets.to_vec(),
             steps: steps.to_vec(),
             keep_cache,
+            all_steps: false,
             cache: Mutex::new(None),
         }
+    }
+    /// The same op returning the hidden state of every step: `[N, H]`, row `offsets[b] + s`
+    /// holding `h_s` of sample `b` (rows that belong to no sample stay zero).
+    pub(crate) fn all_steps(mut self) -> Self {
+        self.all_steps = true;
+        self
     }
 }
 
@@ -170,7 +182,8 @@ impl CustomOp3 for LstmSeqOp {
         let mut c = vec![0f32; state_rows * hd];
         let mut tc = vec![0f32; state_rows * hd];
         let mut h = vec![0f32; state_rows * hd];
-        let mut out = vec![0f32; b * hd];
+        let all = self.all_steps;
+        let mut out = vec![0f32; if all { rows } else { b } * hd];
         let mut cp = vec![0f32; hd];
         for s in 0..steps {
             let n = active[s];
@@ -225,11 +238,16 @@ impl CustomOp3 for LstmSeqOp {
                     tn[k] = fast_tanh(cn[k]);
                     hn[k] = og[k] * tn[k];
                 }
+                if all {
+                    out[src_row * hd..(src_row + 1) * hd].copy_from_slice(hn);
+                }
             }
-            // Rows whose history ends at this step: they are the last ones of the block.
-            for r in active[s + 1]..n {
-                out[order[r] * hd..(order[r] + 1) * hd]
-                    .copy_from_slice(&h[(o + r) * hd..(o + r + 1) * hd]);
+            if !all {
+                // Rows whose history ends at this step: they are the last ones of the block.
+                for r in active[s + 1]..n {
+                    out[order[r] * hd..(order[r] + 1) * hd]
+                        .copy_from_slice(&h[(o + r) * hd..(o + r + 1) * hd]);
+                }
             }
         }
         if self.keep_cache {
@@ -245,7 +263,8 @@ impl CustomOp3 for LstmSeqOp {
             };
             *self.cache.lock().unwrap_or_else(|e| e.into_inner()) = Some(cache);
         }
-        Ok((CpuStorage::F32(out), Shape::from((b, hd))))
+        let out_rows = if all { rows } else { b };
+        Ok((CpuStorage::F32(out), Shape::from((out_rows, hd))))
     }
 
     fn bwd(
@@ -290,9 +309,27 @@ impl CustomOp3 for LstmSeqOp {
         for s in (0..steps).rev() {
             let n = active[s];
             let o = offs[s];
+            // Rows whose sequence ends at step s start their backward pass here.
             for r in active[s + 1]..n {
-                dh[r * hd..(r + 1) * hd].copy_from_slice(&gout[order[r] * hd..(order[r] + 1) * hd]);
+                let src = if self.all_steps {
+                    self.offsets[order[r]] + s
+                } else {
+                    order[r]
+                };
+                dh[r * hd..(r + 1) * hd].copy_from_slice(&gout[src * hd..(src + 1) * hd]);
                 dc[r * hd..(r + 1) * hd].fill(0.0);
+            }
+            if self.all_steps {
+                // Continuing rows: their step-s output is read too, besides feeding step s + 1.
+                for r in 0..active[s + 1] {
+                    let src = (self.offsets[order[r]] + s) * hd;
+                    for (d, g) in dh[r * hd..(r + 1) * hd]
+                        .iter_mut()
+                        .zip(&gout[src..src + hd])
+                    {
+                        *d += g;
+                    }
+                }
             }
             for r in 0..n {
                 let gr = &gates[(o + r) * g4..(o + r + 1) * g4];
@@ -446,6 +483,106 @@ mod tests {
         assert!(max_diff(&out, &out_ref) < 1e-5);
         let loss_ref = (&out_ref * &proj).unwrap().sum_all().unwrap();
         let g2 = loss_ref.backward().unwrap();
+        let data = vm.data().lock().unwrap();
+        let pairs = [
+            (x.as_tensor(), x.as_tensor()),
+            (w_ih.as_tensor(), data["weight_ih_l0"].as_tensor()),
+            (w_hh.as_tensor(), data["weight_hh_l0"].as_tensor()),
+            (b_ih.as_tensor(), data["bias_ih_l0"].as_tensor()),
+            (b_hh.as_tensor(), data["bias_hh_l0"].as_tensor()),
+        ];
+        for (k, (a, r)) in pairs.iter().enumerate() {
+            let d = max_diff(g1.get(a).unwrap(), g2.get(r).unwrap());
+            assert!(d < 1e-5, "gradient {k} differs by {d}");
+        }
+    }
+
+    /// The every-step output equals candle_nn's LSTM state at every valid step, and the
+    /// gradients of a loss reading all of them agree too.
+    #[test]
+    fn all_steps_matches_candle_nn_lstm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (b, t, i, hd) = (5, 6, 3, 4);
+        let steps = [6usize, 1, 3, 6, 2];
+        let x = Var::from_tensor(&rand_tensor(&mut rng, &[b, t, i], 1.0)).unwrap();
+        let w_ih = Var::from_tensor(&rand_tensor(&mut rng, &[4 * hd, i], 0.5)).unwrap();
+        let w_hh = Var::from_tensor(&rand_tensor(&mut rng, &[4 * hd, hd], 0.5)).unwrap();
+        let b_ih = Var::from_tensor(&rand_tensor(&mut rng, &[4 * hd], 0.5)).unwrap();
+        let b_hh = Var::from_tensor(&rand_tensor(&mut rng, &[4 * hd], 0.5)).unwrap();
+        let mut offsets = vec![];
+        let mut idx = vec![];
+        for (r, &n) in steps.iter().enumerate() {
+            offsets.push(idx.len());
+            idx.extend((0..n).map(|s| (r * t + s) as u32));
+        }
+        let n_rows = idx.len();
+        let proj = rand_tensor(&mut rng, &[n_rows, hd], 1.0);
+        let idx = Tensor::from_vec(idx, n_rows, &Device::Cpu).unwrap();
+        let packed = x
+            .as_tensor()
+            .reshape((b * t, i))
+            .unwrap()
+            .index_select(&idx, 0)
+            .unwrap();
+        let gx = packed.matmul(&w_ih.as_tensor().t().unwrap()).unwrap();
+        let bias = (b_ih.as_tensor() + b_hh.as_tensor()).unwrap();
+        let op = LstmSeqOp::new(hd, &offsets, &steps, true).all_steps();
+        let out = gx.apply_op3(w_hh.as_tensor(), &bias, op).unwrap();
+        assert_eq!(out.dims(), &[n_rows, hd]);
+        let g1 = (&out * &proj)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let plain = gx
+            .detach()
+            .apply_op3_no_bwd(
+                &w_hh.as_detached_tensor(),
+                &bias.detach(),
+                &LstmSeqOp::new(hd, &offsets, &steps, false).all_steps(),
+            )
+            .unwrap();
+        assert_eq!(max_diff(&out, &plain), 0.0);
+        // The last row of each sample is what the last-step op returns.
+        let last = gx
+            .detach()
+            .apply_op3_no_bwd(
+                &w_hh.as_detached_tensor(),
+                &bias.detach(),
+                &LstmSeqOp::new(hd, &offsets, &steps, false),
+            )
+            .unwrap();
+        for r in 0..b {
+            let row = out.i(offsets[r] + steps[r] - 1).unwrap();
+            assert_eq!(max_diff(&row, &last.i(r).unwrap()), 0.0);
+        }
+
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let lstm = candle_nn::lstm(i, hd, Default::default(), vb).unwrap();
+        {
+            let data = vm.data().lock().unwrap();
+            data["weight_ih_l0"].set(w_ih.as_tensor()).unwrap();
+            data["weight_hh_l0"].set(w_hh.as_tensor()).unwrap();
+            data["bias_ih_l0"].set(b_ih.as_tensor()).unwrap();
+            data["bias_hh_l0"].set(b_hh.as_tensor()).unwrap();
+        }
+        let states = lstm.seq(x.as_tensor()).unwrap();
+        let mut rows = vec![];
+        for (r, &n) in steps.iter().enumerate() {
+            for state in &states[..n] {
+                rows.push(state.h().i(r).unwrap());
+            }
+        }
+        let out_ref = Tensor::stack(&rows, 0).unwrap();
+        assert!(max_diff(&out, &out_ref) < 1e-5);
+        let g2 = (&out_ref * &proj)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
         let data = vm.data().lock().unwrap();
         let pairs = [
             (x.as_tensor(), x.as_tensor()),

@@ -163,6 +163,47 @@ impl Packing {
     }
 }
 
+/// How a batch of whole episodes is laid out for one recurrent pass per episode
+/// ([`crate::Batching::Episodes`]).
+///
+/// The `N` transitions are ordered episode after episode; the pair matrix has `N + 1` rows:
+/// the pairs `(o_t, a_t)` of every transition, then one all-zero row. The packing holds each
+/// episode as one sequence plus that zero row as an empty history, so after one pass
+///
+/// * the encoding of `h_{t+1}` (pairs `0..=t` of the episode) is prefix row `offset + t`,
+///   i.e. row `k` for transition `k`;
+/// * the encoding of `h_t` is row `k - 1` for `t > 0` and the empty-history row `N` (the
+///   zero pair, exactly as [`Packing`] encodes an empty window) for `t = 0`.
+#[derive(Debug)]
+pub(crate) struct EpisodeLayout {
+    pub(crate) packing: Packing,
+    /// `[N]` prefix row holding the encoding of `h_t` of each transition.
+    pub(crate) cur_rows: Tensor,
+    /// Transitions `N`.
+    pub(crate) transitions: usize,
+}
+
+impl EpisodeLayout {
+    /// The layout of episodes with the given lengths (each `>= 1` and `<= window`).
+    pub(crate) fn new(episode_len: &[usize], window: usize) -> Result<Self> {
+        let n: usize = episode_len.iter().sum();
+        let mut lengths = episode_len.to_vec();
+        lengths.push(0);
+        let packing = Packing::new(&lengths, window);
+        let mut cur = Vec::with_capacity(n);
+        for (&len, &off) in episode_len.iter().zip(packing.offsets()) {
+            for t in 0..len {
+                cur.push((if t == 0 { n } else { off + t - 1 }) as u32);
+            }
+        }
+        Ok(Self {
+            packing,
+            cur_rows: Tensor::from_vec(cur, n, &Device::Cpu)?,
+            transitions: n,
+        })
+    }
+}
+
 /// Summarises a batch of histories into one feature vector each.
 ///
 /// `x` is the packed matrix `[packing.total_rows(), in]` of the pairs after the pre-encoder
@@ -173,6 +214,21 @@ pub trait HistoryEncoder: Send + Sync + std::fmt::Debug {
     fn output_dim(&self) -> usize;
     /// Encodes `x` into `[packing.batch_size(), output_dim]`.
     fn encode(&self, x: &Tensor, packing: &Packing, mode: GradMode) -> Result<Tensor>;
+    /// Encodes every prefix of every packed sequence at once, if the encoder can do so in
+    /// one pass: row `packing.offsets()[b] + s` of the result `[packing.total_rows(),
+    /// output_dim]` must equal what [`HistoryEncoder::encode`] returns for sample `b` cut to
+    /// its first `s + 1` rows (row `offsets()[b]` of an empty sample encodes the empty
+    /// history). This is what [`crate::Batching::Episodes`] uses. The default returns
+    /// `Ok(None)`: not supported.
+    fn encode_prefixes(
+        &self,
+        x: &Tensor,
+        packing: &Packing,
+        mode: GradMode,
+    ) -> Result<Option<Tensor>> {
+        let _ = (x, packing, mode);
+        Ok(None)
+    }
 }
 
 /// Single-layer LSTM (PyTorch names `weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0`,
@@ -206,13 +262,8 @@ impl LstmEncoder {
             b_hh: uniform_var(vm, &format!("{name}.bias_hh_l0"), &[g], k, rng)?,
         })
     }
-}
 
-impl HistoryEncoder for LstmEncoder {
-    fn output_dim(&self) -> usize {
-        self.hidden
-    }
-    fn encode(&self, x: &Tensor, packing: &Packing, mode: GradMode) -> Result<Tensor> {
+    fn run(&self, x: &Tensor, packing: &Packing, mode: GradMode, all: bool) -> Result<Tensor> {
         let bias = (param(&self.b_ih, mode) + param(&self.b_hh, mode))?;
         // One matmul projects every valid step; only the recurrence is in the fused op.
         let gx = x.matmul(&param(&self.w_ih, mode).t()?)?;
@@ -222,7 +273,28 @@ impl HistoryEncoder for LstmEncoder {
             packing.rows(),
             mode == GradMode::Track,
         );
+        let op = if all { op.all_steps() } else { op };
         Ok(gx.apply_op3(&param(&self.w_hh, mode).contiguous()?, &bias, op)?)
+    }
+}
+
+impl HistoryEncoder for LstmEncoder {
+    fn output_dim(&self) -> usize {
+        self.hidden
+    }
+    fn encode(&self, x: &Tensor, packing: &Packing, mode: GradMode) -> Result<Tensor> {
+        self.run(x, packing, mode, false)
+    }
+    /// The LSTM's hidden state after every step: the state after `s + 1` inputs is exactly
+    /// the encoding of a window of those `s + 1` pairs, since each window starts from the
+    /// zero state.
+    fn encode_prefixes(
+        &self,
+        x: &Tensor,
+        packing: &Packing,
+        mode: GradMode,
+    ) -> Result<Option<Tensor>> {
+        Ok(Some(self.run(x, packing, mode, true)?))
     }
 }
 
@@ -492,6 +564,33 @@ impl Net {
         let x = mlp(pairs, &self.mem_pre, mode)?;
         let e = enc.encode(&x, packing, mode)?;
         Ok(Some(mlp(&e, &self.mem_after, mode)?))
+    }
+
+    /// Memory-branch features of `h_t` and of `h_{t+1}` (each `[N, m]`) for every transition
+    /// of an episode batch, from one encoder pass over the pairs `[N + 1, D]` laid out by
+    /// `layout`; `None` for `l = 0`. Fails if the encoder cannot encode prefixes.
+    pub(crate) fn episode_memory(
+        &self,
+        pairs: &Tensor,
+        layout: &EpisodeLayout,
+        mode: GradMode,
+    ) -> Result<Option<(Tensor, Tensor)>> {
+        let Some(enc) = &self.encoder else {
+            return Ok(None);
+        };
+        let x = mlp(pairs, &self.mem_pre, mode)?;
+        let Some(e) = enc.encode_prefixes(&x, &layout.packing, mode)? else {
+            return Err(crate::Td3Error::InvalidParameter {
+                field: "batching",
+                value: "episodes".into(),
+                expected: "a history encoder that encodes prefixes (Lstm)",
+            });
+        };
+        // The layers after the encoder act row by row: apply them once per prefix.
+        let z = mlp(&e, &self.mem_after, mode)?;
+        let cur = z.index_select(&layout.cur_rows, 0)?;
+        let next = z.narrow(0, 0, layout.transitions)?;
+        Ok(Some((cur, next)))
     }
 
     /// Current branch + combination: the actor's action `[B, act]` (pass `act = None`) or the
