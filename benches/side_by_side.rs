@@ -150,6 +150,23 @@ fn td3_bench() {
         "  rust:   {tps_win:.0} transitions/s (windows), {tps_ep:.0} transitions/s (episodes): episodes {:.2}x windows",
         tps_ep / tps_win
     );
+    let win_batches: Vec<Vec<Vec<usize>>> = (0..20)
+        .map(|_| {
+            let b = buf.sample_batch(100, 20, &mut rng).expect("batch");
+            vec![rows_of(&b.hist_len, 20), rows_of(&b.next_hist_len, 20)]
+        })
+        .collect();
+    let ep_batches: Vec<Vec<Vec<usize>>> = (0..20)
+        .map(|_| {
+            let e = buf.sample_episodes(100, &mut rng).expect("episodes");
+            // One sequence per episode plus the shared empty-history row.
+            let mut rows = e.episode_len.clone();
+            rows.push(1);
+            vec![rows.clone(), rows]
+        })
+        .collect();
+    roofline("windows", &params, &win_batches, ours);
+    roofline("episodes", &params, &ep_batches, episodic);
     if let Some(py) = python_figure(
         "lstm_td3_update_bench.py",
         &[
@@ -178,6 +195,120 @@ fn td3_bench() {
             tps_ep / tps_py
         );
     }
+}
+
+/// One matrix product `[m, k] x [k, n]`.
+#[derive(Clone, Copy)]
+struct Product {
+    m: usize,
+    k: usize,
+    n: usize,
+}
+
+fn p3(m: usize, k: usize, n: usize) -> Product {
+    Product { m, k, n }
+}
+
+/// Packed rows per window (an empty history keeps one placeholder row; see `td3::Packing`).
+fn rows_of(lengths: &[usize], l: usize) -> Vec<usize> {
+    lengths.iter().map(|&n| n.min(l).max(1)).collect()
+}
+
+/// Matrix-product FLOPs of one update at the default network shapes, and the time the
+/// machine's GEMM (candle's `matmul`, the kernel the update calls) needs for the same
+/// products, from the sequence lengths of sampled batches (`[current, next]` rows per
+/// sequence). Counts only products: 2 m k n per `[m, k] x [k, n]`, backward as twice the
+/// forward. Per update, averaged over the policy delay of 2: three target memory passes on
+/// `h_{t+1}`, two critic passes on `h_t` with backward (x3), and every second update the
+/// actor pass with backward (x3) plus the critic's detached pass (x1); the heads likewise.
+fn roofline(mode: &str, p: &td3::Td3Params, batches: &[Vec<Vec<usize>>], update_ms: f64) {
+    use candle_core::{Device, Tensor};
+    let h = p.hidden;
+    let (obs, act) = (2usize, 1usize);
+    let pre = p.mem_pre_layers[0];
+    let dev = Device::Cpu;
+    let mm = |m: usize, k: usize, n: usize| 2.0 * (m * k * n) as f64;
+    // Forward products of one memory pass over sequences of `rows` packed rows.
+    let mem_shapes = |rows: &[usize]| {
+        let total: usize = rows.iter().sum();
+        let longest = rows.iter().copied().max().unwrap_or(0);
+        let mut shapes = vec![p3(total, obs + act, pre), p3(total, pre, 4 * h)];
+        for k in 1..longest {
+            // Step 0 starts from h = 0, so the first recurrent product is skipped.
+            let active = rows.iter().filter(|&&r| r > k).count();
+            shapes.push(p3(active, h, 4 * h));
+        }
+        shapes
+    };
+    let b = |rows: &[usize]| rows.len();
+    let critic_head = |n: usize| {
+        vec![
+            p3(n, obs + act, p.cur_layers[0]),
+            p3(n, p.cur_layers[0], p.cur_layers[1]),
+            p3(n, h + p.cur_layers[1], p.comb_layers[0]),
+            p3(n, p.comb_layers[0], 1),
+        ]
+    };
+    let actor_head = |n: usize| {
+        vec![
+            p3(n, obs, p.cur_layers[0]),
+            p3(n, p.cur_layers[0], p.cur_layers[1]),
+            p3(n, h + p.cur_layers[1], p.comb_layers[0]),
+            p3(n, p.comb_layers[0], act),
+        ]
+    };
+    let flops = |shapes: &[Product]| shapes.iter().map(|s| mm(s.m, s.k, s.n)).sum::<f64>();
+    // Time the forward products of `shapes` with candle, seconds per pass.
+    let time_shapes = |shapes: &[Product]| {
+        let ops: Vec<(Tensor, Tensor)> = shapes
+            .iter()
+            .map(|&Product { m, k, n }| {
+                let a = Tensor::ones((m.max(1), k), candle_core::DType::F32, &dev).expect("a");
+                let w = Tensor::ones((k, n), candle_core::DType::F32, &dev).expect("w");
+                (a, w)
+            })
+            .collect();
+        let reps = 20;
+        let t0 = Instant::now();
+        for _ in 0..reps {
+            for (a, w) in &ops {
+                std::hint::black_box(a.matmul(w).expect("matmul"));
+            }
+        }
+        t0.elapsed().as_secs_f64() / reps as f64
+    };
+    let (mut total_flops, mut gemm_s) = (0.0, 0.0);
+    for batch in batches {
+        let (cur, next) = (&batch[0], &batch[1]);
+        let (m_cur, m_next) = (mem_shapes(cur), mem_shapes(next));
+        let n = b(cur);
+        let (ch, ah) = (critic_head(n), actor_head(n));
+        // Multiplicities: forward-only = 1, with backward = 3; actor terms halved.
+        let terms: [(&[Product], f64); 7] = [
+            (&m_next, 3.0),
+            (&ah, 1.0),
+            (&ch, 2.0),
+            (&m_cur, 2.0 * 3.0),
+            (&ch, 2.0 * 3.0 + 0.5 * 3.0),
+            (&m_cur, 0.5 * (3.0 + 1.0)),
+            (&ah, 0.5 * 3.0),
+        ];
+        for (shapes, mult) in terms {
+            total_flops += mult * flops(shapes);
+            gemm_s += mult * time_shapes(shapes);
+        }
+    }
+    let nb = batches.len() as f64;
+    let (f, g) = (total_flops / nb, gemm_s / nb);
+    let achieved = f / (update_ms * 1e-3) / 1e9;
+    let limit = f / g / 1e9;
+    println!(
+        "  gflops: {mode}: {:.2} GFLOP of products per update -> {achieved:.1} GFLOP/s achieved; \
+         GEMM at the same shapes {limit:.1} GFLOP/s ({:.1} ms): {:.0}% of the limit",
+        f / 1e9,
+        g * 1e3,
+        100.0 * achieved / limit
+    );
 }
 
 fn main() {

@@ -10,6 +10,8 @@
 //! * [`qenv`]: POMDP control environments with partial, noise-masked or finite-shot
 //!   observations and observation-only rewards.
 //! * [`td3`]: memory-based TD3 (LSTM-TD3) for any POMDP with continuous actions.
+//! * [`drl`]: deep Q-learning and REINFORCE for discrete actions (the deep-RL baselines of
+//!   Tables 1-2).
 //! * [`qcontrol`]: model-based baselines on the same problems (GRAPE, ensemble-robust
 //!   GRAPE, SGD, Krotov, TQA).
 //! * [`qrl_experiments`]: the training loop, evaluation, presets, the `qrl` command line,
@@ -17,6 +19,7 @@
 //!
 //! The main job is `cargo run --example qaoa6`; see the README.
 
+pub use drl;
 pub use qcontrol;
 pub use qenv;
 pub use qrl_experiments;

@@ -5,6 +5,9 @@
 //! [`qcontrol::ControlProblem`] (same Hamiltonians, initial state, target or energy, step
 //! count and bounds as the RL environment) and runs the protocol: `runs` optimisations from
 //! seeded random initial controls, each scored on fresh perturbations at the preset's `d`.
+//!
+//! The deep-RL baselines of Tables 1-2 (`dql`, `pg`) run through the same entry point;
+//! they live in [`crate::deep`] (full-state observations, a discrete set of durations).
 
 use serde::{Deserialize, Serialize};
 
@@ -25,6 +28,10 @@ pub enum BaselineMethod {
     Krotov,
     /// TQA-initialised QAOA (energy objectives), one row per depth `p`.
     Tqa,
+    /// Deep Q-learning with full-state observations and discrete durations ([`crate::deep`]).
+    Dql,
+    /// Policy gradient (REINFORCE) with full-state observations and discrete durations.
+    Pg,
 }
 
 /// Options of a baseline run (the protocol, not the problem).
@@ -42,6 +49,17 @@ pub struct BaselineOptions {
     pub eval_samples: usize,
     /// Depths for TQA (Table 3: 5, 7, 9, 11, 13, 15).
     pub tqa_depths: Vec<usize>,
+    /// Training episodes per run of `dql`/`pg`; `None` takes the method's default for the
+    /// preset ([`crate::deep::default_episodes`]).
+    pub episodes: Option<usize>,
+    /// Number of evenly spaced durations in the action bounds for `dql`/`pg`
+    /// ([`crate::deep::duration_grid`]; 21 gives `-5, -4.5, ..., 5`).
+    pub durations: usize,
+    /// Reward scale of `dql`/`pg` (`None`: [`crate::deep::DeepOptions::new`]'s default).
+    pub reward_scale: Option<f64>,
+    /// `key=value` overrides of the `dql`/`pg` hyperparameters (fields of
+    /// [`drl::DqnParams`] or [`drl::ReinforceParams`], values in TOML syntax).
+    pub drl_overrides: Vec<String>,
 }
 
 impl BaselineOptions {
@@ -54,7 +72,36 @@ impl BaselineOptions {
             members: 24,
             eval_samples: 500,
             tqa_depths: vec![5, 7, 9, 11, 13, 15],
+            episodes: None,
+            durations: crate::deep::DEFAULT_DURATIONS,
+            reward_scale: None,
+            drl_overrides: Vec::new(),
         }
+    }
+
+    /// The [`crate::deep::DeepOptions`] of a `dql`/`pg` run on the task of `section`: the
+    /// method's defaults with this protocol's runs, seed, evaluation samples, episodes,
+    /// durations and hyperparameter overrides. `None` for the model-based methods.
+    pub fn deep_options(&self, section: &EnvSection) -> Result<Option<crate::deep::DeepOptions>> {
+        use crate::deep::{DeepMethod, DeepOptions, apply_params};
+        let method = match self.method {
+            BaselineMethod::Dql => DeepMethod::Dql,
+            BaselineMethod::Pg => DeepMethod::Pg,
+            _ => return Ok(None),
+        };
+        let mut o = DeepOptions::new(method, section, self.episodes);
+        o.runs = self.runs;
+        o.seed = self.seed;
+        o.eval_samples = self.eval_samples;
+        o.durations = self.durations;
+        if let Some(c) = self.reward_scale {
+            o.reward_scale = c;
+        }
+        match method {
+            DeepMethod::Dql => o.dqn = apply_params(&o.dqn, &self.drl_overrides)?,
+            DeepMethod::Pg => o.pg = apply_params(&o.pg, &self.drl_overrides)?,
+        }
+        Ok(Some(o))
     }
 }
 
@@ -69,6 +116,8 @@ pub enum BaselineOutput {
         /// One result per depth, in the order asked for.
         rows: Vec<qcontrol::TqaResult>,
     },
+    /// Tables 1-2 style, for the deep-RL methods (`dql`, `pg`).
+    Deep(Box<crate::deep::DeepReport>),
 }
 
 /// The control problem an `[env]` section describes, as the model-based methods see it
@@ -129,6 +178,17 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
         }
         return Ok(BaselineOutput::Tqa { rows });
     }
+    if let Some(deep) = opts.deep_options(env)? {
+        return Ok(BaselineOutput::Deep(Box::new(crate::deep::run(
+            config, &deep,
+        )?)));
+    }
+    if !opts.drl_overrides.is_empty() || opts.episodes.is_some() || opts.reward_scale.is_some() {
+        return Err(ExperimentError::invalid(
+            "--param/--episodes/--reward-scale",
+            "only the deep-RL methods (dql, pg) take these",
+        ));
+    }
     let problem = control_problem(env)?;
     let method = match opts.method {
         BaselineMethod::Grape => qcontrol::Method::Grape(qcontrol::GrapeParams::default().check()?),
@@ -144,7 +204,9 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
         BaselineMethod::Krotov => {
             qcontrol::Method::Krotov(qcontrol::KrotovParams::default().check()?)
         }
-        BaselineMethod::Tqa => unreachable!("handled above"),
+        BaselineMethod::Tqa | BaselineMethod::Dql | BaselineMethod::Pg => {
+            unreachable!("handled above")
+        }
     };
     let protocol = qcontrol::ProtocolParams {
         runs: opts.runs,
@@ -165,6 +227,19 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
         BaselineOutput::Protocol(r) => format!(
             "| method | preset | d (evaluation) | runs | mean | std | best | converged |\n|---|---|---|---|---|---|---|---|\n| {} | {} | {} | {} | {:.6} | {:.6} | {:.6} | {}/{} |\n",
             r.method, config.name, r.eval_delta, r.runs, r.mean, r.std, r.best, r.converged, r.runs
+        ),
+        BaselineOutput::Deep(r) => format!(
+            "| method | preset | d (evaluation) | runs | mean | std | best | worst | episodes/run | do nothing |\n|---|---|---|---|---|---|---|---|---|---|\n| {} | {} | {} | {} | {:.6} | {:.6} | {:.6} | {:.6} | {} | {:.6} |\n",
+            r.method,
+            config.name,
+            r.eval_delta,
+            r.runs,
+            r.mean,
+            r.std,
+            r.best,
+            r.worst,
+            r.episodes,
+            r.do_nothing
         ),
         BaselineOutput::Tqa { rows } => {
             let mut s = String::from(

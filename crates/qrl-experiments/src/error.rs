@@ -69,6 +69,9 @@ pub enum ExperimentError {
     /// The agent layer reported an error.
     #[error(transparent)]
     Agent(#[from] td3::Td3Error),
+    /// The deep-RL layer (DQN, REINFORCE) reported an error.
+    #[error(transparent)]
+    Drl(#[from] drl::DrlError),
     /// The simulation layer reported an error.
     #[error(transparent)]
     Sim(#[from] qsim::QsimError),

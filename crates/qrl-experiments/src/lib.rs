@@ -19,7 +19,9 @@
 //!   resumable checkpoints (written atomically) and PNG/SVG plots.
 //! * [`sweep`] and [`report`]: grids split into shards (Slurm job arrays) and merged tables.
 //! * [`baselines`]: the model-based methods of [`qcontrol`] (GRAPE, ensemble-robust GRAPE,
-//!   SGD, Krotov, TQA) on exactly the problem a preset describes.
+//!   SGD, Krotov, TQA) on exactly the problem a preset describes, and (through [`deep`])
+//!   the deep-RL baselines of Tables 1-2, deep Q-learning and policy gradient from [`drl`],
+//!   with full-state observations and a discrete set of durations.
 //!
 //! ```no_run
 //! use qrl_experiments::{presets, run};
@@ -34,6 +36,7 @@
 
 pub mod baselines;
 pub mod config;
+pub mod deep;
 pub mod envs;
 pub mod error;
 pub mod eval;

@@ -145,6 +145,74 @@ fn help_is_available_for_every_command() {
     }
 }
 
+#[test]
+fn deep_rl_baselines_print_rows_and_write_json() {
+    // A tiny budget (about a second per method in the dev profile); doing nothing gives
+    // F = 1/3 on this task (|0> against eq. 8's target), so both must beat that.
+    let dir = tmp("deep");
+    for (method, episodes) in [("dql", "150"), ("pg", "3000")] {
+        let json = dir.join(format!("{method}.json"));
+        let o = qrl(&[
+            "baseline",
+            method,
+            "--preset",
+            "single_qubit_d0",
+            "--runs",
+            "2",
+            "--episodes",
+            episodes,
+            "--output",
+            json.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let out = String::from_utf8_lossy(&o.stdout);
+        let row = out.lines().last().unwrap();
+        assert!(
+            row.starts_with(&format!("| {method} | single_qubit_d0 | 0 | 2 |")),
+            "{out}"
+        );
+        let mean: f64 = row.split('|').nth(5).unwrap().trim().parse().unwrap();
+        assert!(mean > 1.0 / 3.0, "{out}");
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        assert_eq!(v["kind"], "deep");
+        assert_eq!(v["outcomes"].as_array().unwrap().len(), 2);
+        assert_eq!(v["duration_set"].as_array().unwrap().len(), 21);
+        assert!((v["mean"].as_f64().unwrap() - mean).abs() < 1e-6);
+    }
+    // Bad input: a clear message naming the cause.
+    let o = qrl(&["baseline", "dql", "--preset", "qaoa6", "--runs", "1"]);
+    assert_fails_naming(&o, "state-transfer");
+    let base = [
+        "baseline",
+        "pg",
+        "--preset",
+        "single_qubit_d0",
+        "--runs",
+        "1",
+    ];
+    fn with<'a>(base: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+        [base, extra].concat()
+    }
+    assert_fails_naming(&qrl(&with(&base, &["--param", "lr=-1"])), "lr");
+    assert_fails_naming(
+        &qrl(&with(&base, &["--param", "learning_rate=1"])),
+        "learning_rate",
+    );
+    assert_fails_naming(&qrl(&with(&base, &["--durations", "1"])), "durations");
+    assert_fails_naming(&qrl(&with(&base, &["--episodes", "0"])), "episodes");
+    assert_fails_naming(&qrl(&with(&base, &["--reward-scale=0"])), "reward_scale");
+    let o = qrl(&[
+        "baseline",
+        "grape",
+        "--preset",
+        "single_qubit_d0",
+        "--episodes",
+        "5",
+    ]);
+    assert_fails_naming(&o, "dql, pg");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 fn assert_fails_naming(o: &Output, needle: &str) {
     assert!(!o.status.success(), "expected failure");
     let e = stderr(o);

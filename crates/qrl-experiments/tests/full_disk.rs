@@ -68,7 +68,9 @@ fn a_full_disk_is_a_clear_error_and_leaves_no_partial_file() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert!(
-        !names.iter().any(|n| n.contains(".tmp-") || n == "checkpoint.bin"),
+        !names
+            .iter()
+            .any(|n| n.contains(".tmp-") || n == "checkpoint.bin"),
         "{names:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -28,8 +28,9 @@ enum Command {
     Eval(EvalArgs),
     /// Run (a shard of) a grid of experiments described in a TOML sweep file.
     Sweep(SweepArgs),
-    /// Run a model-based baseline (full state, known model) on a preset's problem and print
-    /// its table row (Tables 1-3): grape, robust-grape, sgd, krotov or tqa.
+    /// Run a baseline on a preset's problem and print its table row (Tables 1-3): the
+    /// model-based grape, robust-grape, sgd, krotov or tqa (full state, known model), or
+    /// the deep-RL dql or pg (full-state observations, discrete durations).
     Baseline(BaselineArgs),
     /// Merge run directories into one table (Markdown on stdout, optional CSV).
     Report(ReportArgs),
@@ -148,6 +149,8 @@ enum MethodArg {
     Sgd,
     Krotov,
     Tqa,
+    Dql,
+    Pg,
 }
 
 #[derive(Args)]
@@ -172,6 +175,19 @@ struct BaselineArgs {
     /// TQA depths (repeatable); default 5 7 9 11 13 15 (Table 3).
     #[arg(long = "p", value_name = "P")]
     depths: Vec<usize>,
+    /// dql/pg: training episodes per run (default: the method's budget for the preset).
+    #[arg(long, value_name = "N")]
+    episodes: Option<usize>,
+    /// dql/pg: number of evenly spaced durations in the action bounds (21: -5, -4.5, ..., 5).
+    #[arg(long, default_value_t = 21)]
+    durations: usize,
+    /// dql/pg: factor applied to every reward (default 1 for one qubit, 10 for more).
+    #[arg(long, value_name = "C")]
+    reward_scale: Option<f64>,
+    /// dql/pg: override a hyperparameter of drl's DqnParams / ReinforceParams, e.g.
+    /// `--param lr=3e-4 --param hidden=[128,128]`.
+    #[arg(long = "param", value_name = "KEY=VALUE")]
+    params: Vec<String>,
     /// Write the full result as JSON to this file.
     #[arg(long)]
     output: Option<PathBuf>,
@@ -362,6 +378,8 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
         MethodArg::Sgd => BaselineMethod::Sgd,
         MethodArg::Krotov => BaselineMethod::Krotov,
         MethodArg::Tqa => BaselineMethod::Tqa,
+        MethodArg::Dql => BaselineMethod::Dql,
+        MethodArg::Pg => BaselineMethod::Pg,
     };
     let mut opts = BaselineOptions::new(method);
     opts.runs = args.runs;
@@ -371,6 +389,10 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
     if !args.depths.is_empty() {
         opts.tqa_depths = args.depths.clone();
     }
+    opts.episodes = args.episodes;
+    opts.durations = args.durations;
+    opts.reward_scale = args.reward_scale;
+    opts.drl_overrides = args.params.clone();
     let out = baselines::run(&config, &opts)?;
     let text = serde_json::to_string_pretty(&out)?;
     if args.json {
