@@ -1,11 +1,12 @@
 //! One complete TD3 update at LSTM-TD3 shapes (batch 100, history 20, 128 units, obs 2,
-//! act 1), to compare with `lstm_td3_update_bench.py` (PyTorch). Run single-threaded:
+//! act 1), to compare with `lstm_td3_update_bench.py` (PyTorch); `lstm_l20_episodes` is the
+//! same with episode batching (5 whole 20-step episodes, 100 transitions). Run single-threaded:
 //! `RAYON_NUM_THREADS=1 cargo bench -p td3 --bench update`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use td3::{ActionBounds, Agent, EncoderKind, ReplayBuffer, Td3Params, Transition};
+use td3::{ActionBounds, Agent, Batching, EncoderKind, ReplayBuffer, Td3Params, Transition};
 
 fn filled_buffer(obs_dim: usize, n: usize) -> ReplayBuffer {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -31,14 +32,21 @@ fn filled_buffer(obs_dim: usize, n: usize) -> ReplayBuffer {
 fn bench_update(c: &mut Criterion) {
     let buf = filled_buffer(2, 4000);
     let bounds = ActionBounds::uniform(1, -5.0, 5.0).expect("bounds");
-    for (label, encoder, l) in [
-        ("lstm_l20", EncoderKind::Lstm, 20),
-        ("mlp_l20", EncoderKind::Mlp, 20),
-        ("plain_l0", EncoderKind::Lstm, 0),
+    for (label, encoder, l, batching) in [
+        ("lstm_l20", EncoderKind::Lstm, 20, Batching::Windows),
+        (
+            "lstm_l20_episodes",
+            EncoderKind::Lstm,
+            20,
+            Batching::Episodes,
+        ),
+        ("mlp_l20", EncoderKind::Mlp, 20, Batching::Windows),
+        ("plain_l0", EncoderKind::Lstm, 0, Batching::Windows),
     ] {
         let params = Td3Params {
             history_len: l,
             encoder,
+            batching,
             ..Td3Params::default()
         };
         let mut agent =

@@ -1,11 +1,15 @@
 //! Times TD3 updates at LSTM-TD3 shapes (batch 100, history 20, 128 units, obs 2, act 1).
-//! `RAYON_NUM_THREADS=1 cargo run --release -p td3 --example update_timing [updates] [lstm|mlp]`
+//! `RAYON_NUM_THREADS=1 cargo run --release -p td3 --example update_timing [updates] [lstm|mlp] [windows|episodes]`
+//!
+//! Prints the mean and the median time per update (the median is robust to a loaded
+//! machine), and a checksum of the final online weights so that two builds can be checked
+//! for bit-identical training.
 
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use td3::{ActionBounds, Agent, EncoderKind, ReplayBuffer, Td3Params, Transition};
+use td3::{ActionBounds, Agent, Batching, EncoderKind, ReplayBuffer, Td3Params, Transition};
 
 fn main() -> td3::Result<()> {
     let mut args = std::env::args().skip(1);
@@ -13,6 +17,10 @@ fn main() -> td3::Result<()> {
     let encoder = match args.next().as_deref() {
         Some("mlp") => EncoderKind::Mlp,
         _ => EncoderKind::Lstm,
+    };
+    let batching = match args.next().as_deref() {
+        Some("episodes") => Batching::Episodes,
+        _ => Batching::Windows,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut buf = ReplayBuffer::new(2, 1, 4000)?;
@@ -31,20 +39,35 @@ fn main() -> td3::Result<()> {
     }
     let params = Td3Params {
         encoder,
+        batching,
         ..Td3Params::default()
     };
     let mut agent = Agent::new(params.check()?, 2, ActionBounds::uniform(1, -5.0, 5.0)?)?;
     for _ in 0..4 {
         agent.update(&buf)?;
     }
+    // Pairs of updates (one with and one without the delayed actor step).
+    let mut pairs = Vec::with_capacity(n.div_ceil(2));
     let t0 = Instant::now();
-    for _ in 0..n {
+    for _ in 0..n.div_ceil(2) {
+        let t = Instant::now();
         agent.update(&buf)?;
+        agent.update(&buf)?;
+        pairs.push(t.elapsed().as_secs_f64() / 2.0);
     }
-    let dt = t0.elapsed().as_secs_f64() / n as f64;
+    let dt = t0.elapsed().as_secs_f64() / (2 * pairs.len()) as f64;
+    pairs.sort_by(f64::total_cmp);
+    let median = pairs[pairs.len() / 2];
+    let mut checksum = 0u64;
+    for w in agent.named_weights(false)?.values() {
+        for x in w.flatten_all()?.to_vec1::<f32>()? {
+            checksum = checksum.rotate_left(5) ^ u64::from(x.to_bits());
+        }
+    }
     println!(
-        "td3 {encoder:?}: {:.1} ms/update, {:.2} updates/s",
+        "td3 {encoder:?} {batching:?}: {:.2} ms/update mean, {:.2} ms/update median, {:.2} updates/s, weights {checksum:016x}",
         dt * 1e3,
+        median * 1e3,
         1.0 / dt
     );
     Ok(())

@@ -4,9 +4,12 @@
 //! `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
 //! `theta <- theta - lr (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)`.
 
-use candle_core::{Tensor, Var, backprop::GradStore};
+use std::cell::RefCell;
+
+use candle_core::{CpuStorage, InplaceOp2, Layout, Var, backprop::GradStore};
 
 use crate::error::Result;
+use crate::kernels::{self, AdamStep};
 
 /// Adam hyperparameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,20 +61,69 @@ impl Adam {
         let eps = self.p.eps as f32;
         // Decoupled decay (Loshchilov & Hutter): applied to the weights, not the gradient.
         let keep = (1.0 - self.p.lr * self.p.weight_decay) as f32;
+        let c = AdamStep {
+            b1,
+            b2,
+            step_size,
+            inv_sqrt_bc2,
+            eps,
+            keep,
+        };
         for (k, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let g = g.flatten_all()?.to_vec1::<f32>()?;
-            let mut w = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-            let (m, v) = (&mut self.m[k], &mut self.v[k]);
-            for i in 0..w.len() {
-                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                w[i] = keep * w[i] - step_size * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
-            }
-            var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
+            let g = if g.is_contiguous() {
+                g.clone()
+            } else {
+                g.contiguous()?
+            };
+            // In place on the variable's storage: no copies of the weights or the gradient.
+            let op = AdamOp {
+                moments: RefCell::new((&mut self.m[k], &mut self.v[k])),
+                c,
+            };
+            var.as_tensor().inplace_op2(&g, &op)?;
         }
+        Ok(())
+    }
+}
+
+/// One Adam step of one variable, applied in place by candle with the gradient as source.
+struct AdamOp<'a> {
+    moments: RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
+    c: AdamStep,
+}
+
+impl InplaceOp2 for AdamOp<'_> {
+    fn name(&self) -> &'static str {
+        "adam-step"
+    }
+
+    fn cpu_fwd(
+        &self,
+        w: &mut CpuStorage,
+        wl: &Layout,
+        g: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<()> {
+        let (Some((w0, w1)), Some((g0, g1))) = (wl.contiguous_offsets(), gl.contiguous_offsets())
+        else {
+            candle_core::bail!("adam: variable and gradient must be contiguous");
+        };
+        let Ok(mut moments) = self.moments.try_borrow_mut() else {
+            candle_core::bail!("adam: moments already borrowed");
+        };
+        let (m, v) = &mut *moments;
+        let CpuStorage::F32(w) = w else {
+            candle_core::bail!("adam: variables must be f32");
+        };
+        let w = &mut w[w0..w1];
+        let g = &g.as_slice::<f32>()?[g0..g1];
+        if g.len() != w.len() || m.len() != w.len() || v.len() != w.len() {
+            candle_core::bail!("adam: gradient or moments do not match the variable");
+        }
+        kernels::adam(w, m, v, g, self.c);
         Ok(())
     }
 }

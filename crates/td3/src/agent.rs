@@ -94,6 +94,42 @@ pub(crate) fn smooth_action(
     Ok((a + n)?.broadcast_maximum(low)?.broadcast_minimum(high)?)
 }
 
+/// `target <- rho target + (1 - rho) online` on the target's storage, bit for bit what
+/// `target.affine(rho, 0) + online.affine(1 - rho, 0)` gives.
+struct PolyakOp {
+    rho: f32,
+    one_minus_rho: f32,
+}
+
+impl candle_core::InplaceOp2 for PolyakOp {
+    fn name(&self) -> &'static str {
+        "polyak"
+    }
+
+    fn cpu_fwd(
+        &self,
+        t: &mut candle_core::CpuStorage,
+        tl: &candle_core::Layout,
+        o: &candle_core::CpuStorage,
+        ol: &candle_core::Layout,
+    ) -> candle_core::Result<()> {
+        let (Some((t0, t1)), Some((o0, o1))) = (tl.contiguous_offsets(), ol.contiguous_offsets())
+        else {
+            candle_core::bail!("polyak: variables must be contiguous");
+        };
+        let candle_core::CpuStorage::F32(t) = t else {
+            candle_core::bail!("polyak: variables must be f32");
+        };
+        let o = &o.as_slice::<f32>()?[o0..o1];
+        let t = &mut t[t0..t1];
+        if t.len() != o.len() {
+            candle_core::bail!("polyak: target and online variables differ in size");
+        }
+        crate::kernels::polyak(t, o, self.rho, self.one_minus_rho);
+        Ok(())
+    }
+}
+
 /// The memory-branch inputs of a batch.
 enum MemoryInput {
     /// Per-transition windows `h_t` and `h_{t+1}`, packed ([`Batching::Windows`]).
@@ -536,9 +572,12 @@ impl Agent {
             if rho == 0.0 {
                 t.set(o.as_tensor())?;
             } else {
-                let new =
-                    (t.as_tensor().affine(rho, 0.0)? + o.as_tensor().affine(1.0 - rho, 0.0)?)?;
-                t.set(&new)?;
+                // In place on the target's storage, no temporaries.
+                let op = PolyakOp {
+                    rho: rho as f32,
+                    one_minus_rho: (1.0 - rho) as f32,
+                };
+                t.as_tensor().inplace_op2(o.as_tensor(), &op)?;
             }
         }
         Ok(())

@@ -92,7 +92,22 @@
 //!   recurrence step `s` touches only the samples whose history is still running. An empty history
 //!   (`len = 0`) reads the LSTM output of the first step on the zero-padded pair, as in
 //!   LSTM-TD3. Outputs and gradients agree with `candle_nn::lstm` to 1e-5 (tested), also in
-//!   the every-step mode that episode batching uses.
+//!   the every-step mode that episode batching uses. The op calls the `gemm` crate (the
+//!   kernel behind candle's CPU matmul) straight on its buffers, accumulating each recurrent
+//!   product into the gate pre-activations.
+//! * Every fully connected layer (`x W^T + b`, with its ReLU) and the LSTM input projection
+//!   are one fused custom op each, with a hand-written backward pass that makes the `gemm`
+//!   calls candle's `matmul`/`t`/`broadcast_add`/`relu` would and adds in the same order:
+//!   the same bits (tested) without candle's per-node temporaries, and no weight gradients
+//!   for frozen layers. Adam and Polyak averaging update the variables in place. The
+//!   elementwise loops are compiled for AVX2 and AVX-512 as well and picked at run time;
+//!   every path gives the same bits.
+//! * With the default `avx512` feature the `gemm` crate's AVX-512 kernels (`x86-v4`) serve
+//!   every candle matmul of the build on CPUs that have AVX-512F, about 1.8x the AVX2
+//!   throughput. They round some products differently from the AVX2 kernels, so training
+//!   stays bit-reproducible on a given machine but is not bit-identical to a build without
+//!   the feature (or to releases before it). The feature needs Rust 1.89;
+//!   `default-features = false` builds on 1.85 with the AVX2 kernels.
 //! * All randomness (initial weights: PyTorch's `U(-1/sqrt(fan_in), 1/sqrt(fan_in))`;
 //!   exploration, smoothing noise, replay sampling) comes from one seeded
 //!   `rand_chacha::ChaCha8Rng`: same seed, machine and thread count give bitwise identical
@@ -164,6 +179,8 @@ mod buffer;
 mod bytes;
 mod config;
 mod error;
+mod kernels;
+mod linear;
 mod lstm;
 mod nets;
 

@@ -1,20 +1,26 @@
-//! A fused single-layer LSTM recurrence as a candle [`CustomOp2`] with a hand-written
-//! backward-through-time.
+//! A fused single-layer LSTM, input projection and recurrence, as a candle [`CustomOp3`]
+//! with a hand-written backward-through-time.
 //!
-//! The input projection `x W_ih^T` for all valid steps is one ordinary (autograd) matmul done
-//! by the caller on *packed* histories (the steps of sample `b` are rows
-//! `offsets[b] .. offsets[b] + steps[b]`, no padding); this op takes those projections
-//! `gx [N, 4H]`, `W_hh [4H, H]` (PyTorch gate order i, f, g, o) and the summed bias
-//! `b_ih + b_hh [4H]`, and returns `h` at each sample's last step, `[B, H]`, or, built with
+//! The op takes the inputs of *packed* histories `x [N, I]` (the steps of sample `b` are
+//! rows `offsets[b] .. offsets[b] + steps[b]`, no padding), `W_ih [4H, I]`, and `W_hh [4H, H]`
+//! (PyTorch gate order i, f, g, o) flattened and followed by the summed bias
+//! `b_ih + b_hh [4H]` in one vector of `4H (H + 1)` (candle custom ops take three tensors).
+//! It returns `h` at each sample's last step, `[B, H]`, or, built with
 //! [`LstmSeqOp::all_steps`], `h` at every step, `[N, H]` (row `offsets[b] + s` is `h_s` of
-//! sample `b`: the encoding of its first `s + 1` rows). Rows are processed sorted by length
-//! so step `s` touches only the rows still active; each step is one `[n_s, H] x [H, 4H]`
-//! product. Activations are cached during the
-//! forward pass so the backward pass does not recompute them.
+//! sample `b`: the encoding of its first `s + 1` rows). The input projection of every valid
+//! step is one `[N, I] x [I, 4H]` product written straight into the gate buffer; rows are
+//! processed sorted by length so step `s` touches only the rows still active, and each step
+//! adds one `[n_s, H] x [H, 4H]` product. Activations are cached during the forward pass so
+//! the backward pass does not recompute them. The products are the `gemm` calls candle's
+//! `matmul` would make (see [`matmul_into`]), so the results are the bits the unfused
+//! `x.matmul(&w_ih.t())` followed by this recurrence gave.
 
 use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Tensor};
+
+use crate::kernels::{self, contiguous_f32, matmul_into, transpose, with_data};
+use crate::linear::backward;
 
 /// `e^x` by Cody-Waite range reduction and a degree-6 polynomial (Cephes `expf`
 /// coefficients), relative error about 2e-7. Unlike libm's `expf` it is branch-free and
@@ -103,16 +109,166 @@ impl LstmSeqOp {
     }
 }
 
-fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
-    let data = s.as_slice::<f32>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("lstm op: inputs must be contiguous"),
-    }
+/// `x <- x + bias` for every row of a gate block (`gx + b`, the order candle's broadcast
+/// add would use).
+fn add_bias(block: &mut [f32], bias: &[f32]) {
+    kernels::dispatch!(
+        fn add_bias(block: &mut [f32], bias: &[f32]) {
+            for row in block.chunks_exact_mut(bias.len()) {
+                for (x, c) in row.iter_mut().zip(bias) {
+                    *x += c;
+                }
+            }
+        }
+    );
 }
 
-fn to_vec(t: &Tensor) -> candle_core::Result<Vec<f32>> {
-    t.flatten_all()?.to_vec1::<f32>()
+/// The cell update of one step for a block of rows of width `hd`: `gates` `[n, 4 hd]`
+/// holds the pre-activations and is activated in place; `cp` is `c_{s-1}` `[n, hd]` (`None`:
+/// zero); `c`, `tc`, `h` `[n, hd]` receive `c_s`, `tanh(c_s)` and `h_s`.
+fn cell_forward(
+    hd: usize,
+    gates: &mut [f32],
+    cp: Option<&[f32]>,
+    c: &mut [f32],
+    tc: &mut [f32],
+    h: &mut [f32],
+) {
+    kernels::dispatch!(
+        fn cell_forward(
+            hd: usize,
+            gates: &mut [f32],
+            cp: Option<&[f32]>,
+            c: &mut [f32],
+            tc: &mut [f32],
+            h: &mut [f32],
+        ) {
+            let rows = gates
+                .chunks_exact_mut(4 * hd)
+                .zip(c.chunks_exact_mut(hd))
+                .zip(tc.chunks_exact_mut(hd))
+                .zip(h.chunks_exact_mut(hd));
+            for (r, (((gr, cn), tn), hn)) in rows.enumerate() {
+                // Separate simple passes per activation vectorise; one fused loop does not.
+                for x in &mut gr[..2 * hd] {
+                    *x = sigmoid(*x);
+                }
+                for x in &mut gr[2 * hd..3 * hd] {
+                    *x = fast_tanh(*x);
+                }
+                for x in &mut gr[3 * hd..] {
+                    *x = sigmoid(*x);
+                }
+                let (ig, rest) = gr.split_at(hd);
+                let (fg, rest) = rest.split_at(hd);
+                let (gg, og) = rest.split_at(hd);
+                match cp.and_then(|cp| cp.get(r * hd..(r + 1) * hd)) {
+                    Some(cp) => {
+                        for ((((cn, &f), &cp), &i), &g) in
+                            cn.iter_mut().zip(fg).zip(cp).zip(ig).zip(gg)
+                        {
+                            *cn = f * cp + i * g;
+                        }
+                    }
+                    // c_{-1} = 0, through the same arithmetic as the other steps.
+                    None => {
+                        for (((cn, &f), &i), &g) in cn.iter_mut().zip(fg).zip(ig).zip(gg) {
+                            *cn = f * 0.0 + i * g;
+                        }
+                    }
+                }
+                for (((tn, hn), &cn), &o) in tn.iter_mut().zip(hn.iter_mut()).zip(cn.iter()).zip(og)
+                {
+                    *tn = fast_tanh(cn);
+                    *hn = o * *tn;
+                }
+            }
+        }
+    );
+}
+
+/// Backward of [`cell_forward`] for a block of `n` rows: from the activated `gates`, `tc`,
+/// `c_{s-1}` (`cp`, `None`: zero), the incoming `dh` and the running `dc` (updated in place
+/// to the gradient w.r.t. `c_{s-1}`), writes the pre-activation gradients `dpre` `[n, 4 hd]`
+/// and adds them, row after row, to `dbias` `[4 hd]`.
+#[allow(clippy::too_many_arguments)]
+fn cell_backward(
+    hd: usize,
+    gates: &[f32],
+    tc: &[f32],
+    cp: Option<&[f32]>,
+    dh: &[f32],
+    dc: &mut [f32],
+    dpre: &mut [f32],
+    dbias: &mut [f32],
+) {
+    kernels::dispatch!(
+        fn cell_backward(
+            hd: usize,
+            gates: &[f32],
+            tc: &[f32],
+            cp: Option<&[f32]>,
+            dh: &[f32],
+            dc: &mut [f32],
+            dpre: &mut [f32],
+            dbias: &mut [f32],
+        ) {
+            let zero = [0f32; 64];
+            let rows = gates
+                .chunks_exact(4 * hd)
+                .zip(tc.chunks_exact(hd))
+                .zip(dh.chunks_exact(hd))
+                .zip(dc.chunks_exact_mut(hd))
+                .zip(dpre.chunks_exact_mut(4 * hd));
+            for (r, ((((gr, tn), dhr), dcr), dr)) in rows.enumerate() {
+                let (ig, rest) = gr.split_at(hd);
+                let (fg, rest) = rest.split_at(hd);
+                let (gg, og) = rest.split_at(hd);
+                let (di, rest) = dr.split_at_mut(hd);
+                let (df, rest) = rest.split_at_mut(hd);
+                let (dg, dout) = rest.split_at_mut(hd);
+                let cpr = cp.and_then(|cp| cp.get(r * hd..(r + 1) * hd));
+                // Chunks of 64 keep the zero `c_{-1}` a small constant array.
+                for k0 in (0..hd).step_by(64) {
+                    let k1 = (k0 + 64).min(hd);
+                    let cpk = match cpr {
+                        Some(cp) => &cp[k0..k1],
+                        None => &zero[..k1 - k0],
+                    };
+                    for (j, &cpv) in (k0..k1).zip(cpk) {
+                        let dct = dcr[j] + dhr[j] * og[j] * (1.0 - tn[j] * tn[j]);
+                        di[j] = dct * gg[j] * ig[j] * (1.0 - ig[j]);
+                        df[j] = dct * cpv * fg[j] * (1.0 - fg[j]);
+                        dg[j] = dct * ig[j] * (1.0 - gg[j] * gg[j]);
+                        dout[j] = dhr[j] * tn[j] * og[j] * (1.0 - og[j]);
+                        dcr[j] = dct * fg[j];
+                    }
+                }
+                for (a, d) in dbias.iter_mut().zip(dr.iter()) {
+                    *a += d;
+                }
+            }
+        }
+    );
+}
+
+/// Splits `buf` into the read-only block `prev .. prev + len` and the writable block
+/// `cur .. cur + len`, which must not overlap.
+fn prev_and_cur(
+    buf: &mut [f32],
+    prev: usize,
+    cur: usize,
+    len: usize,
+) -> candle_core::Result<(&[f32], &mut [f32])> {
+    if prev + len <= cur && cur + len <= buf.len() {
+        let (a, b) = buf.split_at_mut(cur);
+        Ok((&a[prev..prev + len], &mut b[..len]))
+    } else if cur + len <= prev && prev + len <= buf.len() {
+        let (a, b) = buf.split_at_mut(prev);
+        Ok((&b[..len], &mut a[cur..cur + len]))
+    } else {
+        candle_core::bail!("lstm op: overlapping state blocks")
+    }
 }
 
 impl CustomOp3 for LstmSeqOp {
@@ -131,8 +287,9 @@ impl CustomOp3 for LstmSeqOp {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let hd = self.hidden;
         let g4 = 4 * hd;
-        let (rows, g) = l1.shape().dims2()?;
+        let (rows, xin) = l1.shape().dims2()?;
         let (wr, wc) = l2.shape().dims2()?;
+        let wb_len = l3.shape().dims1()?;
         let b = self.steps.len();
         let packed_ok = self.offsets.len() == b
             && self.steps.iter().all(|&n| n >= 1)
@@ -141,20 +298,21 @@ impl CustomOp3 for LstmSeqOp {
                 .iter()
                 .zip(&self.steps)
                 .all(|(&o, &n)| o.checked_add(n).is_some_and(|e| e <= rows));
-        if g != g4 || wr != g4 || wc != hd || l3.shape().elem_count() != g4 || b == 0 || !packed_ok
-        {
+        if wr != g4 || wc != xin || wb_len != g4 * (hd + 1) || b == 0 || !packed_ok {
             candle_core::bail!(
-                "lstm op: bad shapes gx {:?} w_hh {:?}",
+                "lstm op: bad shapes x {:?} w_ih {:?} (w_hh, bias) {:?}",
                 l1.dims(),
-                l2.dims()
+                l2.dims(),
+                l3.dims()
             );
         }
-        let gx = contiguous_f32(s1, l1)?;
-        let whh = contiguous_f32(s2, l2)?;
-        let bias = contiguous_f32(s3, l3)?;
-        let whh_t = Tensor::from_slice(whh, (g4, hd), &Device::Cpu)?
-            .t()?
-            .contiguous()?;
+        let x = contiguous_f32(s1, l1)?;
+        let wih = contiguous_f32(s2, l2)?;
+        let wb = contiguous_f32(s3, l3)?;
+        let (whh, bias) = wb.split_at(g4 * hd);
+        // `W_hh^T` `[H, 4H]`, the right operand of every recurrent product: gemm packs a
+        // contiguous operand much faster than the strided view, which matters at few rows.
+        let whh_t = transpose(whh, g4, hd);
         let lens = &self.steps;
         let mut order: Vec<usize> = (0..b).collect();
         // Stable sort keeps equal-length rows in input order: deterministic.
@@ -171,82 +329,78 @@ impl CustomOp3 for LstmSeqOp {
             tot += n;
         }
         offs.push(tot);
-        // With a cache, every step keeps its own block (backward needs them all). Without,
-        // two alternating blocks suffice and stay in cache: block of step s starts at row
-        // `blk(s)`.
+        // The input projection of every step, rows in step-major sorted order (step s, row r
+        // at `offs[s] + r`): one product, the gates' first term.
+        let mut xs = Vec::with_capacity(tot * xin);
+        for (s, &n) in active[..steps].iter().enumerate() {
+            for &q in &order[..n] {
+                let row = self.offsets[q] + s;
+                xs.extend_from_slice(&x[row * xin..(row + 1) * xin]);
+            }
+        }
+        let mut gates = vec![0f32; tot * g4];
+        // The product candle's `x.matmul(&w_ih.t())` makes (the same bits row for row).
+        matmul_into(
+            (tot, g4, xin),
+            &mut gates,
+            g4,
+            false,
+            (&xs, xin, 1),
+            (wih, 1, xin),
+        )?;
+        drop(xs);
+        // The states: with a cache every step keeps its own block (backward needs them
+        // all); without, two alternating blocks suffice and stay in cache: the block of step
+        // s starts at row `blk(s)`.
         let keep = self.keep_cache;
         let n0 = active[0];
         let blk = |s: usize| if keep { offs[s] } else { (s % 2) * n0 };
         let state_rows = if keep { tot } else { 2 * n0 };
-        let mut gates = vec![0f32; state_rows * g4];
         let mut c = vec![0f32; state_rows * hd];
         let mut tc = vec![0f32; state_rows * hd];
         let mut h = vec![0f32; state_rows * hd];
         let all = self.all_steps;
         let mut out = vec![0f32; if all { rows } else { b } * hd];
-        let mut cp = vec![0f32; hd];
+        let mut rec = Vec::new();
         for s in 0..steps {
             let n = active[s];
             let o = blk(s);
-            let rec = if s == 0 {
-                None
-            } else {
+            let block = &mut gates[offs[s] * g4..(offs[s] + n) * g4];
+            add_bias(block, bias);
+            if s > 0 {
                 let po = blk(s - 1);
-                let hp = Tensor::from_slice(&h[po * hd..(po + n) * hd], (n, hd), &Device::Cpu)?;
-                Some(to_vec(&hp.matmul(&whh_t)?)?)
-            };
-            for r in 0..n {
-                let src_row = self.offsets[order[r]] + s;
-                let src = &gx[src_row * g4..(src_row + 1) * g4];
-                let gr = &mut gates[(o + r) * g4..(o + r + 1) * g4];
-                for ((x, a), c) in gr.iter_mut().zip(src).zip(bias) {
-                    *x = a + c;
-                }
-                if let Some(rec) = &rec {
-                    for (x, y) in gr.iter_mut().zip(&rec[r * g4..(r + 1) * g4]) {
+                let hp = (&h[po * hd..(po + n) * hd], hd, 1);
+                let rhs = (&whh_t[..], g4, 1);
+                if n > 2 {
+                    // Accumulated in place: the same bits as adding the product afterwards.
+                    matmul_into((n, g4, hd), block, g4, true, hp, rhs)?;
+                } else {
+                    // gemm's one- and two-row kernels round differently when accumulating.
+                    rec.resize(n * g4, 0.0);
+                    matmul_into((n, g4, hd), &mut rec, g4, false, hp, rhs)?;
+                    for (x, y) in block.iter_mut().zip(&rec) {
                         *x += *y;
                     }
                 }
-                // Separate simple passes per activation vectorise; one fused loop does not.
-                for x in &mut gr[..2 * hd] {
-                    *x = sigmoid(*x);
-                }
-                for x in &mut gr[2 * hd..3 * hd] {
-                    *x = fast_tanh(*x);
-                }
-                for x in &mut gr[3 * hd..] {
-                    *x = sigmoid(*x);
-                }
-                let (ig, rest) = gr.split_at(hd);
-                let (fg, rest) = rest.split_at(hd);
-                let (gg, og) = rest.split_at(hd);
-                // c_{s-1} (zero at the first step), copied out so the blocks may alternate.
-                if s == 0 {
-                    cp.fill(0.0);
-                } else {
-                    let p = (blk(s - 1) + r) * hd;
-                    cp.copy_from_slice(&c[p..p + hd]);
-                }
-                let row = (o + r) * hd;
-                let cn = &mut c[row..row + hd];
-                let tn = &mut tc[row..row + hd];
-                let hn = &mut h[row..row + hd];
-                for k in 0..hd {
-                    cn[k] = fg[k] * cp[k] + ig[k] * gg[k];
-                }
-                for k in 0..hd {
-                    tn[k] = fast_tanh(cn[k]);
-                    hn[k] = og[k] * tn[k];
-                }
-                if all {
-                    out[src_row * hd..(src_row + 1) * hd].copy_from_slice(hn);
-                }
             }
-            if !all {
+            let (cp, cn) = if s == 0 {
+                (None, &mut c[o * hd..(o + n) * hd])
+            } else {
+                let (p, q) = prev_and_cur(&mut c, blk(s - 1) * hd, o * hd, n * hd)?;
+                (Some(p), q)
+            };
+            let hn = &mut h[o * hd..(o + n) * hd];
+            cell_forward(hd, block, cp, cn, &mut tc[o * hd..(o + n) * hd], hn);
+            if all {
+                for (r, hr) in hn.chunks_exact(hd).enumerate() {
+                    let src_row = self.offsets[order[r]] + s;
+                    out[src_row * hd..(src_row + 1) * hd].copy_from_slice(hr);
+                }
+            } else {
                 // Rows whose history ends at this step: they are the last ones of the block.
                 for r in active[s + 1]..n {
                     out[order[r] * hd..(order[r] + 1) * hd]
-                        .copy_from_slice(&h[(o + r) * hd..(o + r + 1) * hd]);
+                        .copy_from_slice(&hn[r * hd..(r + 1) * hd]);
                 }
             }
         }
@@ -269,9 +423,9 @@ impl CustomOp3 for LstmSeqOp {
 
     fn bwd(
         &self,
-        _gx: &Tensor,
-        whh: &Tensor,
-        _bias: &Tensor,
+        x: &Tensor,
+        w_ih: &Tensor,
+        wb: &Tensor,
         _res: &Tensor,
         grad_res: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
@@ -292,98 +446,110 @@ impl CustomOp3 for LstmSeqOp {
             h,
             ..
         } = cache;
-        let gout = to_vec(grad_res)?;
-        let whh = whh.detach().contiguous()?;
         let steps = active.len() - 1;
         let n0 = active[0];
+        let out_rows = if self.all_steps { rows } else { order.len() };
+        let (x_rows, xin) = x.dims2()?;
+        if grad_res.elem_count() != out_rows * hd
+            || wb.dims1()? != g4 * (hd + 1)
+            || w_ih.dims2()? != (g4, xin)
+            || x_rows != rows
+        {
+            candle_core::bail!("lstm op: backward shapes do not match the forward pass");
+        }
         let mut dgx = vec![0f32; rows * g4];
         let mut dbias = vec![0f32; g4];
         let mut dh = vec![0f32; n0 * hd];
         let mut dc = vec![0f32; n0 * hd];
         let mut dpre = vec![0f32; n0 * g4];
-        let zero_c = vec![0f32; hd];
         // Stacked dpre (steps >= 1) and the matching h_{s-1}, for one dW_hh product at the end.
         let rec_rows = offs[steps] - n0;
         let mut dstack = Vec::with_capacity(rec_rows * g4);
         let mut hstack = Vec::with_capacity(rec_rows * hd);
-        for s in (0..steps).rev() {
-            let n = active[s];
-            let o = offs[s];
-            // Rows whose sequence ends at step s start their backward pass here.
-            for r in active[s + 1]..n {
-                let src = if self.all_steps {
-                    self.offsets[order[r]] + s
-                } else {
-                    order[r]
-                };
-                dh[r * hd..(r + 1) * hd].copy_from_slice(&gout[src * hd..(src + 1) * hd]);
-                dc[r * hd..(r + 1) * hd].fill(0.0);
-            }
-            if self.all_steps {
-                // Continuing rows: their step-s output is read too, besides feeding step s + 1.
-                for r in 0..active[s + 1] {
-                    let src = (self.offsets[order[r]] + s) * hd;
-                    for (d, g) in dh[r * hd..(r + 1) * hd]
-                        .iter_mut()
-                        .zip(&gout[src..src + hd])
-                    {
-                        *d += g;
+        with_data(grad_res, |gout| {
+            with_data(wb, |wb| {
+                let whh = &wb[..g4 * hd];
+                for s in (0..steps).rev() {
+                    let n = active[s];
+                    let o = offs[s];
+                    // Rows whose sequence ends at step s start their backward pass here.
+                    for r in active[s + 1]..n {
+                        let src = if self.all_steps {
+                            self.offsets[order[r]] + s
+                        } else {
+                            order[r]
+                        };
+                        dh[r * hd..(r + 1) * hd].copy_from_slice(&gout[src * hd..(src + 1) * hd]);
+                        dc[r * hd..(r + 1) * hd].fill(0.0);
+                    }
+                    if self.all_steps {
+                        // Continuing rows: their step-s output is read too, besides feeding
+                        // step s + 1.
+                        for r in 0..active[s + 1] {
+                            let src = (self.offsets[order[r]] + s) * hd;
+                            for (d, g) in dh[r * hd..(r + 1) * hd]
+                                .iter_mut()
+                                .zip(&gout[src..src + hd])
+                            {
+                                *d += g;
+                            }
+                        }
+                    }
+                    let cp = if s == 0 {
+                        None
+                    } else {
+                        let p = offs[s - 1] * hd;
+                        Some(&c[p..p + n * hd])
+                    };
+                    let dp = &mut dpre[..n * g4];
+                    cell_backward(
+                        hd,
+                        &gates[o * g4..(o + n) * g4],
+                        &tc[o * hd..(o + n) * hd],
+                        cp,
+                        &dh[..n * hd],
+                        &mut dc[..n * hd],
+                        dp,
+                        &mut dbias,
+                    );
+                    for (r, dr) in dp.chunks_exact(g4).enumerate() {
+                        let dst = (self.offsets[order[r]] + s) * g4;
+                        dgx[dst..dst + g4].copy_from_slice(dr);
+                    }
+                    if s > 0 {
+                        let dp = &dpre[..n * g4];
+                        matmul_into((n, hd, g4), &mut dh, hd, false, (dp, g4, 1), (whh, hd, 1))?;
+                        dstack.extend_from_slice(dp);
+                        let po = offs[s - 1];
+                        hstack.extend_from_slice(&h[po * hd..(po + n) * hd]);
                     }
                 }
-            }
-            for r in 0..n {
-                let gr = &gates[(o + r) * g4..(o + r + 1) * g4];
-                let dr = &mut dpre[r * g4..(r + 1) * g4];
-                let row = (o + r) * hd;
-                let (ig, rest) = gr.split_at(hd);
-                let (fg, rest) = rest.split_at(hd);
-                let (gg, og) = rest.split_at(hd);
-                let (di, rest) = dr.split_at_mut(hd);
-                let (df, rest) = rest.split_at_mut(hd);
-                let (dg, dout) = rest.split_at_mut(hd);
-                let tn = &tc[row..row + hd];
-                let dhr = &dh[r * hd..(r + 1) * hd];
-                let dcr = &mut dc[r * hd..(r + 1) * hd];
-                // c_{-1} = 0 at the first step.
-                let cp: &[f32] = if s == 0 {
-                    &zero_c
-                } else {
-                    let p = (offs[s - 1] + r) * hd;
-                    &c[p..p + hd]
-                };
-                for k in 0..hd {
-                    let dct = dcr[k] + dhr[k] * og[k] * (1.0 - tn[k] * tn[k]);
-                    di[k] = dct * gg[k] * ig[k] * (1.0 - ig[k]);
-                    df[k] = dct * cp[k] * fg[k] * (1.0 - fg[k]);
-                    dg[k] = dct * ig[k] * (1.0 - gg[k] * gg[k]);
-                    dout[k] = dhr[k] * tn[k] * og[k] * (1.0 - og[k]);
-                    dcr[k] = dct * fg[k];
-                }
-                let dst = (self.offsets[order[r]] + s) * g4;
-                dgx[dst..dst + g4].copy_from_slice(dr);
-                for (a, d) in dbias.iter_mut().zip(dr.iter()) {
-                    *a += d;
-                }
-            }
-            if s > 0 {
-                let dp = Tensor::from_slice(&dpre[..n * g4], (n, g4), &Device::Cpu)?;
-                let dhp = to_vec(&dp.matmul(&whh)?)?;
-                dh[..n * hd].copy_from_slice(&dhp);
-                dstack.extend_from_slice(&dpre[..n * g4]);
-                let po = offs[s - 1];
-                hstack.extend_from_slice(&h[po * hd..(po + n) * hd]);
-            }
-        }
-        let dgx = Tensor::from_vec(dgx, (rows, g4), &Device::Cpu)?;
-        let dbias = Tensor::from_vec(dbias, g4, &Device::Cpu)?;
-        let dwhh = if rec_rows == 0 {
-            Tensor::zeros((g4, hd), candle_core::DType::F32, &Device::Cpu)?
+                Ok(())
+            })
+        })?;
+        let mut dwhh = vec![0f32; g4 * hd];
+        matmul_into(
+            (g4, hd, rec_rows),
+            &mut dwhh,
+            hd,
+            false,
+            (&dstack, 1, g4),
+            (&hstack, hd, 1),
+        )?;
+        let dev = &Device::Cpu;
+        // The input projection's gradients, as candle's matmul backward computes them.
+        let want = (x.track_op(), w_ih.track_op(), false);
+        let (dx, dwih, _) = with_data(x, |xd| {
+            with_data(w_ih, |wih| backward(xd, (rows, xin), wih, g4, &dgx, want))
+        })?;
+        let dwb = if wb.track_op() {
+            let mut dwb = dwhh;
+            dwb.extend_from_slice(&dbias);
+            Some(Tensor::from_vec(dwb, g4 * (hd + 1), dev)?)
         } else {
-            let d = Tensor::from_vec(dstack, (rec_rows, g4), &Device::Cpu)?;
-            let hp = Tensor::from_vec(hstack, (rec_rows, hd), &Device::Cpu)?;
-            d.t()?.matmul(&hp)?
+            None
         };
-        Ok((Some(dgx), Some(dwhh), Some(dbias)))
+        Ok((dx, dwih, dwb))
     }
 }
 
@@ -399,6 +565,12 @@ mod tests {
         let n: usize = shape.iter().product();
         let v: Vec<f32> = (0..n).map(|_| rng.random_range(-scale..scale)).collect();
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    /// The op's third input, `W_hh` (flattened) and `b_ih + b_hh` end to end.
+    fn weights(w_hh: &Var, b_ih: &Var, b_hh: &Var) -> Tensor {
+        let bias = (b_ih.as_tensor() + b_hh.as_tensor()).unwrap();
+        Tensor::cat(&[&w_hh.as_tensor().flatten_all().unwrap(), &bias], 0).unwrap()
     }
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
@@ -442,23 +614,22 @@ mod tests {
             .unwrap()
             .index_select(&idx, 0)
             .unwrap();
-        let gx = packed.matmul(&w_ih.as_tensor().t().unwrap()).unwrap();
-        let bias = (b_ih.as_tensor() + b_hh.as_tensor()).unwrap();
-        let out = gx
+        let wb = weights(&w_hh, &b_ih, &b_hh);
+        let out = packed
             .apply_op3(
-                w_hh.as_tensor(),
-                &bias,
+                w_ih.as_tensor(),
+                &wb,
                 LstmSeqOp::new(hd, &offsets, &steps, true),
             )
             .unwrap();
         let loss = (&out * &proj).unwrap().sum_all().unwrap();
         let g1 = loss.backward().unwrap();
         // Without a cache the forward pass uses alternating state blocks: same numbers.
-        let plain = gx
+        let plain = packed
             .detach()
             .apply_op3_no_bwd(
-                &w_hh.as_detached_tensor(),
-                &bias.detach(),
+                &w_ih.as_detached_tensor(),
+                &wb.detach(),
                 &LstmSeqOp::new(hd, &offsets, &steps, false),
             )
             .unwrap();
@@ -524,10 +695,9 @@ mod tests {
             .unwrap()
             .index_select(&idx, 0)
             .unwrap();
-        let gx = packed.matmul(&w_ih.as_tensor().t().unwrap()).unwrap();
-        let bias = (b_ih.as_tensor() + b_hh.as_tensor()).unwrap();
+        let wb = weights(&w_hh, &b_ih, &b_hh);
         let op = LstmSeqOp::new(hd, &offsets, &steps, true).all_steps();
-        let out = gx.apply_op3(w_hh.as_tensor(), &bias, op).unwrap();
+        let out = packed.apply_op3(w_ih.as_tensor(), &wb, op).unwrap();
         assert_eq!(out.dims(), &[n_rows, hd]);
         let g1 = (&out * &proj)
             .unwrap()
@@ -535,21 +705,21 @@ mod tests {
             .unwrap()
             .backward()
             .unwrap();
-        let plain = gx
+        let plain = packed
             .detach()
             .apply_op3_no_bwd(
-                &w_hh.as_detached_tensor(),
-                &bias.detach(),
+                &w_ih.as_detached_tensor(),
+                &wb.detach(),
                 &LstmSeqOp::new(hd, &offsets, &steps, false).all_steps(),
             )
             .unwrap();
         assert_eq!(max_diff(&out, &plain), 0.0);
         // The last row of each sample is what the last-step op returns.
-        let last = gx
+        let last = packed
             .detach()
             .apply_op3_no_bwd(
-                &w_hh.as_detached_tensor(),
-                &bias.detach(),
+                &w_ih.as_detached_tensor(),
+                &wb.detach(),
                 &LstmSeqOp::new(hd, &offsets, &steps, false),
             )
             .unwrap();

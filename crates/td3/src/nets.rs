@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::{ActionBounds, EncoderKind, Td3Params};
 use crate::error::Result;
+use crate::linear::LinearOp;
 use crate::lstm::LstmSeqOp;
 
 /// Whether a forward pass records the autograd graph through the parameters.
@@ -77,15 +78,19 @@ impl Linear {
     }
     /// Applies the layer to `x` `[N, in]`.
     pub fn forward(&self, x: &Tensor, mode: GradMode) -> Result<Tensor> {
-        let w = param(&self.w, mode);
-        Ok(x.matmul(&w.t()?)?.broadcast_add(&param(&self.b, mode))?)
+        self.apply(x, mode, false)
+    }
+    /// `x W^T + b`, followed by a ReLU if `relu`, as one fused op ([`LinearOp`]).
+    fn apply(&self, x: &Tensor, mode: GradMode, relu: bool) -> Result<Tensor> {
+        let (w, b) = (param(&self.w, mode), param(&self.b, mode));
+        Ok(x.contiguous()?.apply_op3(&w, &b, LinearOp { relu })?)
     }
 }
 
 fn mlp(x: &Tensor, layers: &[Linear], mode: GradMode) -> Result<Tensor> {
     let mut x = x.clone();
     for l in layers {
-        x = l.forward(&x, mode)?.relu()?;
+        x = l.apply(&x, mode, true)?;
     }
     Ok(x)
 }
@@ -265,8 +270,10 @@ impl LstmEncoder {
 
     fn run(&self, x: &Tensor, packing: &Packing, mode: GradMode, all: bool) -> Result<Tensor> {
         let bias = (param(&self.b_ih, mode) + param(&self.b_hh, mode))?;
-        // One matmul projects every valid step; only the recurrence is in the fused op.
-        let gx = x.matmul(&param(&self.w_ih, mode).t()?)?;
+        // `W_hh` and `b` end to end in one vector (two block copies): the op takes three
+        // tensors, and this keeps the input projection inside it (one product over every
+        // valid step, written straight into the gates).
+        let wb = Tensor::cat(&[&param(&self.w_hh, mode).flatten_all()?, &bias], 0)?;
         let op = LstmSeqOp::new(
             self.hidden,
             packing.offsets(),
@@ -274,7 +281,8 @@ impl LstmEncoder {
             mode == GradMode::Track,
         );
         let op = if all { op.all_steps() } else { op };
-        Ok(gx.apply_op3(&param(&self.w_hh, mode).contiguous()?, &bias, op)?)
+        Ok(x.contiguous()?
+            .apply_op3(&param(&self.w_ih, mode), &wb, op)?)
     }
 }
 
@@ -357,7 +365,7 @@ impl HistoryEncoder for MlpEncoder {
         let zeros = Tensor::zeros((1, i), DType::F32, &Device::Cpu)?;
         let flat = Tensor::cat(&[x, &zeros], 0)?;
         let win = flat.index_select(&idx, 0)?.reshape((b, t * i))?;
-        Ok(self.layer.forward(&win, mode)?.relu()?)
+        self.layer.apply(&win, mode, true)
     }
 }
 
