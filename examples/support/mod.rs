@@ -101,6 +101,7 @@ pub fn main(
     usage: &str,
     body: impl FnOnce(ExampleArgs) -> Result<(), ExperimentError>,
 ) -> ExitCode {
+    qrl_experiments::threads::default_to_one_thread();
     let args = match parse_args(usage) {
         Ok(a) => a,
         Err(msg) => {

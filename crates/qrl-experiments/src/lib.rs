@@ -48,6 +48,7 @@ pub mod report;
 pub mod run;
 pub mod runner;
 pub mod sweep;
+pub mod threads;
 
 pub use config::{EnvPreset, EnvSection, EvalSection, ExperimentConfig, TrainSection};
 pub use error::{ExperimentError, Result};

@@ -4,6 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+use common::TINY;
+
 fn qrl(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_qrl"))
         .args(args)
@@ -21,27 +24,6 @@ fn tmp(name: &str) -> PathBuf {
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
-
-const TINY: &[&str] = &[
-    "--set",
-    "train.trajectories=8",
-    "--set",
-    "train.epoch_trajectories=4",
-    "--set",
-    "train.checkpoint_every=4",
-    "--set",
-    "agent.hidden=8",
-    "--set",
-    "agent.batch_size=8",
-    "--set",
-    "agent.start_steps=60",
-    "--set",
-    "agent.update_after=40",
-    "--set",
-    "agent.update_every=20",
-    "--set",
-    "eval.trajectories=8",
-];
 
 fn train_args<'a>(run_dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     let mut v = vec![

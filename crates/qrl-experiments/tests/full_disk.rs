@@ -11,27 +11,8 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-/// The `qrl train` arguments of a tiny run (seconds in the dev profile).
-const TINY: &[&str] = &[
-    "--set",
-    "train.trajectories=8",
-    "--set",
-    "train.epoch_trajectories=4",
-    "--set",
-    "train.checkpoint_every=4",
-    "--set",
-    "agent.hidden=8",
-    "--set",
-    "agent.batch_size=8",
-    "--set",
-    "agent.start_steps=60",
-    "--set",
-    "agent.update_after=40",
-    "--set",
-    "agent.update_every=20",
-    "--set",
-    "eval.trajectories=8",
-];
+mod common;
+use common::TINY;
 
 #[test]
 fn a_full_disk_is_a_clear_error_and_leaves_no_partial_file() {

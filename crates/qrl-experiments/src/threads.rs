@@ -1,0 +1,25 @@
+//! The thread count of a process that trains.
+//!
+//! candle's CPU matrix products split work across `RAYON_NUM_THREADS` threads (all cores
+//! when it is unset). At this project's sizes (64-128 units, batches of about 100) waking
+//! and spinning those threads costs more than it saves: `cargo run --example qaoa6` trained
+//! 2.5 times faster on one thread than on the default two of a 2-core machine, with
+//! identical numbers (`docs/benchmarks.md`). Binaries therefore call
+//! [`default_to_one_thread`] first thing in `main`; an explicit `RAYON_NUM_THREADS` wins.
+
+/// Sets `RAYON_NUM_THREADS=1` unless the variable is already set. Returns the value in
+/// force afterwards.
+///
+/// Call it at the very start of `main`, before any thread exists: changing the
+/// environment while other threads may read it is undefined behaviour on some platforms.
+pub fn default_to_one_thread() -> String {
+    match std::env::var("RAYON_NUM_THREADS") {
+        Ok(v) => v,
+        Err(_) => {
+            // SAFETY: documented precondition: called from `main` before any other thread
+            // is spawned, so nothing reads the environment concurrently.
+            unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+            "1".to_owned()
+        }
+    }
+}
