@@ -284,7 +284,9 @@ impl Dqn {
         self.buffer.push(t)?;
         self.env_steps += 1;
         let p = &self.config.params;
-        if self.env_steps < p.learning_starts as u64 || self.env_steps % p.train_every as u64 != 0 {
+        if self.env_steps < p.learning_starts as u64
+            || !self.env_steps.is_multiple_of(p.train_every as u64)
+        {
             return Ok(None);
         }
         self.update().map(Some)
@@ -334,7 +336,7 @@ impl Dqn {
         let grads = loss.backward()?;
         self.opt.step(&grads)?;
         self.updates += 1;
-        if self.updates % p.target_update_every as u64 == 0 {
+        if self.updates.is_multiple_of(p.target_update_every as u64) {
             self.target.copy_from(&self.online)?;
         }
         Ok(value)

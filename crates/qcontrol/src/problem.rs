@@ -248,7 +248,11 @@ impl ControlProblem {
 
     /// The Hamiltonian of step `k` (0-based): `H0` for even `k`, `H1` for odd `k`.
     pub fn hamiltonian_of_step(&self, k: usize) -> &Hamiltonian {
-        if k % 2 == 0 { &self.h0 } else { &self.h1 }
+        if k.is_multiple_of(2) {
+            &self.h0
+        } else {
+            &self.h1
+        }
     }
 
     /// `|psi_i>`.

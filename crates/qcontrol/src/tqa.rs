@@ -151,7 +151,7 @@ pub struct TqaResult {
 /// have an even step count `2p`; every schedule of the grid must lie inside the bounds.
 pub fn tqa(problem: &ControlProblem, config: &TqaConfig) -> Result<TqaResult> {
     let steps = problem.steps();
-    if steps % 2 != 0 {
+    if !steps.is_multiple_of(2) {
         return Err(QcontrolError::OddSteps { steps });
     }
     let p = steps / 2;

@@ -293,7 +293,7 @@ impl<E: qenv::Env> Trainer<E> {
         observers: &mut [&mut dyn Observer],
     ) -> Result<()> {
         let steps = self.state.env_steps as usize;
-        if steps < params.update_after || steps % params.update_every != 0 {
+        if steps < params.update_after || !steps.is_multiple_of(params.update_every) {
             return Ok(());
         }
         // One update per environment step on average (scaled by `updates_per_step`),

@@ -352,7 +352,7 @@ fn safetensors_bytes(entries: &BTreeMap<String, (Vec<usize>, Vec<f32>)>) -> Vec<
     }
     let mut h = serde_json::Value::Object(header).to_string().into_bytes();
     // Pad the header with spaces to 8-byte alignment, as the reference writer does.
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut w = ByteWriter::default();
@@ -739,7 +739,7 @@ impl Agent {
         self.critic_opt.step(&grads)?;
 
         let mut actor_loss = None;
-        if idx % p.policy_delay as u64 == 0 {
+        if idx.is_multiple_of(p.policy_delay as u64) {
             // The critic is a fixed function here: its memory branch runs without autograd and
             // its other weights are constants, so gradients reach only the actor.
             let mem_q = t.memory(q1n, Hist::Current, GradMode::Detached)?;
