@@ -128,8 +128,10 @@ mod tests {
     #[test]
     fn agent_batching_is_an_override_with_checked_values() {
         let cfg = load("single_qubit_quick", &[]).unwrap();
-        assert_eq!(cfg.agent.batching, td3::Batching::Windows);
+        assert_eq!(cfg.agent.batching, td3::Batching::Episodes);
         let set = |v: &str| vec![format!("agent.batching={v}")];
+        let cfg = load("single_qubit_quick", &set("windows")).unwrap();
+        assert_eq!(cfg.agent.batching, td3::Batching::Windows);
         let cfg = load("single_qubit_quick", &set("episodes")).unwrap();
         assert_eq!(cfg.agent.batching, td3::Batching::Episodes);
         // The run directory's config.toml spells it back the same way.

@@ -746,7 +746,14 @@ impl Agent {
             let mem_a = t.memory(actor, Hist::Current, track)?;
             let a = actor.head(&t.obs, None, mem_a.as_ref(), track)?;
             let q = q1n.head(&t.obs, Some(&a), mem_q.as_ref(), GradMode::Detached)?;
-            let loss = q.mean_all()?.neg()?;
+            let mut loss = q.mean_all()?.neg()?;
+            if p.action_penalty > 0.0 {
+                // u = (a - mid) / half in [-1, 1]: the penalty is scale-free across dimensions.
+                let mid = ((&self.low + &self.high)? * 0.5)?;
+                let half = ((&self.high - &self.low)? * 0.5)?;
+                let u = a.broadcast_sub(&mid)?.broadcast_div(&half)?;
+                loss = (loss + (u.sqr()?.mean_all()? * p.action_penalty)?)?;
+            }
             let v = loss.to_scalar::<f32>()?;
             if !v.is_finite() {
                 return Err(Td3Error::NonFiniteLoss {
@@ -1068,6 +1075,61 @@ mod tests {
                 .keys()
                 .any(|k| k.contains("mem"))
         );
+    }
+
+    /// Mean squared rescaled action `u = (a - mid) / half` of the deterministic policy on
+    /// fixed observations with an empty history.
+    fn mean_u2(a: &mut Agent) -> f32 {
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let h = a.new_history();
+        let (mid, half) = ([0.0f32, 1.5], [1.0f32, 1.5]);
+        let mut sum = 0.0;
+        for _ in 0..20 {
+            let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let act = a.act(&o, &h, false).unwrap();
+            sum += (0..2)
+                .map(|k| ((act[k] - mid[k]) / half[k]).powi(2))
+                .sum::<f32>();
+        }
+        sum / 40.0
+    }
+
+    #[test]
+    fn action_penalty_pulls_the_policy_to_the_centre_of_the_box() {
+        // Rewards are independent of the action, so the critic gives no consistent direction:
+        // with the penalty the actor's actions shrink towards the centre, without it they do not.
+        let run = |c: f64| {
+            let p = Td3Params {
+                action_penalty: c,
+                actor_lr: 1e-2,
+                ..small_params(2)
+            };
+            let mut a = agent(&p);
+            let start = mean_u2(&mut a);
+            let buf = buffer(60, 1.0);
+            for _ in 0..60 {
+                a.update(&buf).unwrap();
+            }
+            (start, mean_u2(&mut a))
+        };
+        let (start, plain) = run(0.0);
+        let (start_p, penalised) = run(10.0);
+        assert_eq!(start, start_p, "same seed, same initial policy");
+        assert!(
+            penalised < 0.1 * start.max(plain),
+            "start {start}, plain {plain}, penalised {penalised}"
+        );
+        assert!(matches!(
+            Td3Params {
+                action_penalty: -1.0,
+                ..Td3Params::default()
+            }
+            .check(),
+            Err(Td3Error::InvalidParameter {
+                field: "action_penalty",
+                ..
+            })
+        ));
     }
 
     #[test]

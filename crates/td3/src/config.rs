@@ -94,6 +94,12 @@ pub struct Td3Params {
     pub noise_clip: f64,
     /// The actor and targets are updated every `policy_delay` critic updates.
     pub policy_delay: usize,
+    /// Coefficient `c` of an action-magnitude penalty added to the actor's loss:
+    /// `-Q1(o, mu(o)) + c * mean(u^2)` with `u = (a - mid) / half_width` the action
+    /// rescaled to `[-1, 1]` (DDPG+HER's `action_l2`). 0, the default, is plain TD3. A small
+    /// `c` breaks ties between actions the critic values alike in favour of the centre of the
+    /// box; for durations, the shortest (and so least perturbation-sensitive) control.
+    pub action_penalty: f64,
     /// Runner knob: environment steps with uniformly random actions before using the policy.
     pub start_steps: usize,
     /// Runner knob: environment steps before the first update.
@@ -131,6 +137,7 @@ impl Default for Td3Params {
             target_noise: 0.2,
             noise_clip: 0.5,
             policy_delay: 2,
+            action_penalty: 0.0,
             start_steps: 10_000,
             update_after: 1_000,
             update_every: 50,
@@ -222,6 +229,7 @@ impl Td3Params {
         non_negative("target_noise", self.target_noise)?;
         non_negative("noise_clip", self.noise_clip)?;
         positive("policy_delay", self.policy_delay)?;
+        non_negative("action_penalty", self.action_penalty)?;
         positive("update_every", self.update_every)?;
         if self.batching == Batching::Episodes
             && (self.history_len == 0 || self.encoder != EncoderKind::Lstm)

@@ -26,8 +26,9 @@
 //! 2. clipped double-Q backup (no gradient): `y = r + gamma (1 - d) min_j Q'_j(o', a', h')`;
 //! 3. critic step: Adam on `L_Q = mean((Q_1(o,a,h) - y)^2) + mean((Q_2(o,a,h) - y)^2)`;
 //! 4. every `policy_delay`-th update (`i % policy_delay == 0`): actor step on
-//!    `L_mu = -mean(Q_1(o, mu(o, h), h))` (the critic is held fixed, its memory branch is
-//!    evaluated without autograd), then Polyak averaging of all three targets,
+//!    `L_mu = -mean(Q_1(o, mu(o, h), h)) + c mean(u^2)` with `u = (mu - mid) / half` and
+//!    `c = action_penalty` (0 by default: plain TD3; the critic is held fixed, its memory
+//!    branch is evaluated without autograd), then Polyak averaging of all three targets,
 //!    `theta' <- rho theta' + (1 - rho) theta`.
 //!
 //! Acting uses `a_t = clip(mu(o_t, h_t) + N(0, sigma_act), low, high)`; the runner (not this
