@@ -264,9 +264,9 @@ impl ControlEnv {
         let t_next = self.t + 1;
         let last = t_next == horizon;
         let model = &self.config.observation;
-        let full = last && model.full_at_last_step();
+        let full = last && model.final_measurement().full_after();
         let mut shots: u64 = 0;
-        if full && model.n_real() < model.len() {
+        if last && model.final_measurement().full_before() && model.n_real() < model.len() {
             // The last reward uses every coordinate of o_t too: measure them now.
             shots = model.measure(&self.state, true, &mut self.obs_rng, &mut self.before)?;
         } else {

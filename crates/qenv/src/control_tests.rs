@@ -271,6 +271,82 @@ fn qaoa_energy_from_the_zz_observations_equals_dense_h0() {
 }
 
 #[test]
+fn final_measurement_decides_what_the_qaoa_return_telescopes_to() {
+    // Summed rewards, by the algebra in the crate docs: the paper's rule gives
+    // sigma (E9(o_1) - E15(o_11) + E6(o_10)); FullAfter gives sigma (E9(o_1) - E15(o_11)).
+    // E9/E6/E15 computed here from the state vector, independently of the environment.
+    let w = presets::qaoa6(0.0)
+        .check()
+        .unwrap()
+        .problem_weights()
+        .unwrap()
+        .to_vec();
+    let real: Vec<bool> = qsim::models::zz_pairs(6)
+        .iter()
+        .map(|pair| pair.second - pair.first <= 2)
+        .collect();
+    let energy = |v: &[f64], which: &dyn Fn(bool) -> bool| -> f64 {
+        v.iter()
+            .zip(&w)
+            .zip(&real)
+            .filter(|(_, r)| which(**r))
+            .map(|((x, w), _)| x * w)
+            .sum()
+    };
+    for fm in [
+        FinalMeasurement::FullBeforeAndAfter,
+        FinalMeasurement::FullAfter,
+    ] {
+        let mut params = presets::qaoa6(0.05);
+        params.observation.final_measurement = fm;
+        params.observation.estimator = Estimator::Shots {
+            shots: 3,
+            readout_error: 0.0,
+        };
+        let mut shots = Vec::new();
+        let mut exact = params.clone();
+        exact.observation.estimator = Estimator::Exact;
+        let mut e = env(&exact);
+        let mut counted = env(&params);
+        for seed in 0..5 {
+            e.reset(seed).unwrap();
+            counted.reset(seed).unwrap();
+            let first = zz_expectations(6, e.state().amplitudes());
+            let mut total = 0.0;
+            let mut penultimate = Vec::new();
+            for t in 0..10 {
+                if t == 9 {
+                    penultimate = zz_expectations(6, e.state().amplitudes());
+                }
+                let a = ACTIONS[(3 * t + seed as usize) % 20];
+                total += e.step(&[a]).unwrap().reward;
+                shots.push(counted.step(&[a]).unwrap().info.shots_this_step);
+            }
+            let last = zz_expectations(6, e.state().amplitudes());
+            let telescoped = energy(&first, &|r| r) - energy(&last, &|_| true);
+            let expected = match fm {
+                FinalMeasurement::FullAfter => telescoped,
+                _ => telescoped + energy(&penultimate, &|r| !r),
+            };
+            assert!(
+                (total - 10.0 * expected).abs() < 1e-9,
+                "{fm:?}: {total} vs {}",
+                10.0 * expected
+            );
+        }
+        // Shots of the last step: all 15 after, plus all 15 measured afresh before (paper).
+        let last_shots = match fm {
+            FinalMeasurement::FullAfter => 15 * 3,
+            _ => 30 * 3,
+        };
+        for chunk in shots.chunks(10) {
+            assert_eq!(chunk[..9], [9 * 3; 9]);
+            assert_eq!(chunk[9], last_shots, "{fm:?}");
+        }
+    }
+}
+
+#[test]
 fn qaoa6_masked_observations_and_rewards() {
     let cfg = presets::qaoa6(0.0).check().unwrap();
     // eq. 6-5: the real ones are (12)(23)(34)(45)(56)(13)(24)(35)(46), 9 of 15.

@@ -49,8 +49,13 @@
 //!
 //! with 9 real terms (eq. 6-5) at intermediate steps and all 15 (eq. 6-4) for both
 //! `E_obs(t)` and `E_obs(t+1)` at the last step: there every coordinate is measured before
-//! and after the action ([`ObservationParams::full_at_last_step`]), so the last
-//! observation shows all 15 for real. Reward models implement the small [`RewardModel`]
+//! and after the action ([`FinalMeasurement::FullBeforeAndAfter`] in
+//! [`ObservationParams::final_measurement`]), so the last observation shows all 15 for
+//! real. Summed over a trajectory these rewards are `sigma (E_obs(o_1) - E_full(o_{2p+1}) +
+//! E_hidden(o_{2p}))`, with `E_hidden` the 6 terms hidden at intermediate steps: the
+//! paper's return also pays for raising the hidden energy one step before the end.
+//! [`FinalMeasurement::FullAfter`] (beyond the paper) measures only `o_{2p+1}` in full, so
+//! the rewards telescope to `sigma (E_obs(o_1) - E_full(o_{2p+1}))`. Reward models implement the small [`RewardModel`]
 //! trait; the built-in ones are [`StateTransferReward`] and [`ObservedEnergyReward`].
 //!
 //! ## Privileged quantities
@@ -111,7 +116,9 @@ pub use batch::BatchEnv;
 pub use control::{ControlEnv, PropagatorKinds};
 pub use env::{Env, EnvSpec, Privileged, Step, StepInfo};
 pub use error::{QenvError, Result};
-pub use observation::{Estimator, Mask, Measurement, ObservationModel, ObservationParams};
+pub use observation::{
+    Estimator, FinalMeasurement, Mask, Measurement, ObservationModel, ObservationParams,
+};
 pub use params::{
     BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DENSE_QUBITS, MatrixSpec,
     PauliTermSpec, PerturbationMode, RewardParams, StateSpec,

@@ -60,6 +60,42 @@ pub enum Estimator {
     },
 }
 
+/// How the last step (`t = 2p`) is measured when a [`Mask`] hides some coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
+pub enum FinalMeasurement {
+    /// Like every other step: the mask applies. The default.
+    #[default]
+    Masked,
+    /// The paper's QAOA rule (Section IV.C): every coordinate is measured before and after
+    /// the last action, so the last reward compares full energies, `E_full(t) -
+    /// E_full(t+1)`. Summed over the trajectory the rewards are then
+    /// `sigma (E_obs(o_1) - E_full(o_{2p+1}) + E_hidden(o_{2p}))`: the return also pays for a
+    /// high energy of the hidden terms one step before the end.
+    FullBeforeAndAfter,
+    /// Every coordinate is measured after the last action only; the last reward compares
+    /// `o_{2p}` as observed with the full `o_{2p+1}`. The rewards telescope to
+    /// `sigma (E_obs(o_1) - E_full(o_{2p+1}))`, so (at `gamma = 1`) maximising the return is
+    /// minimising the final energy. Beyond the paper; cheaper too (no extra measurement of
+    /// `o_{2p}`).
+    FullAfter,
+}
+
+impl FinalMeasurement {
+    /// Whether `o_{2p+1}` shows every coordinate for real.
+    pub fn full_after(self) -> bool {
+        self != Self::Masked
+    }
+    /// Whether the hidden coordinates of `o_{2p}` are measured again before the last action.
+    pub fn full_before(self) -> bool {
+        self == Self::FullBeforeAndAfter
+    }
+}
+
 /// Unchecked description of the observation model.
 #[derive(Clone, Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -70,11 +106,10 @@ pub struct ObservationParams {
     pub mask: Mask,
     /// How real coordinates are estimated.
     pub estimator: Estimator,
-    /// At the last step (`t = 2p`) measure every coordinate, before and after the action,
-    /// for the reward (the QAOA rule: all 15 terms at the last step). The last observation
-    /// `o_{2p+1}` therefore shows every coordinate for real. The extra measurements cost
-    /// shots and are counted.
-    pub full_at_last_step: bool,
+    /// How the last step is measured (see [`FinalMeasurement`]): unlike the others, or, for
+    /// the QAOA rule, every coordinate for real. Extra measurements cost shots and are
+    /// counted.
+    pub final_measurement: FinalMeasurement,
     /// Append the target's exact coordinates `o*` to every observation (off by default).
     pub goal_conditioned: bool,
 }
@@ -86,7 +121,7 @@ impl ObservationParams {
             observables: observables.iter().map(|s| s.as_ref().to_owned()).collect(),
             mask: Mask::None,
             estimator: Estimator::Exact,
-            full_at_last_step: false,
+            final_measurement: FinalMeasurement::Masked,
             goal_conditioned: false,
         }
     }
@@ -111,7 +146,7 @@ pub struct ObservationModel {
     /// `(1 - 2 eps)^weight` per string: the readout damping of its parity outcome.
     readout_factor: Vec<f64>,
     estimator: Estimator,
-    full_at_last_step: bool,
+    final_measurement: FinalMeasurement,
     goal_conditioned: bool,
 }
 
@@ -187,7 +222,7 @@ impl ObservationParams {
             real,
             readout_factor,
             estimator: self.estimator,
-            full_at_last_step: self.full_at_last_step,
+            final_measurement: self.final_measurement,
             goal_conditioned: self.goal_conditioned,
         })
     }
@@ -229,9 +264,9 @@ impl ObservationModel {
         self.estimator
     }
 
-    /// Whether every coordinate is measured at the last step.
-    pub fn full_at_last_step(&self) -> bool {
-        self.full_at_last_step
+    /// How the last step is measured.
+    pub fn final_measurement(&self) -> FinalMeasurement {
+        self.final_measurement
     }
 
     /// Whether `o*` is appended to observations.

@@ -8,7 +8,7 @@ use qsim::models;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
-use crate::observation::{Estimator, Mask, ObservationParams};
+use crate::observation::{Estimator, FinalMeasurement, Mask, ObservationParams};
 use crate::params::{
     BoundsPolicy, EnvParams, HamiltonianSpec, PauliTermSpec, PerturbationMode, RewardParams,
     StateSpec,
@@ -217,7 +217,7 @@ pub fn qaoa(n_qubits: usize, p: usize, delta: f64, instance_seed: u64) -> EnvPar
         observables: labels,
         mask: Mask::RealIndices { indices: real },
         estimator: Estimator::Exact,
-        full_at_last_step: true,
+        final_measurement: FinalMeasurement::FullBeforeAndAfter,
         goal_conditioned: false,
     };
     params.reward = RewardParams::ObservedEnergy {

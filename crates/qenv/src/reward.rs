@@ -13,7 +13,8 @@ use crate::observation::Measurement;
 #[derive(Clone, Copy, Debug)]
 pub struct RewardInput<'a> {
     /// Measurement of `o_t` (before the action). At the last step of an environment with
-    /// `full_at_last_step`, a fresh measurement of every coordinate.
+    /// [`crate::FinalMeasurement::FullBeforeAndAfter`], a fresh measurement of every
+    /// coordinate.
     pub before: &'a Measurement,
     /// Measurement of `o_{t+1}` (after the action).
     pub after: &'a Measurement,
@@ -67,7 +68,8 @@ impl RewardModel for StateTransferReward {
 /// Observed energy (QAOA, Section IV.C): `r_t = sigma (E_obs(t) - E_obs(t+1))` with
 /// `E_obs = sum_i w_i o_i` over the real coordinates of each measurement. With the mask of
 /// eq. 6-5 that is 9 of the 15 `w_jk <z_j z_k>` at intermediate steps; at the last step
-/// (`full_at_last_step`) both `E_obs(t)` and `E_obs(t+1)` use all 15.
+/// both `E_obs(t)` and `E_obs(t+1)` use all 15 ([`crate::FinalMeasurement::FullBeforeAndAfter`],
+/// the paper) or only `E_obs(t+1)` does ([`crate::FinalMeasurement::FullAfter`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ObservedEnergyReward {
     /// Scale `sigma > 0` (10 in the paper).

@@ -56,6 +56,11 @@ pub struct EnvSection {
     /// Symmetric action bound `A`: durations are confined to `[-A, A]` (the paper: 5).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_bound: Option<f64>,
+    /// How the last step is measured (`masked`, `full_before_and_after`: the paper's QAOA
+    /// rule, or `full_after`: only `o_{2p+1}` in full, so the observed-energy rewards
+    /// telescope to the final energy; see [`qenv::FinalMeasurement`]). Absent: the preset's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_measurement: Option<qenv::FinalMeasurement>,
     /// Make every observed coordinate a real measurement (no `U(-1,1)` noise masking): an
     /// ablation of the QAOA task's 60 % real observations (eq. 6-5).
     #[serde(default)]

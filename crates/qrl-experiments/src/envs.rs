@@ -89,6 +89,9 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         params.action_low = -a;
         params.action_high = a;
     }
+    if let Some(fm) = section.final_measurement {
+        params.observation.final_measurement = fm;
+    }
     if section.unmasked {
         params.observation.mask = qenv::Mask::None;
     }
@@ -106,5 +109,37 @@ pub fn metric_name(section: &EnvSection) -> &'static str {
     match section.preset {
         EnvPreset::Qaoa => "approximation ratio",
         _ => "fidelity",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::presets;
+
+    #[test]
+    fn final_measurement_override_reaches_the_environment() {
+        let fm = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            let cfg = presets::load("qaoa6_quick", &set).unwrap();
+            env_config(&cfg.env)
+                .unwrap()
+                .observation()
+                .final_measurement()
+        };
+        // The preset keeps the paper's rule unless told otherwise.
+        assert_eq!(fm(&[]), qenv::FinalMeasurement::FullBeforeAndAfter);
+        assert_eq!(
+            fm(&["env.final_measurement=full_after"]),
+            qenv::FinalMeasurement::FullAfter
+        );
+        assert_eq!(
+            fm(&["env.final_measurement=masked"]),
+            qenv::FinalMeasurement::Masked
+        );
+        let err = presets::load("qaoa6_quick", &["env.final_measurement=sometimes".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("full_after"), "{err}");
     }
 }
