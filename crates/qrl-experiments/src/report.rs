@@ -1,10 +1,12 @@
-//! `qrl report`: merges run directories into one table (Markdown and CSV).
+//! `qrl report`: merges run directories into one table (Markdown and CSV) and overlays
+//! their training curves (the paper's Fig. 6, 8 and 11: one curve per run).
 
 use std::path::{Path, PathBuf};
 
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::fsio::{self, RunPaths};
+use crate::plot::{self, Labels, Point, Series};
 use crate::run::TrainOutcome;
 
 /// One row of a report: a run's configuration and results.
@@ -135,4 +137,157 @@ pub fn csv(rows: &[ReportRow]) -> String {
         ));
     }
     s
+}
+
+/// One run's training curve, read from its `epochs.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Curve {
+    /// Legend label: `d = <delta>, seed <seed>`, prefixed by the run name when two runs
+    /// would otherwise share a label.
+    pub label: String,
+    /// Trajectories completed at the end of each epoch.
+    pub trajectories: Vec<f64>,
+    /// Mean headline metric of each epoch (Fig. 6b, 8b, 11b).
+    pub epoch_mean: Vec<f64>,
+    /// Running mean of the metric over all trajectories so far (Fig. 6a).
+    pub running_mean: Vec<f64>,
+}
+
+/// Reads the training curve of every row (rows without an `epochs.csv` yet are an error).
+pub fn curves(rows: &[ReportRow]) -> Result<Vec<Curve>> {
+    let short = |r: &ReportRow| format!("d = {}, seed {}", r.config.env.delta, r.config.seed);
+    let labels: Vec<String> = rows.iter().map(short).collect();
+    let unique = labels
+        .iter()
+        .enumerate()
+        .all(|(i, l)| !labels[..i].contains(l));
+    rows.iter()
+        .zip(labels)
+        .map(|(r, label)| {
+            let path = RunPaths::new(&r.run_dir).epochs_csv();
+            let text = fsio::read_to_string(&path)?;
+            let label = if unique {
+                label
+            } else {
+                format!("{}: {label}", r.config.name)
+            };
+            parse_epochs(&path, &text, label)
+        })
+        .collect()
+}
+
+fn parse_epochs(path: &Path, text: &str, label: String) -> Result<Curve> {
+    let bad = |message: String| ExperimentError::Malformed {
+        path: path.to_owned(),
+        message,
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| bad("empty file".to_owned()))?
+        .split(',')
+        .collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| bad(format!("no `{name}` column")))
+    };
+    let cols = [
+        column("trajectories")?,
+        column("mean_metric")?,
+        column("running_mean_metric")?,
+    ];
+    let mut curve = Curve {
+        label,
+        trajectories: Vec::new(),
+        epoch_mean: Vec::new(),
+        running_mean: Vec::new(),
+    };
+    for (i, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let fields: Vec<&str> = line.split(',').collect();
+        let mut v = [0.0; 3];
+        for (k, &c) in cols.iter().enumerate() {
+            v[k] = fields
+                .get(c)
+                .and_then(|f| f.parse::<f64>().ok())
+                .ok_or_else(|| bad(format!("line {}: no number in column {}", i + 2, c + 1)))?;
+        }
+        curve.trajectories.push(v[0]);
+        curve.epoch_mean.push(v[1]);
+        curve.running_mean.push(v[2]);
+    }
+    Ok(curve)
+}
+
+/// Writes the overlaid training curves of `rows`: per-epoch means to `<stem>.png/.svg` and
+/// running means to `<stem>_running.png/.svg`; returns the paths written.
+pub fn plot_curves(stem: &Path, rows: &[ReportRow], metric: &str) -> Result<Vec<PathBuf>> {
+    let curves = curves(rows)?;
+    let series = |running: bool| -> Vec<Series> {
+        curves
+            .iter()
+            .map(|c| Series {
+                label: c.label.clone(),
+                points: c
+                    .trajectories
+                    .iter()
+                    .zip(if running {
+                        &c.running_mean
+                    } else {
+                        &c.epoch_mean
+                    })
+                    .map(|(&x, &y)| Point { x, y })
+                    .collect(),
+            })
+            .collect()
+    };
+    let mut written = plot::line_plot(
+        stem,
+        &Labels {
+            title: format!("{metric}: mean over each epoch (training, with exploration noise)"),
+            x: "trajectories".into(),
+            y: metric.into(),
+        },
+        &series(false),
+    )?;
+    let mut running_stem = stem.as_os_str().to_owned();
+    running_stem.push("_running");
+    written.extend(plot::line_plot(
+        Path::new(&running_stem),
+        &Labels {
+            title: format!("{metric}: running mean over all trajectories so far"),
+            x: "trajectories".into(),
+            y: metric.into(),
+        },
+        &series(true),
+    )?);
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epochs_csv_is_read_by_column_name() {
+        let text = "epoch,trajectories,mean_metric,std_metric,running_mean_metric\n\
+                    1,200,0.5,0.1,0.5\n2,400,0.7,0.1,0.6\n";
+        let c = parse_epochs(Path::new("e.csv"), text, "x".into()).unwrap();
+        assert_eq!(c.trajectories, vec![200.0, 400.0]);
+        assert_eq!(c.epoch_mean, vec![0.5, 0.7]);
+        assert_eq!(c.running_mean, vec![0.5, 0.6]);
+        let err = parse_epochs(Path::new("e.csv"), "epoch,trajectories\n", "x".into())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("mean_metric"), "{err}");
+        let err = parse_epochs(
+            Path::new("e.csv"),
+            "trajectories,mean_metric,running_mean_metric\n200,oops,0.5\n",
+            "x".into(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("line 2"), "{err}");
+    }
 }

@@ -73,9 +73,23 @@ fn train_then_eval_then_report() {
         assert!(dir.join(f).exists(), "{f}");
     }
 
-    let o = qrl(&["report", dir.to_str().unwrap()]);
+    let stem = dir.join("curves");
+    let o = qrl(&[
+        "report",
+        dir.to_str().unwrap(),
+        "--plot",
+        stem.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("single_qubit_quick"));
+    for f in [
+        "curves.png",
+        "curves.svg",
+        "curves_running.png",
+        "curves_running.svg",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -204,6 +204,10 @@ struct ReportArgs {
     /// Also write the table as CSV to this file.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Overlay the runs' training curves: per-epoch means in STEM.png/.svg, running means
+    /// in STEM_running.png/.svg (Fig. 6, 8, 11).
+    #[arg(long, value_name = "STEM")]
+    plot: Option<PathBuf>,
 }
 
 fn load_config(args: &ConfigArgs) -> Result<ExperimentConfig, ExperimentError> {
@@ -411,6 +415,14 @@ fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
     print!("{}", report::markdown(&rows));
     if let Some(path) = &args.csv {
         fsio::write_atomic(path, report::csv(&rows).as_bytes())?;
+    }
+    if let Some(stem) = &args.plot {
+        let metric = rows.first().map_or("metric", |r| {
+            qrl_experiments::envs::metric_name(&r.config.env)
+        });
+        for p in report::plot_curves(stem, &rows, metric)? {
+            println!("  plot: {}", p.display());
+        }
     }
     Ok(())
 }
