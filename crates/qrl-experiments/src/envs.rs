@@ -119,16 +119,19 @@ mod tests {
 
     #[test]
     fn final_measurement_override_reaches_the_environment() {
-        let fm = |set: &[&str]| {
+        let fm_of = |preset: &str, set: &[&str]| {
             let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            let cfg = presets::load("qaoa6_quick", &set).unwrap();
+            let cfg = presets::load(preset, &set).unwrap();
             env_config(&cfg.env)
                 .unwrap()
                 .observation()
                 .final_measurement()
         };
-        // The preset keeps the paper's rule unless told otherwise.
+        let fm = |set: &[&str]| fm_of("qaoa6", set);
+        // The paper preset keeps the paper's rule unless told otherwise; the quick preset
+        // (the main job) uses the telescoping one.
         assert_eq!(fm(&[]), qenv::FinalMeasurement::FullBeforeAndAfter);
+        assert_eq!(fm_of("qaoa6_quick", &[]), qenv::FinalMeasurement::FullAfter);
         assert_eq!(
             fm(&["env.final_measurement=full_after"]),
             qenv::FinalMeasurement::FullAfter
