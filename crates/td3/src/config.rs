@@ -98,7 +98,7 @@ pub struct Td3Params {
     /// `-Q1(o, mu(o)) + c * mean(u^2)` with `u = (a - mid) / half_width` the action
     /// rescaled to `[-1, 1]` (DDPG+HER's `action_l2`). 0, the default, is plain TD3. A small
     /// `c` breaks ties between actions the critic values alike in favour of the centre of the
-    /// box; for durations, the shortest (and so least perturbation-sensitive) control.
+    /// box, and keeps the actor's `tanh` away from saturation at the bounds.
     pub action_penalty: f64,
     /// Runner knob: environment steps with uniformly random actions before using the policy.
     pub start_steps: usize,
