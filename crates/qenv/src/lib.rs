@@ -55,8 +55,9 @@
 //! E_hidden(o_{2p}))`, with `E_hidden` the 6 terms hidden at intermediate steps: the
 //! paper's return also pays for raising the hidden energy one step before the end.
 //! [`FinalMeasurement::FullAfter`] (beyond the paper) measures only `o_{2p+1}` in full, so
-//! the rewards telescope to `sigma (E_obs(o_1) - E_full(o_{2p+1}))`. Reward models implement the small [`RewardModel`]
-//! trait; the built-in ones are [`StateTransferReward`] and [`ObservedEnergyReward`].
+//! the rewards telescope to `sigma (E_obs(o_1) - E_full(o_{2p+1}))`. Reward models
+//! implement the small [`RewardModel`] trait; the built-in ones are [`StateTransferReward`]
+//! and [`ObservedEnergyReward`].
 //!
 //! ## Privileged quantities
 //!

@@ -747,11 +747,10 @@ impl Agent {
             let a = actor.head(&t.obs, None, mem_a.as_ref(), track)?;
             let q = q1n.head(&t.obs, Some(&a), mem_q.as_ref(), GradMode::Detached)?;
             let mut loss = q.mean_all()?.neg()?;
-            if p.action_penalty > 0.0 {
-                // u = (a - mid) / half in [-1, 1]: the penalty is scale-free across dimensions.
-                let mid = ((&self.low + &self.high)? * 0.5)?;
-                let half = ((&self.high - &self.low)? * 0.5)?;
-                let u = a.broadcast_sub(&mid)?.broadcast_div(&half)?;
+            // u in [-1, 1]: the penalty is scale-free across dimensions.
+            if p.action_penalty > 0.0
+                && let Some(u) = actor.unit_action(&a)?
+            {
                 loss = (loss + (u.sqr()?.mean_all()? * p.action_penalty)?)?;
             }
             let v = loss.to_scalar::<f32>()?;

@@ -626,6 +626,15 @@ impl Net {
         }
     }
 
+    /// An actor's action `a` rescaled to `u = (a - mid) / half` in `[-1, 1]` (the inverse of
+    /// its output map); `None` for a critic.
+    pub(crate) fn unit_action(&self, a: &Tensor) -> Result<Option<Tensor>> {
+        match &self.squash {
+            Some(s) => Ok(Some(a.broadcast_sub(&s.mid)?.broadcast_div(&s.half)?)),
+            None => Ok(None),
+        }
+    }
+
     /// Full forward pass.
     pub(crate) fn forward(
         &self,
