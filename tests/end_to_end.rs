@@ -99,7 +99,9 @@ fn a_tiny_run_writes_every_output_and_they_parse() {
 
 #[test]
 fn a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one() {
-    let config = tiny(&[]);
+    // With a learning-rate schedule: the rates follow the trajectory index, so the resumed
+    // run must reach the same ones.
+    let config = tiny(&["train.lr_schedule=linear", "train.lr_final_fraction=0.3"]);
     let full = tmp("full");
     run::train(&config, &quiet(&full)).unwrap();
 

@@ -90,6 +90,46 @@ pub struct TrainSection {
     /// Agent updates per environment step (LSTM-TD3 and the paper: 1).
     #[serde(default = "default_one")]
     pub updates_per_step: f64,
+    /// Learning-rate schedule over the run (beyond the paper, which keeps both rates
+    /// constant): `constant`, `linear` or `cosine` from the configured `agent.actor_lr` /
+    /// `agent.critic_lr` down to `lr_final_fraction` of them at the last trajectory.
+    #[serde(default)]
+    pub lr_schedule: LrSchedule,
+    /// The fraction of the configured learning rates a `linear` or `cosine` schedule ends
+    /// at (in `(0, 1]`; unused by `constant`).
+    #[serde(default = "default_lr_final_fraction")]
+    pub lr_final_fraction: f64,
+}
+
+/// How the learning rates change over a run ([`TrainSection::lr_schedule`]); the factor
+/// applied to the configured rates at the start of trajectory `k` of `K`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// Factor 1 throughout (the paper).
+    #[default]
+    Constant,
+    /// `1 - (1 - f) k / K`.
+    Linear,
+    /// `f + (1 - f) (1 + cos(pi k / K)) / 2`.
+    Cosine,
+}
+
+impl LrSchedule {
+    /// The factor at `progress = k / K` (clamped to `[0, 1]`) for final fraction `f`.
+    pub fn factor(self, progress: f64, final_fraction: f64) -> f64 {
+        let x = progress.clamp(0.0, 1.0);
+        let f = final_fraction;
+        match self {
+            Self::Constant => 1.0,
+            Self::Linear => 1.0 - (1.0 - f) * x,
+            Self::Cosine => f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * x).cos()),
+        }
+    }
+}
+
+fn default_lr_final_fraction() -> f64 {
+    0.1
 }
 
 /// The evaluation section (`[eval]`).
@@ -201,6 +241,13 @@ impl ExperimentConfig {
                 "must be > 0",
             ));
         }
+        let f = self.train.lr_final_fraction;
+        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
+            return Err(ExperimentError::invalid(
+                "train.lr_final_fraction",
+                format!("{f}: expected a fraction in (0, 1]"),
+            ));
+        }
         if !(self.train.updates_per_step.is_finite() && self.train.updates_per_step > 0.0) {
             return Err(ExperimentError::invalid(
                 "train.updates_per_step",
@@ -282,6 +329,22 @@ mod tests {
         assert_eq!(t["a"]["c"].as_float(), Some(1e-4));
         assert_eq!(t["a"]["d"].as_str(), Some("O1"));
         assert_eq!(t["e"].as_array().map(Vec::len), Some(2));
+    }
+
+    #[test]
+    fn lr_schedule_settings_are_checked() {
+        let load = |o: &[&str]| {
+            let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
+            crate::presets::load("single_qubit_quick", &o)
+        };
+        let ok = load(&["train.lr_schedule=cosine", "train.lr_final_fraction=0.05"]).unwrap();
+        assert_eq!(ok.train.lr_schedule, LrSchedule::Cosine);
+        assert_eq!(load(&[]).unwrap().train.lr_schedule, LrSchedule::Constant);
+        for bad in ["0", "-0.1", "1.5", "nan"] {
+            let e = load(&[&format!("train.lr_final_fraction={bad}")]).unwrap_err();
+            assert!(e.to_string().contains("lr_final_fraction"), "{bad}: {e}");
+        }
+        assert!(load(&["train.lr_schedule=exponential"]).is_err());
     }
 
     #[test]

@@ -50,7 +50,7 @@ pub mod runner;
 pub mod sweep;
 pub mod threads;
 
-pub use config::{EnvPreset, EnvSection, EvalSection, ExperimentConfig, TrainSection};
+pub use config::{EnvPreset, EnvSection, EvalSection, ExperimentConfig, LrSchedule, TrainSection};
 pub use error::{ExperimentError, Result};
 pub use eval::{BatchPolicy, EvalReport, RandomPolicy, ZeroPolicy};
 pub use observers::Verbosity;

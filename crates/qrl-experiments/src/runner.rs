@@ -9,7 +9,7 @@
 use serde::{Deserialize, Serialize};
 use td3::{Agent, History, ReplayBuffer, Transition, UpdateStats};
 
-use crate::config::TrainSection;
+use crate::config::{LrSchedule, TrainSection};
 use crate::error::Result;
 
 /// What one finished training trajectory produced.
@@ -230,6 +230,7 @@ impl<E: qenv::Env> Trainer<E> {
     fn run_trajectory(&mut self, observers: &mut [&mut dyn Observer]) -> Result<TrajectoryRecord> {
         let index = self.state.trajectories_done;
         let params = self.agent.config().params().clone();
+        self.apply_lr_schedule(&params)?;
         let mut obs = self.env.reset(trajectory_seed(self.run_seed, index))?;
         let mut history = History::new(
             self.agent.obs_dim(),
@@ -285,6 +286,24 @@ impl<E: qenv::Env> Trainer<E> {
             actions,
             shots,
         })
+    }
+
+    /// Sets the agent's learning rates for the coming trajectory from the schedule; a
+    /// function of the trajectory index only, so a resumed run gets the same rates.
+    fn apply_lr_schedule(&mut self, params: &td3::Td3Params) -> Result<()> {
+        if self.train.lr_schedule == LrSchedule::Constant {
+            return Ok(());
+        }
+        let progress = self.state.trajectories_done as f64 / self.train.trajectories as f64;
+        let factor = self
+            .train
+            .lr_schedule
+            .factor(progress, self.train.lr_final_fraction);
+        self.agent.set_learning_rates(td3::LearningRates {
+            actor: params.actor_lr * factor,
+            critic: params.critic_lr * factor,
+        })?;
+        Ok(())
     }
 
     fn maybe_update(
@@ -396,6 +415,64 @@ mod tests {
         assert_eq!(trajectory_seed(1, 5), trajectory_seed(1, 5));
         assert_ne!(trajectory_seed(1, 5), trajectory_seed(1, 6));
         assert_ne!(trajectory_seed(1, 5), trajectory_seed(2, 5));
+    }
+
+    #[test]
+    fn schedule_factors_hand_computed() {
+        let f = 0.1;
+        assert_eq!(LrSchedule::Constant.factor(0.7, f), 1.0);
+        for (x, linear, cosine) in [
+            (0.0, 1.0, 1.0),
+            // linear: 1 - 0.9 x; cosine: 0.1 + 0.9 (1 + cos(pi x)) / 2
+            (0.5, 0.55, 0.55),
+            (
+                0.25,
+                0.775,
+                0.1 + 0.45 * (1.0 + std::f64::consts::FRAC_1_SQRT_2),
+            ),
+            (1.0, 0.1, 0.1),
+            (1.5, 0.1, 0.1),
+        ] {
+            assert!(
+                (LrSchedule::Linear.factor(x, f) - linear).abs() < 1e-12,
+                "{x}"
+            );
+            assert!(
+                (LrSchedule::Cosine.factor(x, f) - cosine).abs() < 1e-12,
+                "{x}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_trainer_applies_the_schedule_per_trajectory() {
+        let overrides: Vec<String> = [
+            "train.trajectories=20",
+            "train.lr_schedule=\"linear\"",
+            "train.lr_final_fraction=0.2",
+            "agent.hidden=8",
+            "agent.batch_size=8",
+            "agent.start_steps=0",
+            "agent.update_after=20",
+            "agent.update_every=20",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let config = crate::presets::load("single_qubit_quick", &overrides).unwrap();
+        let env_cfg = crate::envs::env_config(&config.env).unwrap();
+        let agent = crate::run::build_agent(&config, env_cfg.spec()).unwrap();
+        let base = agent.learning_rates();
+        let env = qenv::ControlEnv::new(env_cfg).unwrap();
+        let mut trainer = Trainer::new(env, agent, config.train.clone(), 1).unwrap();
+        trainer.run(6, &mut []).unwrap();
+        // Trajectory index 5 of 20 ran at 1 - 0.8 * 5/20 = 0.8 of the configured rates.
+        let rates = trainer.agent().learning_rates();
+        assert!((rates.actor - 0.8 * base.actor).abs() < 1e-15 * base.actor.max(1.0));
+        assert!((rates.critic - 0.8 * base.critic).abs() < 1e-15 * base.critic.max(1.0));
+        trainer.run(100, &mut []).unwrap();
+        let last = trainer.agent().learning_rates();
+        assert!((last.actor - (1.0 - 0.8 * 19.0 / 20.0) * base.actor).abs() < 1e-15);
     }
 
     #[test]

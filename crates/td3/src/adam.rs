@@ -49,6 +49,16 @@ impl Adam {
         }
     }
 
+    /// The step size in use.
+    pub(crate) fn lr(&self) -> f64 {
+        self.p.lr
+    }
+
+    /// Changes the step size (a schedule); moments and step count are kept.
+    pub(crate) fn set_lr(&mut self, lr: f64) {
+        self.p.lr = lr;
+    }
+
     /// One step on the gradients in `grads`; variables without a gradient are left alone.
     pub(crate) fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.step += 1;

@@ -328,6 +328,21 @@ struct CheckpointMeta {
     actor_adam_steps: u64,
     critic_adam_steps: u64,
     rng: RngState,
+    /// The step sizes in use when saved (absent in checkpoints from before schedules:
+    /// the configured ones).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    learning_rates: Option<LearningRates>,
+}
+
+/// The Adam step sizes of the actor and of the twin critics
+/// ([`Agent::learning_rates`], [`Agent::set_learning_rates`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearningRates {
+    /// The actor's step size.
+    pub actor: f64,
+    /// The critics' step size.
+    pub critic: f64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -774,6 +789,34 @@ impl Agent {
         })
     }
 
+    /// The Adam step sizes in use (the configured `actor_lr` and `critic_lr` unless
+    /// [`Agent::set_learning_rates`] changed them).
+    pub fn learning_rates(&self) -> LearningRates {
+        LearningRates {
+            actor: self.actor_opt.lr(),
+            critic: self.critic_opt.lr(),
+        }
+    }
+
+    /// Changes the Adam step sizes from the next update on, for a learning-rate schedule
+    /// driven by the caller (who knows the training length). Adam's moments and step
+    /// counts are kept, and checkpoints save the rates in use. Both must be finite and
+    /// `> 0`; on an error nothing changes.
+    pub fn set_learning_rates(&mut self, rates: LearningRates) -> Result<()> {
+        for (field, value) in [("actor_lr", rates.actor), ("critic_lr", rates.critic)] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(Td3Error::InvalidParameter {
+                    field,
+                    value: value.to_string(),
+                    expected: "finite, > 0",
+                });
+            }
+        }
+        self.actor_opt.set_lr(rates.actor);
+        self.critic_opt.set_lr(rates.critic);
+        Ok(())
+    }
+
     /// Writes the whole agent: weights of the six networks and the Adam moments (one
     /// safetensors blob), plus configuration, counters and RNG state (JSON).
     pub fn save_checkpoint<W: Write>(&self, w: W) -> Result<()> {
@@ -802,6 +845,7 @@ impl Agent {
             actor_adam_steps: self.actor_opt.step,
             critic_adam_steps: self.critic_opt.step,
             rng: RngState::of(&self.rng),
+            learning_rates: Some(self.learning_rates()),
         };
         let meta = serde_json::to_vec(&meta).map_err(|e| corrupt(e.to_string()))?;
         write_framed(w, CKPT_MAGIC, &meta, &safetensors_bytes(&entries))
@@ -843,6 +887,9 @@ impl Agent {
         agent.critic_opt.step = meta.critic_adam_steps;
         agent.updates = meta.updates_done;
         agent.rng = meta.rng.restore()?;
+        if let Some(rates) = meta.learning_rates {
+            agent.set_learning_rates(rates)?;
+        }
         Ok(agent)
     }
 
@@ -1305,6 +1352,78 @@ mod tests {
             &a.named_weights(true).unwrap(),
             &resumed.named_weights(true).unwrap()
         ));
+    }
+
+    #[test]
+    fn learning_rates_change_the_step_and_survive_checkpoints() {
+        let p = small_params(3);
+        let buf = buffer(60, 1.0);
+        let start = agent(&p).named_weights(false).unwrap();
+        // Adam's first step moves every weight with a gradient by about lr (m/sqrt(v) = +-1),
+        // so the largest change after one update is the actor's or critics' step size.
+        let max_change = |rates: Option<LearningRates>| {
+            let mut a = agent(&p);
+            if let Some(r) = rates {
+                a.set_learning_rates(r).unwrap();
+            }
+            a.update(&buf).unwrap();
+            let after = a.named_weights(false).unwrap();
+            let mut m = 0.0f32;
+            for (k, t) in &after {
+                let d = (t - &start[k])
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap();
+                m = m.max(d.max(0).unwrap().to_scalar::<f32>().unwrap());
+            }
+            m
+        };
+        let default = max_change(None);
+        let small = max_change(Some(LearningRates {
+            actor: 1e-5,
+            critic: 1e-5,
+        }));
+        assert!((default - 1e-3).abs() < 2e-4, "{default}");
+        assert!((small - 1e-5).abs() < 2e-6, "{small}");
+
+        let mut a = agent(&p);
+        let configured = a.learning_rates();
+        assert_eq!(
+            configured,
+            LearningRates {
+                actor: 1e-3,
+                critic: 1e-3
+            }
+        );
+        for bad in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+            let e = a.set_learning_rates(LearningRates {
+                actor: 1e-4,
+                critic: bad,
+            });
+            assert!(matches!(
+                e,
+                Err(Td3Error::InvalidParameter {
+                    field: "critic_lr",
+                    ..
+                })
+            ));
+            assert_eq!(
+                a.learning_rates(),
+                configured,
+                "a rejected call changes nothing"
+            );
+        }
+        let rates = LearningRates {
+            actor: 2e-4,
+            critic: 5e-4,
+        };
+        a.set_learning_rates(rates).unwrap();
+        let mut ckpt = Vec::new();
+        a.save_checkpoint(&mut ckpt).unwrap();
+        let resumed = Agent::load_checkpoint(ckpt.as_slice()).unwrap();
+        assert_eq!(resumed.learning_rates(), rates);
     }
 
     #[test]

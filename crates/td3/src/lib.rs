@@ -35,6 +35,8 @@
 //! crate) owns the loop: uniform random actions for `start_steps`, updates after
 //! `update_after` steps, then blocks of updates every `update_every` steps, one update per
 //! step on average ([`Td3Params`] carries these knobs; a runner may scale the block size).
+//! A runner that knows the training length can also schedule the Adam step sizes with
+//! [`Agent::set_learning_rates`] (checkpoints keep the rates in use).
 //!
 //! # Episode batching
 //!
@@ -188,7 +190,7 @@ mod nets;
 #[cfg(test)]
 mod learning_tests;
 
-pub use agent::{Agent, Policy, UpdateStats};
+pub use agent::{Agent, LearningRates, Policy, UpdateStats};
 pub use buffer::{Batch, EpisodeBatch, History, ReplayBuffer, Transition};
 pub use config::{ActionBounds, Batching, EncoderKind, Td3Config, Td3Params};
 pub use error::{Result, Td3Error};
