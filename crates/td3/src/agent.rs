@@ -82,6 +82,37 @@ pub(crate) fn clipped_double_q_backup(
     Ok((reward + (q1.minimum(q2)? * not_done)?.affine(gamma, 0.0)?)?.detach())
 }
 
+/// The `n`-step targets of an episode batch (see [`Td3Params::n_step`]): `reward`,
+/// `terminated` and the bootstrap values `v` (`min(Q'_1, Q'_2)` at each transition's next
+/// step) are per transition, episode after episode, with the episodes' lengths in
+/// `segments`. Sums run in `f64`.
+pub(crate) fn n_step_targets(
+    reward: &[f32],
+    terminated: &[f32],
+    v: &[f32],
+    segments: &[usize],
+    gamma: f64,
+    n: usize,
+) -> Vec<f32> {
+    let mut y = Vec::with_capacity(reward.len());
+    let mut start = 0;
+    for &len in segments {
+        for t in 0..len {
+            let m = n.min(len - t);
+            let (mut sum, mut discount) = (0.0f64, 1.0f64);
+            for j in 0..m {
+                sum += discount * f64::from(reward[start + t + j]);
+                discount *= gamma;
+            }
+            let last = start + t + m - 1;
+            sum += discount * (1.0 - f64::from(terminated[last])) * f64::from(v[last]);
+            y.push(sum as f32);
+        }
+        start += len;
+    }
+    y
+}
+
 /// Target policy smoothing: `clip(a + clip(noise, -c, c), low, high)`.
 pub(crate) fn smooth_action(
     a: &Tensor,
@@ -654,7 +685,12 @@ impl Agent {
 
     /// The TD target `y` for a batch, with the given smoothing noise `[B * act_dim]`
     /// (before clipping). No autograd.
-    fn td_target(&self, t: &BatchTensors, noise: &Tensor) -> Result<Tensor> {
+    fn td_target(
+        &self,
+        t: &BatchTensors,
+        noise: &Tensor,
+        segments: Option<&[usize]>,
+    ) -> Result<Tensor> {
         let p = self.config.params();
         let [ta, tq1, tq2] = &self.targets;
         let det = GradMode::Detached;
@@ -665,7 +701,21 @@ impl Agent {
         let q1 = tq1.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
         let m = t.memory(tq2, Hist::Next, det)?;
         let q2 = tq2.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
-        clipped_double_q_backup(&t.reward, &t.terminated, &q1, &q2, p.gamma)
+        match segments {
+            Some(segments) if p.n_step > 1 => {
+                let v = q1.minimum(&q2)?.flatten_all()?.to_vec1::<f32>()?;
+                let y = n_step_targets(
+                    &t.reward.to_vec1::<f32>()?,
+                    &t.terminated.to_vec1::<f32>()?,
+                    &v,
+                    segments,
+                    p.gamma,
+                    p.n_step,
+                );
+                Ok(Tensor::from_vec(y, q1.shape(), &Device::Cpu)?)
+            }
+            _ => clipped_double_q_backup(&t.reward, &t.terminated, &q1, &q2, p.gamma),
+        }
     }
 
     /// One TD3 update on a mini-batch sampled from `buffer` with the agent's RNG: the twin
@@ -704,13 +754,17 @@ impl Agent {
             self.config.history_len(),
             batch.history_len,
         )?;
-        self.update_on(|| BatchTensors::new(batch), batch.size)
+        self.update_on(|| BatchTensors::new(batch), batch.size, None)
     }
 
     /// The update of [`Agent::update`] on a given episode batch (test hook).
     pub(crate) fn update_on_episodes(&mut self, batch: &EpisodeBatch) -> Result<UpdateStats> {
         let l = self.config.history_len();
-        self.update_on(|| BatchTensors::episodes(batch, l), batch.transitions.size)
+        self.update_on(
+            || BatchTensors::episodes(batch, l),
+            batch.transitions.size,
+            Some(&batch.episode_len),
+        )
     }
 
     /// Draws the smoothing noise for `size` transitions, then builds the batch tensors and
@@ -719,6 +773,7 @@ impl Agent {
         &mut self,
         tensors: impl FnOnce() -> Result<BatchTensors>,
         size: usize,
+        segments: Option<&[usize]>,
     ) -> Result<UpdateStats> {
         let p = self.config.params().clone();
         let idx = self.updates;
@@ -733,7 +788,7 @@ impl Agent {
         let noise = Tensor::from_vec(noise, (size, self.act_dim()), &Device::Cpu)?;
         let t = tensors()?;
         check_len("batch size", size, t.size)?;
-        let y = self.td_target(&t, &noise)?;
+        let y = self.td_target(&t, &noise, segments)?;
 
         let [actor, q1n, q2n] = &self.nets;
         let track = GradMode::Track;
@@ -1264,7 +1319,11 @@ mod tests {
         let batch = buf.gather(&[0, 6, 9, 10, 20], 3);
         let t = BatchTensors::new(&batch).unwrap();
         let noise = Tensor::zeros((5, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
-        let y = a.td_target(&t, &noise).unwrap().to_vec1::<f32>().unwrap();
+        let y = a
+            .td_target(&t, &noise, None)
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
         assert_eq!(batch.terminated, vec![0.0, 1.0, 0.0, 0.0, 1.0]);
         for k in 0..5 {
             let one = buf.gather(&[[0, 6, 9, 10, 20][k]], 3);
@@ -1611,6 +1670,86 @@ mod tests {
         }
         assert_eq!((buf.len(), buf.num_episodes()), (18, 6));
         buf
+    }
+
+    #[test]
+    fn n_step_targets_hand_computed() {
+        // Two stored episodes: [r 1, 2, 3; terminal at the end] and [r 4, 5; open].
+        let (r, d, v) = (
+            [1.0, 2.0, 3.0, 4.0, 5.0],
+            [0.0, 0.0, 1.0, 0.0, 0.0],
+            [10.0, 20.0, 30.0, 40.0, 50.0],
+        );
+        let y = |n| n_step_targets(&r, &d, &v, &[3, 2], 0.5, n);
+        // n = 1 is the one-step backup r + 0.5 (1 - d) v.
+        assert_eq!(y(1), vec![6.0, 12.0, 3.0, 24.0, 30.0]);
+        // n = 2: 1 + 0.5*2 + 0.25*20 = 7; 2 + 0.5*3 + 0 = 3.5; 3; 4 + 0.5*5 + 0.25*50 = 19;
+        // 5 + 0.5*50 = 30 (one step left).
+        assert_eq!(y(2), vec![7.0, 3.5, 3.0, 19.0, 30.0]);
+        // n >= the episode: Monte-Carlo to the terminal state, bootstrap at the open end.
+        assert_eq!(y(10), vec![2.75, 3.5, 3.0, 19.0, 30.0]);
+    }
+
+    #[test]
+    fn n_step_updates_read_the_later_steps_of_each_episode() {
+        let buf = episode_buffer();
+        let batch = buf.gather_episodes(&[0, 1, 2, 3, 4, 5]);
+        let segments = batch.episode_len.clone();
+        assert_eq!(segments, vec![3, 3, 4, 1, 5, 2]);
+        let t = BatchTensors::episodes(&batch, 5).unwrap();
+        let noise = Tensor::zeros((18, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let params = |n_step| Td3Params {
+            gamma: 0.8,
+            n_step,
+            ..episodes_params(5)
+        };
+        let target = |n_step| {
+            agent(&params(n_step))
+                .td_target(&t, &noise, Some(&segments))
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        // The one-step targets give the bootstrap values v = (y - r) / gamma.
+        let (r, d) = (&batch.transitions.reward, &batch.transitions.terminated);
+        let y1 = target(1);
+        let v: Vec<f32> = (0..18)
+            .map(|k| {
+                if d[k] == 0.0 {
+                    (y1[k] - r[k]) / 0.8
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let y3 = target(3);
+        let expected = n_step_targets(r, d, &v, &segments, 0.8, 3);
+        for k in 0..18 {
+            assert!(
+                (y3[k] - expected[k]).abs() < 1e-5,
+                "{k}: {} vs {}",
+                y3[k],
+                expected[k]
+            );
+        }
+        // The first stored episode ends in termination: its first target is the discounted
+        // sum of its three rewards, with no bootstrap.
+        let mc = r[0] + 0.8 * r[1] + 0.64 * r[2];
+        assert_eq!(d[2], 1.0);
+        assert!((y3[0] - mc).abs() < 1e-6, "{} vs {mc}", y3[0]);
+        // Window batches have no later steps: n > 1 needs episode batching.
+        let windows = Td3Params {
+            n_step: 3,
+            ..small_params(5)
+        };
+        assert!(matches!(
+            windows.check(),
+            Err(Td3Error::InvalidParameter {
+                field: "n_step",
+                ..
+            })
+        ));
+        assert!(params(0).check().is_err());
     }
 
     fn episodes_params(l: usize) -> Td3Params {

@@ -64,6 +64,13 @@ pub struct Td3Params {
     pub batching: Batching,
     /// Discount factor `gamma` in `[0, 1]`.
     pub gamma: f64,
+    /// `n` of the `n`-step TD target: `y_t = sum_{j<m} gamma^j r_{t+j} + gamma^m (1 - d)
+    /// min_i Q'_i(o_{t+m}, a'_{t+m}, h_{t+m})` with `m = min(n, steps left in the stored
+    /// episode)`. 1 (the default) is TD3's one-step backup. `n > 1` needs
+    /// [`Batching::Episodes`], where each sampled episode holds the later steps; the target
+    /// is not corrected for the replayed actions being off-policy (as in Rainbow and
+    /// D4PG), so it suits small exploration noise or a small buffer.
+    pub n_step: usize,
     /// Polyak coefficient `rho` in `[0, 1)`: `target <- rho target + (1 - rho) online`.
     pub polyak: f64,
     /// Adam learning rate of the actor.
@@ -123,6 +130,7 @@ impl Default for Td3Params {
             encoder: EncoderKind::Lstm,
             batching: Batching::Windows,
             gamma: 0.99,
+            n_step: 1,
             polyak: 0.995,
             actor_lr: 1e-5,
             critic_lr: 1e-5,
@@ -231,6 +239,15 @@ impl Td3Params {
         positive("policy_delay", self.policy_delay)?;
         non_negative("action_penalty", self.action_penalty)?;
         positive("update_every", self.update_every)?;
+        positive("n_step", self.n_step)?;
+        bounded("n_step", self.n_step)?;
+        if self.n_step > 1 && self.batching != Batching::Episodes {
+            return Err(invalid(
+                "n_step",
+                self.n_step,
+                "1 unless batching = episodes (n-step targets read the later steps of each sampled episode)",
+            ));
+        }
         if self.batching == Batching::Episodes
             && (self.history_len == 0 || self.encoder != EncoderKind::Lstm)
         {

@@ -23,7 +23,9 @@
 //!
 //! 1. target policy smoothing: `a' = clip(mu'(o', h') + clip(eps, -c, c), low, high)`,
 //!    `eps ~ N(0, sigma_target)`;
-//! 2. clipped double-Q backup (no gradient): `y = r + gamma (1 - d) min_j Q'_j(o', a', h')`;
+//! 2. clipped double-Q backup (no gradient): `y = r + gamma (1 - d) min_j Q'_j(o', a', h')`
+//!    (with [`Td3Params::n_step`] `= n > 1` and episode batching, the `n`-step form
+//!    `sum_{j<m} gamma^j r_{t+j} + gamma^m (1 - d) min_j Q'_j` at `m = min(n, steps left)`);
 //! 3. critic step: Adam on `L_Q = mean((Q_1(o,a,h) - y)^2) + mean((Q_2(o,a,h) - y)^2)`;
 //! 4. every `policy_delay`-th update (`i % policy_delay == 0`): actor step on
 //!    `L_mu = -mean(Q_1(o, mu(o, h), h)) + c mean(u^2)` with `u = (mu - mid) / half` and
