@@ -1021,3 +1021,49 @@ fn goal_conditioned_observations_carry_each_trajectorys_target() {
     let dyn_env: &mut dyn Env = &mut e;
     assert_eq!(dyn_env.reset(0).unwrap().len(), dyn_env.spec().obs_dim);
 }
+
+#[test]
+fn action_offsets_shift_every_duration() {
+    // Offset O and actions a step exactly like no offset and actions O + a.
+    let offsets: Vec<f64> = (0..20).map(|k| 0.1 * k as f64 - 0.8).collect();
+    let mut shifted = presets::single_qubit(0.3);
+    shifted.action_offset = offsets.clone();
+    let (mut with, mut without) = (env(&shifted), env(&presets::single_qubit(0.3)));
+    with.reset(7).unwrap();
+    without.reset(7).unwrap();
+    for (k, &a) in ACTIONS.iter().enumerate() {
+        let a = 0.5 * a; // keeps O + a inside the bounds, so clipping plays no part
+        let s1 = with.step(&[a]).unwrap();
+        let s2 = without.step(&[offsets[k] + a]).unwrap();
+        assert_eq!(s1.observation, s2.observation, "step {k}");
+        assert_eq!(s1.reward, s2.reward, "step {k}");
+    }
+    assert_eq!(with.state().amplitudes(), without.state().amplitudes());
+    // Zero actions play the reference schedule itself (here against the analytic rotation).
+    let mut one = presets::single_qubit(0.0);
+    one.p = 1;
+    one.action_offset = vec![0.4, -0.9];
+    let mut e = env(&one);
+    e.reset(1).unwrap();
+    e.step(&[0.0]).unwrap();
+    e.step(&[0.0]).unwrap();
+    let zero = [C64::new(1.0, 0.0), C64::new(0.0, 0.0)];
+    let psi = rotate(
+        rotate(zero, 0.4, 0.0, 2.0, 0.0, -0.5),
+        -0.9,
+        0.0,
+        -2.0,
+        0.0,
+        -0.5,
+    );
+    let got = e.state().amplitudes();
+    assert!((fidelity2(psi, got) - 1.0).abs() < 1e-12);
+    // One finite offset per step, or a typed error.
+    for bad in [vec![0.1; 3], vec![f64::NAN, 0.0]] {
+        one.action_offset = bad;
+        assert!(matches!(
+            one.check(),
+            Err(QenvError::WrongLength { .. } | QenvError::NonFiniteParameter { .. })
+        ));
+    }
+}

@@ -272,6 +272,12 @@ pub struct EnvParams {
     pub action_high: f64,
     /// What to do with out-of-range actions.
     pub bounds_policy: BoundsPolicy,
+    /// A reference schedule the actions are added to: step `t` applies its Hamiltonian for
+    /// `action_offset[t-1] + a_t` (a residual policy on a fixed schedule, e.g. a TQA ramp;
+    /// beyond the paper). Empty (the default): the action is the duration. Otherwise one
+    /// finite entry per step (`2p`); bounds apply to `a_t`, not to the sum.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub action_offset: Vec<f64>,
     /// Report `<H0>` and the approximation ratio in [`crate::Privileged`] (QAOA).
     pub privileged_energy: bool,
 }
@@ -349,6 +355,20 @@ impl EnvParams {
                 low: self.action_low,
                 high: self.action_high,
             });
+        }
+        if !self.action_offset.is_empty() {
+            if self.action_offset.len() != horizon {
+                return Err(QenvError::WrongLength {
+                    what: "action offsets (one per step)",
+                    expected: horizon,
+                    found: self.action_offset.len(),
+                });
+            }
+            if self.action_offset.iter().any(|x| !x.is_finite()) {
+                return Err(QenvError::NonFiniteParameter {
+                    what: "action offset",
+                });
+            }
         }
         let h0 = self.h0.build(n)?;
         let h1 = self.h1.build(n)?;

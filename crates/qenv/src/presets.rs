@@ -84,6 +84,7 @@ fn base(
         action_low: -ACTION_BOUND,
         action_high: ACTION_BOUND,
         bounds_policy: BoundsPolicy::Clip,
+        action_offset: Vec::new(),
         privileged_energy: false,
     }
 }

@@ -61,6 +61,15 @@ pub struct EnvSection {
     /// telescope to the final energy; see [`qenv::FinalMeasurement`]). Absent: the preset's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_measurement: Option<qenv::FinalMeasurement>,
+    /// Residual control on a reference schedule (beyond the paper): step `t` applies
+    /// `action_offset[t-1] + a_t` (one entry per step; see `qenv::EnvParams::action_offset`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_offset: Option<Vec<f64>>,
+    /// Residual control on the TQA ramp of time step `dt` (qcontrol's `tqa_schedule`:
+    /// `gamma_i = ((i - 1/2)/p) dt`, `beta_i = (1 - (i - 1/2)/p) dt`), a model-free warm
+    /// start for QAOA; exclusive with `action_offset`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tqa_offset_dt: Option<f64>,
     /// Make every observed coordinate a real measurement (no `U(-1,1)` noise masking): an
     /// ablation of the QAOA task's 60 % real observations (eq. 6-5).
     #[serde(default)]

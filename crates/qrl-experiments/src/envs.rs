@@ -96,6 +96,17 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         params.observation.mask = qenv::Mask::None;
     }
     params.observation.goal_conditioned = section.goal_conditioned;
+    match (&section.action_offset, section.tqa_offset_dt) {
+        (Some(_), Some(_)) => {
+            return Err(ExperimentError::invalid(
+                "env.tqa_offset_dt",
+                "give either env.action_offset or env.tqa_offset_dt, not both",
+            ));
+        }
+        (Some(offset), None) => params.action_offset = offset.clone(),
+        (None, Some(dt)) => params.action_offset = qcontrol::tqa_schedule(params.p, dt)?,
+        (None, None) => {}
+    }
     Ok(params)
 }
 
@@ -116,6 +127,30 @@ pub fn metric_name(section: &EnvSection) -> &'static str {
 mod tests {
     use super::*;
     use crate::presets;
+
+    #[test]
+    fn action_offsets_from_a_list_or_the_tqa_ramp() {
+        let params = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            env_params(&presets::load("qaoa6_quick", &set)?.env)
+        };
+        assert!(params(&[]).unwrap().action_offset.is_empty());
+        // p = 5, dt = 0.5: gamma_i = (i - 1/2)/5 * 0.5, beta_i = 0.5 - gamma_i.
+        let ramp = params(&["env.tqa_offset_dt=0.5"]).unwrap().action_offset;
+        let expected = [0.05, 0.45, 0.15, 0.35, 0.25, 0.25, 0.35, 0.15, 0.45, 0.05];
+        assert_eq!(ramp.len(), 10);
+        for (a, b) in ramp.iter().zip(expected) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
+        let list =
+            params(&["env.action_offset=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]"]);
+        assert_eq!(list.unwrap().action_offset[9], 0.9);
+        let both = params(&["env.tqa_offset_dt=0.5", "env.action_offset=[0.0]"]);
+        assert!(both.unwrap_err().to_string().contains("tqa_offset_dt"));
+        // A list of the wrong length is qenv's typed error at check time.
+        let short = params(&["env.action_offset=[0.1, 0.2]"]).unwrap();
+        assert!(short.check().is_err());
+    }
 
     #[test]
     fn final_measurement_override_reaches_the_environment() {
