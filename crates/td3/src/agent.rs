@@ -1234,6 +1234,61 @@ mod tests {
     }
 
     #[test]
+    fn a_small_actor_output_init_starts_the_policy_at_the_centre() {
+        let p = small_params(3);
+        let small = Td3Params {
+            actor_out_init: 3e-3,
+            ..p.clone()
+        };
+        let (mut a, mut b) = (agent(&p), agent(&small));
+        // Only the actor's output layer differs: the draws are the same in number.
+        let (wa, wb) = (
+            a.named_weights(false).unwrap(),
+            b.named_weights(false).unwrap(),
+        );
+        for (k, t) in &wa {
+            let same = weights_equal(
+                &BTreeMap::from([(k.clone(), t.clone())]),
+                &BTreeMap::from([(k.clone(), wb[k].clone())]),
+            );
+            assert_eq!(same, !k.starts_with("actor.out."), "{k}");
+        }
+        let out_max = wb["actor.out.weight"]
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(out_max <= 3e-3);
+        // Bounds [-1, 1] x [0, 3]: centre (0, 1.5), half-widths (1, 1.5).
+        let h = a.new_history();
+        let mut spread = [0.0f32; 2];
+        for k in 0..20 {
+            let o = [0.1 * k as f32 - 1.0, 0.5, -0.3];
+            let (da, db) = (a.act(&o, &h, false).unwrap(), b.act(&o, &h, false).unwrap());
+            assert!(
+                (db[0] - 0.0).abs() < 0.02 && (db[1] - 1.5).abs() < 0.03,
+                "{db:?}"
+            );
+            spread[0] = spread[0].max(da[0].abs());
+            spread[1] = spread[1].max((da[1] - 1.5).abs());
+        }
+        // The default initialisation is not that close to the centre (so the test can fail).
+        assert!(spread[0] > 0.02 || spread[1] > 0.03, "{spread:?}");
+        assert!(
+            Td3Params {
+                actor_out_init: -1.0,
+                ..p
+            }
+            .check()
+            .is_err()
+        );
+    }
+
+    #[test]
     fn targets_start_as_copies_and_follow_polyak() {
         let p = small_params(3);
         let mut a = agent(&p);

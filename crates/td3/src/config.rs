@@ -107,6 +107,10 @@ pub struct Td3Params {
     /// `c` breaks ties between actions the critic values alike in favour of the centre of the
     /// box, and keeps the actor's `tanh` away from saturation at the bounds.
     pub action_penalty: f64,
+    /// Initial weights and bias of the actor's output layer from `U(-x, x)` when `x > 0`
+    /// (DDPG's final-layer initialisation, `x = 3e-3`), so that the initial policy acts at
+    /// the centre of the box; 0 (the default) keeps PyTorch's `U(-1/sqrt(fan_in), ..)`.
+    pub actor_out_init: f64,
     /// Runner knob: environment steps with uniformly random actions before using the policy.
     pub start_steps: usize,
     /// Runner knob: environment steps before the first update.
@@ -146,6 +150,7 @@ impl Default for Td3Params {
             noise_clip: 0.5,
             policy_delay: 2,
             action_penalty: 0.0,
+            actor_out_init: 0.0,
             start_steps: 10_000,
             update_after: 1_000,
             update_every: 50,
@@ -238,6 +243,7 @@ impl Td3Params {
         non_negative("noise_clip", self.noise_clip)?;
         positive("policy_delay", self.policy_delay)?;
         non_negative("action_penalty", self.action_penalty)?;
+        non_negative("actor_out_init", self.actor_out_init)?;
         positive("update_every", self.update_every)?;
         positive("n_step", self.n_step)?;
         bounded("n_step", self.n_step)?;

@@ -65,7 +65,26 @@ impl Linear {
         fan_out: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Self> {
-        let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+        Self::with_bound(
+            vm,
+            name,
+            fan_in,
+            fan_out,
+            1.0 / (fan_in.max(1) as f32).sqrt(),
+            rng,
+        )
+    }
+
+    /// As [`Linear::new`], with weights and bias drawn from `U(-bound, bound)` (the same
+    /// number of draws, so later layers get the same initial weights whatever the bound).
+    pub fn with_bound(
+        vm: &VarMap,
+        name: &str,
+        fan_in: usize,
+        fan_out: usize,
+        bound: f32,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
         let w = uniform_var(
             vm,
             &format!("{name}.weight"),
@@ -525,7 +544,19 @@ impl Net {
             Role::Actor => act_dim,
             Role::Critic => 1,
         };
-        let out = Linear::new(vm, &format!("{name}.out"), comb_dim, out_dim, rng)?;
+        let out_name = format!("{name}.out");
+        let out = if role == Role::Actor && p.actor_out_init > 0.0 {
+            Linear::with_bound(
+                vm,
+                &out_name,
+                comb_dim,
+                out_dim,
+                p.actor_out_init as f32,
+                rng,
+            )?
+        } else {
+            Linear::new(vm, &out_name, comb_dim, out_dim, rng)?
+        };
         let squash = match role {
             Role::Actor => {
                 let mid: Vec<f32> = bounds
