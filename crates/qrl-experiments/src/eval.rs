@@ -159,11 +159,12 @@ pub struct EvalReport {
     pub histogram: Vec<HistogramBin>,
     /// Mean return (observation-based rewards).
     pub mean_return: f64,
-    /// Per-step mean of the actions (the "optimised coefficients" of Table 3).
+    /// Per-step mean of the applied durations (the "optimised coefficients" of Table 3):
+    /// the actions, plus the environment's `action_offset` where it has one.
     pub mean_actions: Vec<f64>,
-    /// Actions of the first trajectory.
+    /// Applied durations of the first trajectory.
     pub first_actions: Vec<f64>,
-    /// Mean total duration `sum_t |a_t|` (Table 3).
+    /// Mean total duration `sum_t |applied duration_t|` (Table 3).
     pub mean_total_duration: f64,
     /// Measurement shots consumed.
     pub shots: u64,
@@ -191,6 +192,7 @@ pub fn evaluate(
     let mut durations = Vec::with_capacity(n);
     let mut shots = 0u64;
     let mut env = qenv::BatchEnv::new(config, batch)?;
+    let offset = &config.params().action_offset;
     let mut done = 0;
     while done < n {
         let k = batch.min(n - done);
@@ -220,7 +222,13 @@ pub fn evaluate(
             for (i, step) in steps.into_iter().enumerate() {
                 hist[i].push(&obs[i], &actions[i])?;
                 rets[i] += step.reward;
-                acts[i].extend_from_slice(&actions_f64[i]);
+                // Record applied durations: the action plus the reference schedule, if any.
+                let t = acts[i].len();
+                acts[i].extend(
+                    actions_f64[i]
+                        .iter()
+                        .map(|a| a + offset.get(t).copied().unwrap_or(0.0)),
+                );
                 shots += step.info.shots_this_step;
                 if step.terminated || step.truncated {
                     finished[i] = true;
@@ -298,5 +306,41 @@ fn summarise(
         first_actions,
         mean_total_duration: mean_std(&durations).0,
         shots,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn applied_durations_include_the_reference_schedule() {
+        // Doing nothing on the TQA ramp plays the ramp: its coefficients are the ramp, and
+        // at d = 0 its ratio is the model's value for the ramp (qcontrol, independently).
+        let set: Vec<String> = ["env.delta=0.0", "env.tqa_offset_dt=0.75"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let config = crate::presets::load("qaoa6_quick", &set).unwrap();
+        let env = crate::envs::env_config(&config.env).unwrap();
+        let ramp = qcontrol::tqa_schedule(5, 0.75).unwrap();
+        let mut zero = ZeroPolicy {
+            obs_dim: env.spec().obs_dim,
+            act_dim: 1,
+        };
+        let r = evaluate(&mut zero, &env, 3, 1, 3).unwrap();
+        for (m, x) in r.mean_actions.iter().zip(&ramp) {
+            assert!((m - x).abs() < 1e-12, "{m} vs {x}");
+        }
+        assert_eq!(r.first_actions, ramp);
+        assert!((r.mean_total_duration - ramp.iter().sum::<f64>()).abs() < 1e-12);
+        let problem = crate::baselines::control_problem(&config.env).unwrap();
+        let open_loop = problem.evaluate(&ramp).unwrap();
+        assert!(
+            (r.mean - open_loop).abs() < 1e-9,
+            "{} vs {open_loop}",
+            r.mean
+        );
+        assert!(r.std < 1e-12);
     }
 }
