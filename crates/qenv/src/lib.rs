@@ -25,6 +25,10 @@
 //! that step has `terminated = true` (the paper's done flag `f_t = 1`); `truncated` is
 //! always `false` here.
 //!
+//! Beyond the paper, [`EnvParams::action_offset`] turns the action into a correction to a
+//! reference schedule `c_t` (e.g. a TQA ramp): step `t` applies `c_t + a_t`, so a zero
+//! action plays the schedule (residual control).
+//!
 //! ## Observations
 //!
 //! `o_t` holds expectations `<psi_t|P|psi_t>` of a chosen set of Pauli strings, i.e. some
