@@ -1253,16 +1253,8 @@ mod tests {
             );
             assert_eq!(same, !k.starts_with("actor.out."), "{k}");
         }
-        let out_max = wb["actor.out.weight"]
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
-        assert!(out_max <= 3e-3);
+        let out = &wb["actor.out.weight"];
+        assert!(max_diff(out, &out.zeros_like().unwrap()) <= 3e-3);
         // Bounds [-1, 1] x [0, 3]: centre (0, 1.5), half-widths (1, 1.5).
         let h = a.new_history();
         let mut spread = [0.0f32; 2];
@@ -1484,13 +1476,7 @@ mod tests {
             let after = a.named_weights(false).unwrap();
             let mut m = 0.0f32;
             for (k, t) in &after {
-                let d = (t - &start[k])
-                    .unwrap()
-                    .abs()
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap();
-                m = m.max(d.max(0).unwrap().to_scalar::<f32>().unwrap());
+                m = m.max(max_diff(t, &start[k]));
             }
             m
         };
