@@ -277,12 +277,10 @@ impl ControlEnv {
         } else {
             &mut self.props.h1
         };
-        // Step t_next applies offset[t_next - 1] + a (no offset: exactly a).
-        let duration = match self.config.params.action_offset.get(self.t) {
-            Some(offset) => offset + a,
-            None => a,
-        };
-        prop.apply(duration, &mut self.state)?;
+        prop.apply(
+            self.config.params.applied_duration(self.t, a),
+            &mut self.state,
+        )?;
         shots = shots.saturating_add(model.measure(
             &self.state,
             full,

@@ -325,6 +325,15 @@ fn check_sigma(sigma: f64) -> Result<()> {
 }
 
 impl EnvParams {
+    /// The duration step `step_index + 1` applies for action `a`: `a`, plus
+    /// `action_offset[step_index]` when there is a reference schedule.
+    pub fn applied_duration(&self, step_index: usize, a: f64) -> f64 {
+        match self.action_offset.get(step_index) {
+            Some(offset) => offset + a,
+            None => a,
+        }
+    }
+
     /// Validate everything and precompute what does not change between trajectories
     /// (Hamiltonians, fixed states, fixed perturbations, spectrum bounds).
     pub fn check(&self) -> Result<EnvConfig> {

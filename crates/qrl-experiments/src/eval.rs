@@ -192,7 +192,7 @@ pub fn evaluate(
     let mut durations = Vec::with_capacity(n);
     let mut shots = 0u64;
     let mut env = qenv::BatchEnv::new(config, batch)?;
-    let offset = &config.params().action_offset;
+    let env_params = config.params();
     let mut done = 0;
     while done < n {
         let k = batch.min(n - done);
@@ -227,7 +227,7 @@ pub fn evaluate(
                 acts[i].extend(
                     actions_f64[i]
                         .iter()
-                        .map(|a| a + offset.get(t).copied().unwrap_or(0.0)),
+                        .map(|&a| env_params.applied_duration(t, a)),
                 );
                 shots += step.info.shots_this_step;
                 if step.terminated || step.truncated {

@@ -689,7 +689,7 @@ impl Agent {
         &self,
         t: &BatchTensors,
         noise: &Tensor,
-        segments: Option<&[usize]>,
+        episodes: Option<&EpisodeBatch>,
     ) -> Result<Tensor> {
         let p = self.config.params();
         let [ta, tq1, tq2] = &self.targets;
@@ -701,14 +701,14 @@ impl Agent {
         let q1 = tq1.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
         let m = t.memory(tq2, Hist::Next, det)?;
         let q2 = tq2.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
-        match segments {
-            Some(segments) if p.n_step > 1 => {
+        match episodes {
+            Some(eb) if p.n_step > 1 => {
                 let v = q1.minimum(&q2)?.flatten_all()?.to_vec1::<f32>()?;
                 let y = n_step_targets(
-                    &t.reward.to_vec1::<f32>()?,
-                    &t.terminated.to_vec1::<f32>()?,
+                    &eb.transitions.reward,
+                    &eb.transitions.terminated,
                     &v,
-                    segments,
+                    &eb.episode_len,
                     p.gamma,
                     p.n_step,
                 );
@@ -763,7 +763,7 @@ impl Agent {
         self.update_on(
             || BatchTensors::episodes(batch, l),
             batch.transitions.size,
-            Some(&batch.episode_len),
+            Some(batch),
         )
     }
 
@@ -773,7 +773,7 @@ impl Agent {
         &mut self,
         tensors: impl FnOnce() -> Result<BatchTensors>,
         size: usize,
-        segments: Option<&[usize]>,
+        episodes: Option<&EpisodeBatch>,
     ) -> Result<UpdateStats> {
         let p = self.config.params().clone();
         let idx = self.updates;
@@ -788,7 +788,7 @@ impl Agent {
         let noise = Tensor::from_vec(noise, (size, self.act_dim()), &Device::Cpu)?;
         let t = tensors()?;
         check_len("batch size", size, t.size)?;
-        let y = self.td_target(&t, &noise, segments)?;
+        let y = self.td_target(&t, &noise, episodes)?;
 
         let [actor, q1n, q2n] = &self.nets;
         let track = GradMode::Track;
@@ -858,15 +858,8 @@ impl Agent {
     /// counts are kept, and checkpoints save the rates in use. Both must be finite and
     /// `> 0`; on an error nothing changes.
     pub fn set_learning_rates(&mut self, rates: LearningRates) -> Result<()> {
-        for (field, value) in [("actor_lr", rates.actor), ("critic_lr", rates.critic)] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(Td3Error::InvalidParameter {
-                    field,
-                    value: value.to_string(),
-                    expected: "finite, > 0",
-                });
-            }
-        }
+        crate::config::positive_finite("actor_lr", rates.actor)?;
+        crate::config::positive_finite("critic_lr", rates.critic)?;
         self.actor_opt.set_lr(rates.actor);
         self.critic_opt.set_lr(rates.critic);
         Ok(())
@@ -1746,7 +1739,7 @@ mod tests {
         };
         let target = |n_step| {
             agent(&params(n_step))
-                .td_target(&t, &noise, Some(&segments))
+                .td_target(&t, &noise, Some(&batch))
                 .unwrap()
                 .to_vec1::<f32>()
                 .unwrap()

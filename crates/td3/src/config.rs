@@ -201,7 +201,7 @@ fn unit_interval(field: &'static str, v: f64, closed: bool) -> Result<()> {
     Ok(())
 }
 
-fn positive_finite(field: &'static str, v: f64) -> Result<()> {
+pub(crate) fn positive_finite(field: &'static str, v: f64) -> Result<()> {
     if !(v.is_finite() && v > 0.0) {
         return Err(invalid(field, v, "finite and > 0"));
     }
