@@ -159,3 +159,55 @@ fn resuming_with_another_configuration_is_refused_and_changes_nothing() {
     assert!(err.to_string().contains("--resume"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_finished_run_extended_to_more_trajectories_matches_a_longer_run() {
+    // Constant rates: nothing in training depends on the planned total, so training 16
+    // trajectories, evaluating, and extending to 24 must give the 24-trajectory run.
+    let full = tmp("ext-full");
+    run::train(&tiny(&[]), &quiet(&full)).unwrap();
+
+    let ext = tmp("ext");
+    let short = run::train(&tiny(&["train.trajectories=16"]), &quiet(&ext)).unwrap();
+    assert!(short.finished);
+    assert_eq!(short.trajectories, 16);
+
+    // Shortening below what is done is refused and leaves the run as it was.
+    let config_before = std::fs::read(ext.join("config.toml")).unwrap();
+    let mut r = quiet(&ext);
+    r.resume = true;
+    let err = run::train(&tiny(&["train.trajectories=8"]), &r).unwrap_err();
+    assert!(err.to_string().contains("16 trajectories"), "{err}");
+    assert_eq!(
+        std::fs::read(ext.join("config.toml")).unwrap(),
+        config_before
+    );
+
+    let longer = run::train(&tiny(&[]), &r).unwrap();
+    assert!(longer.finished);
+    assert_eq!(longer.trajectories, 24);
+    let saved = std::fs::read_to_string(ext.join("config.toml")).unwrap();
+    let saved =
+        qrl_experiments::ExperimentConfig::from_toml_str("config.toml", &saved, &[]).unwrap();
+    assert_eq!(
+        saved.train.trajectories, 24,
+        "the saved config records the new length"
+    );
+
+    let a = std::fs::read(full.join("policy.ckpt")).unwrap();
+    let b = std::fs::read(ext.join("policy.ckpt")).unwrap();
+    assert!(a == b, "extended policy differs from the longer run's");
+    let ea = std::fs::read_to_string(full.join("eval.json")).unwrap();
+    let eb = std::fs::read_to_string(ext.join("eval.json")).unwrap();
+    assert_eq!(ea, eb);
+    let csv = |d: &Path| std::fs::read_to_string(d.join("epochs.csv")).unwrap();
+    let rows = |s: String| -> Vec<String> {
+        // Drop the wall-clock column, the one thing that differs.
+        s.lines()
+            .map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string())
+            .collect()
+    };
+    assert_eq!(rows(csv(&full)), rows(csv(&ext)));
+    std::fs::remove_dir_all(&full).unwrap();
+    std::fs::remove_dir_all(&ext).unwrap();
+}

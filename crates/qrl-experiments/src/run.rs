@@ -25,7 +25,11 @@ use crate::runner::{Observer, TrainState, Trainer, splitmix64};
 pub struct TrainOptions {
     /// The run directory.
     pub run_dir: PathBuf,
-    /// Continue the run in `run_dir` from its last checkpoint.
+    /// Continue the run in `run_dir` from its last checkpoint. The configuration must
+    /// equal the saved one except, possibly, `train.trajectories`: a larger value extends
+    /// the run (finished or not; the saved configuration is updated), a value below the
+    /// trajectories already done is refused. Learning-rate schedules follow the new
+    /// length from the resumed trajectory on.
     pub resume: bool,
     /// What to print.
     pub verbosity: Verbosity,
@@ -132,14 +136,32 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             &saved_text,
             &[],
         )?;
-        if &saved != config {
+        // The one change a resume accepts is a new training length (extending a run);
+        // everything else must match the saved configuration.
+        let mut same_length = saved.clone();
+        same_length.train.trajectories = config.train.trajectories;
+        if &same_length != config {
             return Err(ExperimentError::ResumeMismatch {
                 path: paths.root.clone(),
-                detail: first_difference(&saved_text, &config_text),
+                detail: first_difference(&same_length.to_toml_string()?, &config_text),
             });
         }
+        let extended = saved.train.trajectories != config.train.trajectories;
         if paths.checkpoint().exists() {
             let ck = load_checkpoint(&paths.checkpoint())?;
+            let done = ck.runner.state.trajectories_done;
+            if config.train.trajectories < done {
+                return Err(ExperimentError::invalid(
+                    "train.trajectories",
+                    format!(
+                        "the run in `{}` has done {done} trajectories already; a resume can extend it, not shorten it below that",
+                        paths.root.display()
+                    ),
+                ));
+            }
+            if extended {
+                fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
+            }
             (
                 Trainer::from_parts(
                     env,
@@ -153,6 +175,9 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             )
         } else {
             // Killed before its first checkpoint: start over in the same directory.
+            if extended {
+                fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
+            }
             (fresh(env)?, Some(0))
         }
     } else {

@@ -86,7 +86,8 @@ struct TrainArgs {
     #[arg(long, conflicts_with = "resume")]
     run_dir: Option<PathBuf>,
     /// Continue the run in DIR from its last checkpoint (its saved config is used; a
-    /// given --preset/--config must match it).
+    /// given --preset/--config must match it). `--set train.trajectories=N` extends a
+    /// run, finished or not, to N trajectories.
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
     /// Skip the final evaluation.
