@@ -37,6 +37,7 @@
 pub mod baselines;
 pub mod config;
 pub mod deep;
+pub mod diagnose;
 pub mod envs;
 pub mod error;
 pub mod eval;

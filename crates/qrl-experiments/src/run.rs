@@ -308,6 +308,11 @@ struct LoadedCheckpoint {
     runner: RunnerFile,
 }
 
+/// The agent (actor, critics, targets, optimiser state) of a run's checkpoint file.
+pub fn load_agent(path: &Path) -> Result<td3::Agent> {
+    Ok(load_checkpoint(path)?.agent)
+}
+
 fn load_checkpoint(path: &Path) -> Result<LoadedCheckpoint> {
     let bytes = fsio::read(path)?;
     let malformed = |message: &str| ExperimentError::Malformed {

@@ -73,6 +73,33 @@ fn train_then_eval_then_report() {
         assert!(dir.join(f).exists(), "{f}");
     }
 
+    // The critic check replays the policy's own episode: at d = 0 the 1-qubit task has
+    // nothing random, so its metric is the evaluation's at d_test = 0 (up to the batched
+    // evaluation's rounding: 1e-5 here).
+    let o = qrl(&["critic", run_s, "--delta", "0", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let eval_d0 = results[0]["agent"]["mean"].as_f64().unwrap();
+    assert!(
+        (c["metric"].as_f64().unwrap() - eval_d0).abs() < 1e-4,
+        "{} vs {eval_d0}",
+        c["metric"]
+    );
+    let steps = c["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 20, "one row per step of the 1-qubit task");
+    for r in steps {
+        for k in ["q1", "q2", "return_to_go", "dq1", "true_closed_loop"] {
+            assert!(r[k].as_f64().unwrap().is_finite(), "{k}: {r}");
+        }
+    }
+    // Nothing follows the last step: closed and open loop are the same derivative.
+    let last = &steps[19];
+    assert_eq!(last["true_closed_loop"], last["true_open_loop"]);
+    let o = qrl(&["critic", run_s, "--fd-step", "0"]);
+    assert_fails_naming(&o, "--fd-step");
+    let o = qrl(&["critic", run_s, "--delta", "0"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("| dQ1/da |"));
+
     let stem = dir.join("curves");
     let o = qrl(&[
         "report",
@@ -129,6 +156,7 @@ fn help_is_available_for_every_command() {
         "sweep",
         "baseline",
         "report",
+        "critic",
         "presets",
         "show-config",
     ] {

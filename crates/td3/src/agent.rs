@@ -297,11 +297,39 @@ fn policy_actions(
     obs: &[&[f32]],
     histories: &[&History],
 ) -> Result<Vec<Vec<f32>>> {
-    check_len("histories", obs.len(), histories.len())?;
-    let n = obs.len();
-    if n == 0 {
+    if obs.is_empty() {
+        check_len("histories", 0, histories.len())?;
         return Ok(vec![]);
     }
+    Ok(forward_rows(net, l, obs_dim, act_dim, obs, histories, None)?.to_vec2::<f32>()?)
+}
+
+/// One detached forward pass of `net` on (observation, history[, action]) rows, at least
+/// one: the actor without actions (`[n, act_dim]`), a critic with them (`[n]`).
+fn forward_rows(
+    net: &Net,
+    l: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    obs: &[&[f32]],
+    histories: &[&History],
+    actions: Option<&[&[f32]]>,
+) -> Result<Tensor> {
+    check_len("histories", obs.len(), histories.len())?;
+    let n = obs.len();
+    let act = match actions {
+        Some(acts) => {
+            check_len("actions", n, acts.len())?;
+            let mut flat = Vec::with_capacity(n * act_dim);
+            for a in acts {
+                check_len("action", act_dim, a.len())?;
+                check_finite("action", a)?;
+                flat.extend_from_slice(a);
+            }
+            Some(Tensor::from_vec(flat, (n, act_dim), &Device::Cpu)?)
+        }
+        None => None,
+    };
     let d = obs_dim + act_dim;
     let mut o = Vec::with_capacity(n * obs_dim);
     let mut h = vec![0.0f32; n * l * d];
@@ -317,8 +345,7 @@ fn policy_actions(
     let o = Tensor::from_vec(o, (n, obs_dim), &Device::Cpu)?;
     let pack = Packing::new(&lens, l);
     let h = Tensor::from_vec(pack.pack(&h, d), (pack.total_rows(), d), &Device::Cpu)?;
-    let a = net.forward(&o, None, &h, &pack, GradMode::Detached)?;
-    Ok(a.to_vec2::<f32>()?)
+    net.forward(&o, act.as_ref(), &h, &pack, GradMode::Detached)
 }
 
 #[derive(Serialize, Deserialize)]
@@ -363,6 +390,16 @@ struct CheckpointMeta {
     /// the configured ones).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     learning_rates: Option<LearningRates>,
+}
+
+/// The twin critics' value estimates for one (observation, history, action) row
+/// ([`Agent::q_values`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QValues {
+    /// The first critic's estimate (the one the actor ascends).
+    pub q1: f64,
+    /// The second critic's estimate.
+    pub q2: f64,
 }
 
 /// The Adam step sizes of the actor and of the twin critics
@@ -671,6 +708,37 @@ impl Agent {
             obs,
             histories,
         )
+    }
+
+    /// The twin critics' estimates `Q1(h, o, a)`, `Q2(h, o, a)` for many (observation,
+    /// history, action) rows at once: a diagnostic, e.g. to compare the critics' action
+    /// gradient (by finite differences) with the true one of a known model. Actions are
+    /// taken as given (not clipped); each must have [`Agent::act_dim`] finite entries.
+    pub fn q_values(
+        &self,
+        obs: &[&[f32]],
+        histories: &[&History],
+        actions: &[&[f32]],
+    ) -> Result<Vec<QValues>> {
+        if obs.is_empty() {
+            check_len("histories", 0, histories.len())?;
+            check_len("actions", 0, actions.len())?;
+            return Ok(vec![]);
+        }
+        let l = self.config.history_len();
+        let (od, ad) = (self.obs_dim, self.act_dim());
+        let q = |net| -> Result<Vec<f32>> {
+            Ok(forward_rows(net, l, od, ad, obs, histories, Some(actions))?.to_vec1::<f32>()?)
+        };
+        let (q1, q2) = (q(&self.nets[1])?, q(&self.nets[2])?);
+        Ok(q1
+            .iter()
+            .zip(&q2)
+            .map(|(&a, &b)| QValues {
+                q1: a as f64,
+                q2: b as f64,
+            })
+            .collect())
     }
 
     /// A uniformly random action within the bounds, from the agent's RNG (warm-up).
@@ -1394,6 +1462,54 @@ mod tests {
             let e = one.reward[0] + 0.7 * (1.0 - one.terminated[0]) * v1.min(v2);
             assert!((y[k] - e).abs() < 1e-5, "sample {k}: {} vs {e}", y[k]);
         }
+    }
+
+    /// Terminal transitions with reward `2 a_0`: once fitted, the critics' values and
+    /// their finite-difference action gradient read back through `q_values` are those of
+    /// `Q(h, o, a) = 2 a_0`.
+    #[test]
+    fn q_values_read_back_what_the_critics_learned() {
+        let p = Td3Params {
+            critic_lr: 1e-2,
+            ..small_params(2)
+        };
+        let mut a = agent(&p);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut buf = ReplayBuffer::new(3, 2, 1000).unwrap();
+        for _ in 0..400 {
+            let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let act = [rng.random_range(-1.0f32..1.0), rng.random_range(0.0..3.0)];
+            buf.push(&Transition {
+                obs: &o,
+                action: &act,
+                reward: 2.0 * act[0],
+                next_obs: &o,
+                terminated: true,
+                truncated: false,
+            })
+            .unwrap();
+        }
+        for _ in 0..1500 {
+            a.update(&buf).unwrap();
+        }
+        let obs: &[f32] = &[0.3, -0.2, 0.5];
+        let hist = a.new_history();
+        let rows: Vec<[f32; 2]> = vec![[-0.5, 1.0], [0.0, 1.0], [0.5, 1.0], [0.55, 1.0]];
+        let acts: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
+        let q = a.q_values(&[obs; 4], &[&hist; 4], &acts).unwrap();
+        for (r, v) in rows.iter().zip(&q) {
+            for x in [v.q1, v.q2] {
+                assert!((x - 2.0 * r[0] as f64).abs() < 0.15, "Q({r:?}) = {x}");
+            }
+        }
+        let slope = (q[2].q1 - q[0].q1) / 1.0;
+        assert!((slope - 2.0).abs() < 0.25, "dQ/da0 = {slope}");
+        // One row alone gives what it gives in a batch.
+        let one = a.q_values(&[obs], &[&hist], &[acts[3]]).unwrap();
+        assert!((one[0].q1 - q[3].q1).abs() < 1e-6);
+        // Mismatched lengths are typed errors.
+        assert!(a.q_values(&[obs], &[&hist], &[&[0.0f32][..]]).is_err());
+        assert!(a.q_values(&[obs; 2], &[&hist; 2], &[acts[0]]).is_err());
     }
 
     #[test]

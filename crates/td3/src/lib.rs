@@ -192,7 +192,7 @@ mod nets;
 #[cfg(test)]
 mod learning_tests;
 
-pub use agent::{Agent, LearningRates, Policy, UpdateStats};
+pub use agent::{Agent, LearningRates, Policy, QValues, UpdateStats};
 pub use buffer::{Batch, EpisodeBatch, History, ReplayBuffer, Transition};
 pub use config::{ActionBounds, Batching, EncoderKind, Td3Config, Td3Params};
 pub use error::{Result, Td3Error};

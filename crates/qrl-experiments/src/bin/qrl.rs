@@ -34,6 +34,9 @@ enum Command {
     Baseline(BaselineArgs),
     /// Merge run directories into one table (Markdown on stdout, optional CSV).
     Report(ReportArgs),
+    /// Check a run's critics against the known model on one replayed episode: their values
+    /// against the return-to-go, their action gradients against the true ones.
+    Critic(CriticArgs),
     /// List the shipped presets.
     Presets,
     /// Print the resolved configuration of a preset or file (with overrides) as TOML.
@@ -193,6 +196,25 @@ struct BaselineArgs {
     #[arg(long)]
     output: Option<PathBuf>,
     /// Print JSON instead of the table row.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct CriticArgs {
+    /// A run directory with a checkpoint.
+    run_dir: PathBuf,
+    /// Perturbation strength of the replayed episode (the run's own when absent; 0 for the
+    /// nominal model).
+    #[arg(long, value_name = "D")]
+    delta: Option<f64>,
+    /// Seed of the replayed episode (perturbation and observation noise).
+    #[arg(long, default_value_t = 7)]
+    episode_seed: u64,
+    /// Finite-difference step, in action units.
+    #[arg(long, default_value_t = 0.01)]
+    fd_step: f64,
+    /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
 }
@@ -437,6 +459,17 @@ fn main() -> ExitCode {
         Command::Sweep(a) => sweep(a),
         Command::Baseline(a) => baseline(a),
         Command::Report(a) => report_cmd(a),
+        Command::Critic(a) => {
+            qrl_experiments::diagnose::critic_check(&a.run_dir, a.delta, a.episode_seed, a.fd_step)
+                .and_then(|c| {
+                    if a.json {
+                        println!("{}", serde_json::to_string_pretty(&c)?);
+                    } else {
+                        print!("{}", c.to_markdown());
+                    }
+                    Ok(())
+                })
+        }
         Command::Presets => {
             for p in presets::list() {
                 if p.overrides.is_empty() {
