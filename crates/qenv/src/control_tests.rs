@@ -1058,6 +1058,29 @@ fn action_offsets_shift_every_duration() {
     );
     let got = e.state().amplitudes();
     assert!((fidelity2(psi, got) - 1.0).abs() < 1e-12);
+    // A scale s with offset O: action a steps like action s a with offset O.
+    let mut scaled = presets::single_qubit(0.3);
+    scaled.action_offset = offsets.clone();
+    scaled.action_scale = 0.25;
+    let mut unscaled = presets::single_qubit(0.3);
+    unscaled.action_offset = offsets.clone();
+    let (mut a_env, mut b_env) = (env(&scaled), env(&unscaled));
+    a_env.reset(3).unwrap();
+    b_env.reset(3).unwrap();
+    for (k, &a) in ACTIONS.iter().enumerate() {
+        let s1 = a_env.step(&[a]).unwrap();
+        let s2 = b_env.step(&[0.25 * a]).unwrap();
+        assert_eq!(s1.observation, s2.observation, "step {k}");
+        assert_eq!(s1.reward, s2.reward, "step {k}");
+    }
+    assert_eq!(scaled.applied_duration(2, 2.0), offsets[2] + 0.5);
+    for bad in [0.0, -1.0, f64::INFINITY, f64::NAN] {
+        scaled.action_scale = bad;
+        assert!(matches!(
+            scaled.check(),
+            Err(QenvError::InvalidActionScale { .. })
+        ));
+    }
     // One finite offset per step, or a typed error.
     for bad in [vec![0.1; 3], vec![f64::NAN, 0.0]] {
         one.action_offset = bad;

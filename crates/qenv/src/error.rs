@@ -138,6 +138,12 @@ pub enum QenvError {
         /// Upper bound.
         high: f64,
     },
+    /// The action scale is not finite and positive.
+    #[error("action scale {scale} must be finite and > 0")]
+    InvalidActionScale {
+        /// The scale given.
+        scale: f64,
+    },
     /// A number in the configuration that must be finite is not.
     #[error("{what} must be finite")]
     NonFiniteParameter {

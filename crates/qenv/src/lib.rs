@@ -26,8 +26,9 @@
 //! always `false` here.
 //!
 //! Beyond the paper, [`EnvParams::action_offset`] turns the action into a correction to a
-//! reference schedule `c_t` (e.g. a TQA ramp): step `t` applies `c_t + a_t`, so a zero
-//! action plays the schedule (residual control).
+//! reference schedule `c_t` (e.g. a TQA ramp): step `t` applies `c_t + s a_t`, so a zero
+//! action plays the schedule (residual control); [`EnvParams::action_scale`] `s` (default
+//! 1) sets the durations per unit of action.
 //!
 //! ## Observations
 //!

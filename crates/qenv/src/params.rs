@@ -278,6 +278,13 @@ pub struct EnvParams {
     /// finite entry per step (`2p`); bounds apply to `a_t`, not to the sum.
     #[cfg_attr(feature = "serde", serde(default))]
     pub action_offset: Vec<f64>,
+    /// Durations per unit of action: step `t` applies `action_offset[t-1] + action_scale
+    /// a_t` (beyond the paper; default 1, the paper's). A scale below 1 gives the agent
+    /// finer units, e.g. for a residual policy whose corrections are small: the networks
+    /// then see the corrections and their exploration noise as numbers of order one.
+    /// Bounds, noise and the action penalty stay in action units. Finite and `> 0`.
+    #[cfg_attr(feature = "serde", serde(default = "unit_scale"))]
+    pub action_scale: f64,
     /// Report `<H0>` and the approximation ratio in [`crate::Privileged`] (QAOA).
     pub privileged_energy: bool,
 }
@@ -324,13 +331,19 @@ fn check_sigma(sigma: f64) -> Result<()> {
     }
 }
 
+#[cfg(feature = "serde")]
+fn unit_scale() -> f64 {
+    1.0
+}
+
 impl EnvParams {
-    /// The duration step `step_index + 1` applies for action `a`: `a`, plus
+    /// The duration step `step_index + 1` applies for action `a`: `action_scale * a`, plus
     /// `action_offset[step_index]` when there is a reference schedule.
     pub fn applied_duration(&self, step_index: usize, a: f64) -> f64 {
+        let scaled = self.action_scale * a;
         match self.action_offset.get(step_index) {
-            Some(offset) => offset + a,
-            None => a,
+            Some(offset) => offset + scaled,
+            None => scaled,
         }
     }
 
@@ -363,6 +376,11 @@ impl EnvParams {
             return Err(QenvError::InvalidBounds {
                 low: self.action_low,
                 high: self.action_high,
+            });
+        }
+        if !(self.action_scale.is_finite() && self.action_scale > 0.0) {
+            return Err(QenvError::InvalidActionScale {
+                scale: self.action_scale,
             });
         }
         if !self.action_offset.is_empty() {

@@ -85,6 +85,7 @@ fn base(
         action_high: ACTION_BOUND,
         bounds_policy: BoundsPolicy::Clip,
         action_offset: Vec::new(),
+        action_scale: 1.0,
         privileged_energy: false,
     }
 }

@@ -70,6 +70,11 @@ pub struct EnvSection {
     /// start for QAOA; exclusive with `action_offset`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tqa_offset_dt: Option<f64>,
+    /// Durations per unit of action (see `qenv::EnvParams::action_scale`; absent: 1, the
+    /// paper's): step `t` applies `offset[t-1] + action_scale a_t`. Bounds, exploration and
+    /// smoothing noise and the action penalty are in action units.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_scale: Option<f64>,
     /// Make every observed coordinate a real measurement (no `U(-1,1)` noise masking): an
     /// ablation of the QAOA task's 60 % real observations (eq. 6-5).
     #[serde(default)]

@@ -107,6 +107,9 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         (None, Some(dt)) => params.action_offset = qcontrol::tqa_schedule(params.p, dt)?,
         (None, None) => {}
     }
+    if let Some(scale) = section.action_scale {
+        params.action_scale = scale;
+    }
     Ok(params)
 }
 
@@ -147,6 +150,15 @@ mod tests {
         assert_eq!(list.unwrap().action_offset[9], 0.9);
         let both = params(&["env.tqa_offset_dt=0.5", "env.action_offset=[0.0]"]);
         assert!(both.unwrap_err().to_string().contains("tqa_offset_dt"));
+        let scaled = params(&["env.tqa_offset_dt=0.5", "env.action_scale=0.1"]).unwrap();
+        assert_eq!(scaled.action_scale, 0.1);
+        assert!((scaled.applied_duration(0, 2.0) - (ramp[0] + 0.2)).abs() < 1e-15);
+        assert_eq!(params(&[]).unwrap().action_scale, 1.0);
+        let zero = params(&["env.action_scale=0"]).unwrap();
+        assert!(
+            zero.check().is_err(),
+            "a zero scale is refused when checked"
+        );
         // A list of the wrong length is qenv's typed error at check time.
         let short = params(&["env.action_offset=[0.1, 0.2]"]).unwrap();
         assert!(short.check().is_err());
