@@ -20,7 +20,7 @@ use std::path::Path;
 use qenv::{ControlEnv, Env};
 use serde::{Deserialize, Serialize};
 
-use crate::config::ExperimentConfig;
+use crate::config::{EnvSection, ExperimentConfig};
 use crate::error::{ExperimentError, Result};
 use crate::fsio::{self, RunPaths};
 use crate::{envs, run};
@@ -189,7 +189,23 @@ pub fn critic_check(
         config.validate()?;
     }
     let agent = run::load_agent(&paths.checkpoint())?;
-    let mut env = ControlEnv::new(envs::env_config(&config.env)?)?;
+    critic_check_agent(&agent, &config.env, episode_seed, fd_step)
+}
+
+/// [`critic_check`] for an agent in memory and the environment section it acts in.
+pub fn critic_check_agent(
+    agent: &td3::Agent,
+    env_section: &EnvSection,
+    episode_seed: u64,
+    fd_step: f64,
+) -> Result<CriticCheck> {
+    if !(fd_step.is_finite() && fd_step > 0.0) {
+        return Err(ExperimentError::invalid(
+            "--fd-step",
+            format!("{fd_step}: must be finite and > 0"),
+        ));
+    }
+    let mut env = ControlEnv::new(envs::env_config(env_section)?)?;
     let gamma = agent.config().params().gamma;
     let h = fd_step as f32;
     let base = Replay {
@@ -198,7 +214,7 @@ pub fn critic_check(
         dev: 0.0,
         fixed: None,
     };
-    let (episode, metric) = replay(&agent, &mut env, episode_seed, &base)?;
+    let (episode, metric) = replay(agent, &mut env, episode_seed, &base)?;
     let actions: Vec<Vec<f32>> = episode.iter().map(|s| s.action.clone()).collect();
     let mut rows = Vec::new();
     for (t, s) in episode.iter().enumerate() {
@@ -221,7 +237,7 @@ pub fn critic_check(
                     dev,
                     fixed,
                 };
-                let (steps, _) = replay(&agent, &mut env, episode_seed, &how)?;
+                let (steps, _) = replay(agent, &mut env, episode_seed, &how)?;
                 Ok(return_to_go(&steps, t, gamma))
             };
             let closed = (g(h, None)? - g(-h, None)?) / (2.0 * fd_step);
@@ -241,7 +257,7 @@ pub fn critic_check(
         }
     }
     Ok(CriticCheck {
-        delta: config.env.delta,
+        delta: env_section.delta,
         episode_seed,
         fd_step,
         gamma,

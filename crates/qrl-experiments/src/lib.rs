@@ -16,12 +16,15 @@
 //! * [`config`] and [`presets`]: every experiment of the paper as a TOML preset, any field
 //!   overridable (`--set agent.actor_lr=1e-4`), unknown keys rejected by name.
 //! * [`run::train`]: a run directory with the resolved config, a JSONL log, a CSV summary,
-//!   resumable checkpoints (written atomically) and PNG/SVG plots.
+//!   resumable checkpoints (written atomically; a resume may extend `train.trajectories`)
+//!   and PNG/SVG plots.
 //! * [`sweep`] and [`report`]: grids split into shards (Slurm job arrays) and merged tables.
 //! * [`baselines`]: the model-based methods of [`qcontrol`] (GRAPE, ensemble-robust GRAPE,
 //!   SGD, Krotov, TQA) on exactly the problem a preset describes, and (through [`deep`])
 //!   the deep-RL baselines of Tables 1-2, deep Q-learning and policy gradient from [`drl`],
 //!   with full-state observations and a discrete set of durations.
+//! * [`diagnose`]: a trained agent's critics against the known model (values against the
+//!   return-to-go, action gradients against the true ones) on a replayed episode.
 //!
 //! ```no_run
 //! use qrl_experiments::{presets, run};
