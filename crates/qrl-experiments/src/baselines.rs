@@ -115,9 +115,35 @@ pub enum BaselineOutput {
     Tqa {
         /// One result per depth, in the order asked for.
         rows: Vec<qcontrol::TqaResult>,
+        /// At `d > 0` only: per depth, the nominal optimum scored on fresh perturbations and
+        /// the ensemble-robust optimum refined from it (the open-loop robust comparison).
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        robust: Vec<RobustTqa>,
     },
     /// Tables 1-2 style, for the deep-RL methods (`dql`, `pg`).
     Deep(Box<crate::deep::DeepReport>),
+}
+
+/// TQA at a perturbation strength `d > 0`: the nominal (`d = 0`) optimum and an
+/// ensemble-robust optimum, both scored on the same fresh perturbations.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobustTqa {
+    /// Depth `p`.
+    pub p: usize,
+    /// Perturbation strength of the training ensemble and of the evaluation.
+    pub delta: f64,
+    /// Training-ensemble size (perturbations drawn at `delta`).
+    pub members: usize,
+    /// The nominal TQA optimum scored on the evaluation perturbations.
+    pub nominal: qcontrol::Stats,
+    /// The nominal optimum's mean ratio over the training ensemble (where L-BFGS starts).
+    pub nominal_training_value: f64,
+    /// L-BFGS on the training ensemble's mean ratio, from the nominal optimum.
+    pub optimized: qcontrol::OptimResult,
+    /// That robust optimum scored on the evaluation perturbations.
+    pub robust: qcontrol::Stats,
+    /// `sum_i |gamma_i| + |beta_i|` of the robust optimum.
+    pub total_duration: f64,
 }
 
 /// The control problem an `[env]` section describes, as the model-based methods see it
@@ -171,12 +197,24 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
         }
         let tqa_cfg = qcontrol::TqaParams::default().check()?;
         let mut rows = Vec::with_capacity(opts.tqa_depths.len());
+        let mut robust = Vec::new();
         for &p in &opts.tqa_depths {
             let mut section = env.clone();
             section.p = Some(p);
-            rows.push(qcontrol::tqa(&control_problem(&section)?, &tqa_cfg)?);
+            let problem = control_problem(&section)?;
+            let row = qcontrol::tqa(&problem, &tqa_cfg)?;
+            if env.delta > 0.0 {
+                robust.push(robust_tqa(
+                    &problem,
+                    &row,
+                    env.delta,
+                    opts,
+                    config.eval.seed,
+                )?);
+            }
+            rows.push(row);
         }
-        return Ok(BaselineOutput::Tqa { rows });
+        return Ok(BaselineOutput::Tqa { rows, robust });
     }
     if let Some(deep) = opts.deep_options(env)? {
         return Ok(BaselineOutput::Deep(Box::new(crate::deep::run(
@@ -221,6 +259,38 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
     )?))
 }
 
+/// The robust stage of TQA at `delta > 0` (see [`RobustTqa`]): `opts.members`
+/// perturbations from `opts.seed`, `opts.eval_samples` fresh ones from `eval_seed`.
+fn robust_tqa(
+    problem: &qcontrol::ControlProblem,
+    nominal: &qcontrol::TqaResult,
+    delta: f64,
+    opts: &BaselineOptions,
+    eval_seed: u64,
+) -> Result<RobustTqa> {
+    let score = |controls: &[f64]| {
+        qcontrol::evaluate_open_loop(problem, controls, delta, opts.eval_samples, eval_seed)
+    };
+    let mut ensemble =
+        qcontrol::Ensemble::sampled(problem, delta, opts.members, opts.seed ^ 0xE75E)?;
+    let nominal_training_value = ensemble.value(&nominal.coefficients)?;
+    let optimized = qcontrol::grape_ensemble(
+        &mut ensemble,
+        &nominal.coefficients,
+        &qcontrol::GrapeParams::default().check()?,
+    )?;
+    Ok(RobustTqa {
+        p: nominal.p,
+        delta,
+        members: opts.members,
+        nominal: score(&nominal.coefficients)?,
+        nominal_training_value,
+        robust: score(&optimized.controls)?,
+        total_duration: optimized.controls.iter().map(|x| x.abs()).sum(),
+        optimized,
+    })
+}
+
 /// The result as Markdown table rows, in the layout of the paper's tables.
 pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
     match out {
@@ -241,7 +311,7 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
             r.episodes,
             r.do_nothing
         ),
-        BaselineOutput::Tqa { rows } => {
+        BaselineOutput::Tqa { rows, robust } => {
             let mut s = String::from(
                 "| method | p | dt | approximation ratio | total duration | coefficients |\n|---|---|---|---|---|---|\n",
             );
@@ -255,6 +325,34 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
                     r.total_duration,
                     c.join(", ")
                 ));
+            }
+            if !robust.is_empty() {
+                s.push_str(
+                    "\n| method | p | d (evaluation) | approximation ratio (mean ± std, n) | total duration | coefficients |\n|---|---|---|---|---|---|\n",
+                );
+                for (r, nominal) in robust.iter().zip(rows) {
+                    let c: Vec<String> = r
+                        .optimized
+                        .controls
+                        .iter()
+                        .map(|x| format!("{x:.5}"))
+                        .collect();
+                    s.push_str(&format!(
+                        "| TQA optimum (d = 0), open loop | {} | {} | {:.6} ± {:.6} ({}) | {:.5} | as above |\n",
+                        r.p, r.delta, r.nominal.mean, r.nominal.std, r.nominal.n, nominal.total_duration
+                    ));
+                    s.push_str(&format!(
+                        "| robust TQA (M = {}), open loop | {} | {} | {:.6} ± {:.6} ({}) | {:.5} | {} |\n",
+                        r.members,
+                        r.p,
+                        r.delta,
+                        r.robust.mean,
+                        r.robust.std,
+                        r.robust.n,
+                        r.total_duration,
+                        c.join(", ")
+                    ));
+                }
             }
             s
         }

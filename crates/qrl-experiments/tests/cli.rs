@@ -146,6 +146,34 @@ fn baselines_print_table_rows() {
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["kind"], "tqa");
+    assert!(v.get("robust").is_none(), "no robust stage at d = 0");
+    // At d > 0 the robust stage starts from the nominal optimum and keeps the best point
+    // seen, so its training-ensemble value cannot fall below the start's.
+    let o = qrl(&[
+        "baseline",
+        "tqa",
+        "--preset",
+        "qaoa6_d0.05",
+        "--p",
+        "1",
+        "--members",
+        "4",
+        "--eval-samples",
+        "20",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let r = &v["robust"][0];
+    assert_eq!(r["p"], 1);
+    assert_eq!(r["robust"]["n"], 20);
+    let start = r["nominal_training_value"].as_f64().unwrap();
+    let end = r["optimized"]["value"].as_f64().unwrap();
+    assert!(end >= start, "{end} < {start}");
+    for k in ["nominal", "robust"] {
+        let m = r[k]["mean"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&m), "{k}: {m}");
+    }
 }
 
 #[test]

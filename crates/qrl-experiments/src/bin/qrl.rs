@@ -170,13 +170,16 @@ struct BaselineArgs {
     /// Master seed of the initial controls.
     #[arg(long, default_value_t = 2022)]
     seed: u64,
-    /// Training-ensemble size of robust GRAPE (perturbations at the preset's d).
+    /// Training-ensemble size of robust GRAPE and of the robust TQA stage (perturbations
+    /// at the preset's d).
     #[arg(long, default_value_t = 24)]
     members: usize,
     /// Fresh perturbations each run is scored on (at the preset's d).
     #[arg(long, default_value_t = 500)]
     eval_samples: usize,
-    /// TQA depths (repeatable); default 5 7 9 11 13 15 (Table 3).
+    /// TQA depths (repeatable); default 5 7 9 11 13 15 (Table 3). At d > 0, TQA also
+    /// scores the nominal optimum on fresh perturbations and refines it on a sampled
+    /// ensemble (robust TQA, the open-loop robust comparison).
     #[arg(long = "p", value_name = "P")]
     depths: Vec<usize>,
     /// dql/pg: training episodes per run (default: the method's budget for the preset).
