@@ -174,12 +174,6 @@ pub fn critic_check(
     episode_seed: u64,
     fd_step: f64,
 ) -> Result<CriticCheck> {
-    if !(fd_step.is_finite() && fd_step > 0.0) {
-        return Err(ExperimentError::invalid(
-            "--fd-step",
-            format!("{fd_step}: must be finite and > 0"),
-        ));
-    }
     let paths = RunPaths::new(run_dir);
     let text = fsio::read_to_string(&paths.config())?;
     let mut config =
