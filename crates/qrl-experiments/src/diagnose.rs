@@ -13,7 +13,8 @@
 //!   changed history: what `Q` estimates) and *open loop* (later actions held fixed).
 //!
 //! Where the critics' slope differs from the true one, the actor follows the critics,
-//! not the task.
+//! not the task. (An action within `fd_step` of a bound is clipped by the environment on
+//! one side, so its true slopes there are one-sided.)
 
 use std::path::Path;
 
