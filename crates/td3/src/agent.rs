@@ -301,51 +301,76 @@ fn policy_actions(
         check_len("histories", 0, histories.len())?;
         return Ok(vec![]);
     }
-    Ok(forward_rows(net, l, obs_dim, act_dim, obs, histories, None)?.to_vec2::<f32>()?)
+    let rows = Rows::pack(l, obs_dim, act_dim, obs, histories, None)?;
+    Ok(rows.forward(net)?.to_vec2::<f32>()?)
 }
 
-/// One detached forward pass of `net` on (observation, history[, action]) rows, at least
-/// one: the actor without actions (`[n, act_dim]`), a critic with them (`[n]`).
-fn forward_rows(
-    net: &Net,
-    l: usize,
-    obs_dim: usize,
-    act_dim: usize,
-    obs: &[&[f32]],
-    histories: &[&History],
-    actions: Option<&[&[f32]]>,
-) -> Result<Tensor> {
-    check_len("histories", obs.len(), histories.len())?;
-    let n = obs.len();
-    let act = match actions {
-        Some(acts) => {
-            check_len("actions", n, acts.len())?;
-            let mut flat = Vec::with_capacity(n * act_dim);
-            for a in acts {
-                check_len("action", act_dim, a.len())?;
-                check_finite("action", a)?;
-                flat.extend_from_slice(a);
-            }
-            Some(Tensor::from_vec(flat, (n, act_dim), &Device::Cpu)?)
-        }
-        None => None,
-    };
-    let d = obs_dim + act_dim;
-    let mut o = Vec::with_capacity(n * obs_dim);
-    let mut h = vec![0.0f32; n * l * d];
-    let mut lens = Vec::with_capacity(n);
-    for (k, (ob, hi)) in obs.iter().zip(histories).enumerate() {
-        check_len("observation", obs_dim, ob.len())?;
-        check_finite("observation", ob)?;
-        check_len("history observation", obs_dim, hi.obs_dim())?;
-        check_len("history action", act_dim, hi.act_dim())?;
-        o.extend_from_slice(ob);
-        lens.push(hi.write_window(l, &mut h[k * l * d..(k + 1) * l * d]));
+/// (observation, history[, action]) rows packed once as network inputs, at least one row;
+/// [`Rows::forward`] runs a net on them: the actor without actions (`[n, act_dim]`), a
+/// critic with them (`[n]`).
+struct Rows {
+    obs: Tensor,
+    act: Option<Tensor>,
+    hist: Tensor,
+    pack: Packing,
+}
+
+impl Rows {
+    fn forward(&self, net: &Net) -> Result<Tensor> {
+        net.forward(
+            &self.obs,
+            self.act.as_ref(),
+            &self.hist,
+            &self.pack,
+            GradMode::Detached,
+        )
     }
-    let o = Tensor::from_vec(o, (n, obs_dim), &Device::Cpu)?;
-    let pack = Packing::new(&lens, l);
-    let h = Tensor::from_vec(pack.pack(&h, d), (pack.total_rows(), d), &Device::Cpu)?;
-    net.forward(&o, act.as_ref(), &h, &pack, GradMode::Detached)
+
+    fn pack(
+        l: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        obs: &[&[f32]],
+        histories: &[&History],
+        actions: Option<&[&[f32]]>,
+    ) -> Result<Self> {
+        check_len("histories", obs.len(), histories.len())?;
+        let n = obs.len();
+        let act = match actions {
+            Some(acts) => {
+                check_len("actions", n, acts.len())?;
+                let mut flat = Vec::with_capacity(n * act_dim);
+                for a in acts {
+                    check_len("action", act_dim, a.len())?;
+                    check_finite("action", a)?;
+                    flat.extend_from_slice(a);
+                }
+                Some(Tensor::from_vec(flat, (n, act_dim), &Device::Cpu)?)
+            }
+            None => None,
+        };
+        let d = obs_dim + act_dim;
+        let mut o = Vec::with_capacity(n * obs_dim);
+        let mut h = vec![0.0f32; n * l * d];
+        let mut lens = Vec::with_capacity(n);
+        for (k, (ob, hi)) in obs.iter().zip(histories).enumerate() {
+            check_len("observation", obs_dim, ob.len())?;
+            check_finite("observation", ob)?;
+            check_len("history observation", obs_dim, hi.obs_dim())?;
+            check_len("history action", act_dim, hi.act_dim())?;
+            o.extend_from_slice(ob);
+            lens.push(hi.write_window(l, &mut h[k * l * d..(k + 1) * l * d]));
+        }
+        let o = Tensor::from_vec(o, (n, obs_dim), &Device::Cpu)?;
+        let pack = Packing::new(&lens, l);
+        let h = Tensor::from_vec(pack.pack(&h, d), (pack.total_rows(), d), &Device::Cpu)?;
+        Ok(Rows {
+            obs: o,
+            act,
+            hist: h,
+            pack,
+        })
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -727,10 +752,10 @@ impl Agent {
         }
         let l = self.config.history_len();
         let (od, ad) = (self.obs_dim, self.act_dim());
-        let q = |net| -> Result<Vec<f32>> {
-            Ok(forward_rows(net, l, od, ad, obs, histories, Some(actions))?.to_vec1::<f32>()?)
-        };
-        let (q1, q2) = (q(&self.nets[1])?, q(&self.nets[2])?);
+        // Packed once for both critics.
+        let rows = Rows::pack(l, od, ad, obs, histories, Some(actions))?;
+        let q1 = rows.forward(&self.nets[1])?.to_vec1::<f32>()?;
+        let q2 = rows.forward(&self.nets[2])?.to_vec1::<f32>()?;
         Ok(q1
             .iter()
             .zip(&q2)
