@@ -357,6 +357,56 @@ pub fn grape_ensemble(
     })
 }
 
+/// The clairvoyant open-loop benchmark at strength `delta`: for each of `n` perturbations
+/// drawn as [`crate::evaluate_open_loop`] draws them (`ChaCha8Rng::seed_from_u64(seed)`,
+/// so the same `seed` gives the same perturbations), GRAPE on that one perturbed system
+/// from each of `starts`, as if the perturbation were known, keeping the best; returns the
+/// statistics of the `n` optimised figures of merit.
+///
+/// Once `H~` is known the dynamics are deterministic, so no controller, open or closed
+/// loop, can do better on that perturbation than its best open-loop sequence: the
+/// per-perturbation optimum bounds every causal policy (the RL agents included) from
+/// above, and its gap to the ensemble-robust open-loop optimum is all that feedback can
+/// gain. L-BFGS finds local optima near the starts, so the returned values estimate that
+/// bound from below (exactly where one of the local optima is the global one): pass the
+/// robust optimum and a few more starts. Runs in parallel over perturbations with rayon,
+/// deterministically.
+pub fn clairvoyant_open_loop(
+    problem: &ControlProblem,
+    starts: &[Vec<f64>],
+    delta: f64,
+    n: usize,
+    seed: u64,
+    config: &GrapeConfig,
+) -> Result<crate::Stats> {
+    use rayon::prelude::*;
+    if n == 0 {
+        return Err(QcontrolError::Empty {
+            what: "evaluation samples",
+        });
+    }
+    if starts.is_empty() {
+        return Err(QcontrolError::Empty {
+            what: "clairvoyant starts",
+        });
+    }
+    for start in starts {
+        problem.check_initial_controls(start)?;
+    }
+    let perturbations = crate::sample_perturbations(problem.h0().dim(), n, seed)?;
+    let values = perturbations
+        .par_iter()
+        .map(|pp| {
+            let mut member =
+                Ensemble::from_perturbations(problem, delta, std::slice::from_ref(pp))?;
+            starts.iter().try_fold(f64::NEG_INFINITY, |best, start| {
+                Ok(best.max(grape_ensemble(&mut member, start, config)?.value))
+            })
+        })
+        .collect::<Result<Vec<f64>>>()?;
+    crate::Stats::of(&values)
+}
+
 fn take_error(prob: &Problem<'_>) -> QcontrolError {
     prob.cache
         .borrow_mut()
@@ -433,6 +483,66 @@ mod tests {
             );
             assert!(r.controls.iter().all(|t| (-5.0..=5.0).contains(t)));
         }
+    }
+
+    #[test]
+    fn clairvoyant_control_recovers_what_no_open_loop_sequence_can() {
+        // 1 qubit at d = 0.5: the nominal optimum loses fidelity on fresh perturbations
+        // (robust GRAPE itself only reaches 0.958 there, docs/results.md), but each known
+        // perturbed system is still controllable in 20 steps, so re-optimising per
+        // perturbation gets back to F ~ 1.
+        let p = ControlProblem::single_qubit().unwrap();
+        let cfg = GrapeConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let nominal = grape(&p, &p.random_controls(&mut rng), &cfg).unwrap();
+        let open = evaluate_open_loop(&p, &nominal.controls, 0.5, 6, 11).unwrap();
+        let start = vec![nominal.controls.clone()];
+        let clair = clairvoyant_open_loop(&p, &start, 0.5, 6, 11, &cfg).unwrap();
+        assert!(open.mean < 0.99, "open loop {open:?}");
+        assert!(clair.min > 0.999, "clairvoyant {clair:?}");
+        assert_eq!(clair.n, 6);
+        // The same seed is the same perturbations: L-BFGS keeps the best point seen, its
+        // start included, so each member can only gain on the open-loop value.
+        let clair_one_iter = clairvoyant_open_loop(
+            &p,
+            &start,
+            0.5,
+            6,
+            11,
+            &GrapeParams {
+                max_iters: 1,
+                ..GrapeParams::default()
+            }
+            .check()
+            .unwrap(),
+        )
+        .unwrap();
+        assert!(clair_one_iter.min >= open.min - 1e-12);
+        assert!(clair_one_iter.mean >= open.mean - 1e-12);
+        // At d = 0 every member is the nominal problem, already at its optimum.
+        let d0 = clairvoyant_open_loop(&p, &start, 0.0, 3, 11, &cfg).unwrap();
+        assert!((d0.mean - nominal.value).abs() < 1e-6 && d0.std < 1e-6);
+        assert!(matches!(
+            clairvoyant_open_loop(&p, &start, 0.5, 0, 11, &cfg),
+            Err(QcontrolError::Empty { .. })
+        ));
+        assert!(matches!(
+            clairvoyant_open_loop(&p, &[], 0.5, 2, 11, &cfg),
+            Err(QcontrolError::Empty { .. })
+        ));
+        assert!(clairvoyant_open_loop(&p, &start, -1.0, 2, 11, &cfg).is_err());
+        // More starts can only help: the best over starts is kept per perturbation.
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let two = vec![nominal.controls.clone(), p.random_controls(&mut rng)];
+        let one_iter = GrapeParams {
+            max_iters: 1,
+            ..GrapeParams::default()
+        }
+        .check()
+        .unwrap();
+        let a = clairvoyant_open_loop(&p, &two[..1], 0.5, 6, 11, &one_iter).unwrap();
+        let b = clairvoyant_open_loop(&p, &two, 0.5, 6, 11, &one_iter).unwrap();
+        assert!(b.mean >= a.mean - 1e-12 && b.min >= a.min - 1e-12);
     }
 
     #[test]

@@ -53,6 +53,11 @@
 //!   GRAPE on the mean over `M` sampled perturbations ([`Ensemble::sampled`]), evaluated
 //!   on fresh ones with [`evaluate_open_loop`]. This open-loop robust controller is the
 //!   comparison the paper lacks for `delta > 0`.
+//! * **Clairvoyant benchmark** ([`clairvoyant_open_loop`]): GRAPE on each evaluation
+//!   perturbation alone, `max_t J(t; H + delta H~^(m))` per `m`. With `H~` known the
+//!   dynamics are deterministic, so this is the most any controller, open or closed loop,
+//!   can reach on that perturbation; `E_m[max_t J] - max_t E_m[J]` is the most feedback can
+//!   add to the robust open-loop optimum (estimated from below: L-BFGS is a local search).
 //! * **SGD** ([`sgd`], Zhang et al. 2019): `v ~ U(0,1)^n`,
 //!   `g = (J(t + h v) - J(t - h v)) / (2h)`, `t <- clip(t + eta g v)`, with `h = 0.01`,
 //!   `eta = 0.01`, 500 iterations by default.
@@ -104,7 +109,10 @@ mod tqa;
 
 pub use ensemble::{Ensemble, PerturbationPair, Stats, evaluate_open_loop, sample_perturbations};
 pub use error::QcontrolError;
-pub use grape::{GrapeConfig, GrapeParams, OptimResult, OptimStatus, grape, grape_ensemble};
+pub use grape::{
+    GrapeConfig, GrapeParams, OptimResult, OptimStatus, clairvoyant_open_loop, grape,
+    grape_ensemble,
+};
 pub use krotov::{KrotovConfig, KrotovParams, KrotovResult, krotov};
 pub use problem::{
     ACTION_BOUND, Bounds, ControlProblem, ControlProblemParams, Objective, QAOA6_INSTANCE_SEED,

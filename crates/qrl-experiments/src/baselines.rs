@@ -22,6 +22,10 @@ pub enum BaselineMethod {
     Grape,
     /// Ensemble-robust GRAPE (sampling-based learning control) at the preset's `d`.
     RobustGrape,
+    /// The clairvoyant ceiling at the preset's `d`: every robust-GRAPE run's controls,
+    /// re-optimised on each evaluation perturbation as if it were known (best kept)
+    /// ([`qcontrol::clairvoyant_open_loop`]). No controller can beat it on average.
+    Clairvoyant,
     /// Zhang et al.'s random-direction finite-difference SGD.
     Sgd,
     /// Krotov-style sequential updates (fidelity objectives).
@@ -122,6 +126,13 @@ pub enum BaselineOutput {
     },
     /// Tables 1-2 style, for the deep-RL methods (`dql`, `pg`).
     Deep(Box<crate::deep::DeepReport>),
+    /// The clairvoyant ceiling beside the robust open-loop controller it starts from.
+    Clairvoyant {
+        /// The robust-GRAPE protocol (every run's controls are a start).
+        robust: qcontrol::BaselineReport,
+        /// Per evaluation perturbation, the optimum with that perturbation known.
+        clairvoyant: qcontrol::Stats,
+    },
 }
 
 /// TQA at a perturbation strength `d > 0`: the nominal (`d = 0`) optimum and an
@@ -144,6 +155,13 @@ pub struct RobustTqa {
     pub robust: qcontrol::Stats,
     /// `sum_i |gamma_i| + |beta_i|` of the robust optimum.
     pub total_duration: f64,
+    /// The clairvoyant benchmark on the same evaluation perturbations
+    /// ([`qcontrol::clairvoyant_open_loop`] from the robust and the nominal optimum, the
+    /// better kept per perturbation): each perturbation
+    /// known and optimised for. No controller can beat a perturbation's own optimum, so
+    /// the gap between this and `robust` is what feedback could gain at most (up to the
+    /// local search's shortfall).
+    pub clairvoyant: qcontrol::Stats,
 }
 
 /// The control problem an `[env]` section describes, as the model-based methods see it
@@ -227,17 +245,25 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
             "only the deep-RL methods (dql, pg) take these",
         ));
     }
+    if opts.method == BaselineMethod::Clairvoyant && env.delta == 0.0 {
+        return Err(ExperimentError::invalid(
+            "env.delta",
+            "the clairvoyant ceiling needs perturbations (d > 0)",
+        ));
+    }
     let problem = control_problem(env)?;
     let method = match opts.method {
         BaselineMethod::Grape => qcontrol::Method::Grape(qcontrol::GrapeParams::default().check()?),
-        BaselineMethod::RobustGrape => qcontrol::Method::RobustGrape {
-            config: qcontrol::GrapeParams::default().check()?,
-            ensemble: qcontrol::EnsembleSpec {
-                delta: env.delta,
-                members: opts.members,
-                seed: opts.seed ^ 0xE75E,
-            },
-        },
+        BaselineMethod::RobustGrape | BaselineMethod::Clairvoyant => {
+            qcontrol::Method::RobustGrape {
+                config: qcontrol::GrapeParams::default().check()?,
+                ensemble: qcontrol::EnsembleSpec {
+                    delta: env.delta,
+                    members: opts.members,
+                    seed: opts.seed ^ 0xE75E,
+                },
+            }
+        }
         BaselineMethod::Sgd => qcontrol::Method::Sgd(qcontrol::SgdParams::default().check()?),
         BaselineMethod::Krotov => {
             qcontrol::Method::Krotov(qcontrol::KrotovParams::default().check()?)
@@ -254,9 +280,27 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
         eval_seed: config.eval.seed,
     }
     .check()?;
-    Ok(BaselineOutput::Protocol(qcontrol::run_baseline(
-        &problem, &method, &protocol,
-    )?))
+    let report = qcontrol::run_baseline(&problem, &method, &protocol)?;
+    if opts.method == BaselineMethod::Clairvoyant {
+        let starts: Vec<Vec<f64>> = report
+            .outcomes
+            .iter()
+            .map(|o| o.result.controls.clone())
+            .collect();
+        let clairvoyant = qcontrol::clairvoyant_open_loop(
+            &problem,
+            &starts,
+            env.delta,
+            opts.eval_samples,
+            config.eval.seed,
+            &qcontrol::GrapeParams::default().check()?,
+        )?;
+        return Ok(BaselineOutput::Clairvoyant {
+            robust: report,
+            clairvoyant,
+        });
+    }
+    Ok(BaselineOutput::Protocol(report))
 }
 
 /// The robust stage of TQA at `delta > 0` (see [`RobustTqa`]): `opts.members`
@@ -279,7 +323,17 @@ fn robust_tqa(
         &nominal.coefficients,
         &qcontrol::GrapeParams::default().check()?,
     )?;
+    // Both optima as starts: at d = 0.05 on qaoa6 each wins on some perturbations.
+    let clairvoyant = qcontrol::clairvoyant_open_loop(
+        problem,
+        &[optimized.controls.clone(), nominal.coefficients.clone()],
+        delta,
+        opts.eval_samples,
+        eval_seed,
+        &qcontrol::GrapeParams::default().check()?,
+    )?;
     Ok(RobustTqa {
+        clairvoyant,
         p: nominal.p,
         delta,
         members: opts.members,
@@ -310,6 +364,23 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
             r.worst,
             r.episodes,
             r.do_nothing
+        ),
+        BaselineOutput::Clairvoyant {
+            robust: r,
+            clairvoyant: c,
+        } => format!(
+            "| method | preset | d (evaluation) | mean ± std (n) | worst | best |\n|---|---|---|---|---|---|\n| robust GRAPE, best of {} runs, open loop | {} | {} | {:.6} | — | — |\n| clairvoyant (each perturbation known, L-BFGS from every run) | {} | {} | {:.6} ± {:.6} ({}) | {:.6} | {:.6} |\n",
+            r.runs,
+            config.name,
+            r.eval_delta,
+            r.best,
+            config.name,
+            r.eval_delta,
+            c.mean,
+            c.std,
+            c.n,
+            c.min,
+            c.max
         ),
         BaselineOutput::Tqa { rows, robust } => {
             let mut s = String::from(
@@ -351,6 +422,10 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
                         r.robust.n,
                         r.total_duration,
                         c.join(", ")
+                    ));
+                    s.push_str(&format!(
+                        "| clairvoyant (each perturbation known, L-BFGS from both optima) | {} | {} | {:.6} ± {:.6} ({}) | — | per perturbation |\n",
+                        r.p, r.delta, r.clairvoyant.mean, r.clairvoyant.std, r.clairvoyant.n
                     ));
                 }
             }

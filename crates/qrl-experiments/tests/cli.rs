@@ -137,6 +137,33 @@ fn baselines_print_table_rows() {
     let row = out.lines().last().unwrap();
     let mean: f64 = row.split('|').nth(5).unwrap().trim().parse().unwrap();
     assert!(mean > 0.999, "{out}");
+    // The clairvoyant ceiling at d = 1 on one qubit: robust GRAPE's open loop cannot hold
+    // every perturbation (0.634 over 500 in docs/results.md), but each known perturbed
+    // system is controllable again (> 0.99 on every one of these 8).
+    let o = qrl(&[
+        "baseline",
+        "clairvoyant",
+        "--preset",
+        "single_qubit_d1",
+        "--runs",
+        "2",
+        "--members",
+        "4",
+        "--eval-samples",
+        "8",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["kind"], "clairvoyant");
+    let open = v["robust"]["best"].as_f64().unwrap();
+    let clair = &v["clairvoyant"];
+    assert_eq!(clair["n"], 8);
+    assert!(open < 0.95, "robust open loop {open}");
+    assert!(clair["min"].as_f64().unwrap() > 0.99, "{clair}");
+    // It needs perturbations.
+    let o = qrl(&["baseline", "clairvoyant", "--preset", "single_qubit_d0"]);
+    assert_fails_naming(&o, "env.delta");
     // TQA needs a QAOA preset: a clear error otherwise.
     let o = qrl(&["baseline", "tqa", "--preset", "single_qubit_d0"]);
     assert_fails_naming(&o, "QAOA");
@@ -170,9 +197,17 @@ fn baselines_print_table_rows() {
     let start = r["nominal_training_value"].as_f64().unwrap();
     let end = r["optimized"]["value"].as_f64().unwrap();
     assert!(end >= start, "{end} < {start}");
-    for k in ["nominal", "robust"] {
+    for k in ["nominal", "robust", "clairvoyant"] {
         let m = r[k]["mean"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&m), "{k}: {m}");
+    }
+    // The clairvoyant stage re-optimises the robust optimum on each of the same evaluation
+    // perturbations, keeping the best point seen: no member can fall below it.
+    assert_eq!(r["clairvoyant"]["n"], 20);
+    for stat in ["mean", "min"] {
+        let clair = r["clairvoyant"][stat].as_f64().unwrap();
+        let robust = r["robust"][stat].as_f64().unwrap();
+        assert!(clair >= robust - 1e-12, "{stat}: {clair} < {robust}");
     }
 }
 

@@ -29,8 +29,9 @@ enum Command {
     /// Run (a shard of) a grid of experiments described in a TOML sweep file.
     Sweep(SweepArgs),
     /// Run a baseline on a preset's problem and print its table row (Tables 1-3): the
-    /// model-based grape, robust-grape, sgd, krotov or tqa (full state, known model), or
-    /// the deep-RL dql or pg (full-state observations, discrete durations).
+    /// model-based grape, robust-grape, sgd, krotov or tqa (full state, known model), the
+    /// clairvoyant ceiling (each perturbation known: what no controller can beat), or the
+    /// deep-RL dql or pg (full-state observations, discrete durations).
     Baseline(BaselineArgs),
     /// Merge run directories into one table (Markdown on stdout, optional CSV).
     Report(ReportArgs),
@@ -150,6 +151,7 @@ struct SweepArgs {
 enum MethodArg {
     Grape,
     RobustGrape,
+    Clairvoyant,
     Sgd,
     Krotov,
     Tqa,
@@ -179,7 +181,8 @@ struct BaselineArgs {
     eval_samples: usize,
     /// TQA depths (repeatable); default 5 7 9 11 13 15 (Table 3). At d > 0, TQA also
     /// scores the nominal optimum on fresh perturbations and refines it on a sampled
-    /// ensemble (robust TQA, the open-loop robust comparison).
+    /// ensemble (robust TQA, the open-loop robust comparison), then re-optimises that for
+    /// each evaluation perturbation as if it were known (the clairvoyant ceiling).
     #[arg(long = "p", value_name = "P")]
     depths: Vec<usize>,
     /// dql/pg: training episodes per run (default: the method's budget for the preset).
@@ -405,6 +408,7 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
     let method = match args.method {
         MethodArg::Grape => BaselineMethod::Grape,
         MethodArg::RobustGrape => BaselineMethod::RobustGrape,
+        MethodArg::Clairvoyant => BaselineMethod::Clairvoyant,
         MethodArg::Sgd => BaselineMethod::Sgd,
         MethodArg::Krotov => BaselineMethod::Krotov,
         MethodArg::Tqa => BaselineMethod::Tqa,
