@@ -353,7 +353,7 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
             r.method, config.name, r.eval_delta, r.runs, r.mean, r.std, r.best, r.converged, r.runs
         ),
         BaselineOutput::Deep(r) => format!(
-            "| method | preset | d (evaluation) | runs | mean | std | best | worst | episodes/run | do nothing |\n|---|---|---|---|---|---|---|---|---|---|\n| {} | {} | {} | {} | {:.6} | {:.6} | {:.6} | {:.6} | {} | {:.6} |\n",
+            "| method | preset | d (evaluation) | runs | mean | std | best | worst | episodes/run | do nothing | best of last 10 % training episodes (mean ± std) |\n|---|---|---|---|---|---|---|---|---|---|---|\n| {} | {} | {} | {} | {:.6} | {:.6} | {:.6} | {:.6} | {} | {:.6} | {:.6} ± {:.6} |\n",
             r.method,
             config.name,
             r.eval_delta,
@@ -363,7 +363,9 @@ pub fn table(config: &ExperimentConfig, out: &BaselineOutput) -> String {
             r.best,
             r.worst,
             r.episodes,
-            r.do_nothing
+            r.do_nothing,
+            r.best_recent_mean,
+            r.best_recent_std
         ),
         BaselineOutput::Clairvoyant {
             robust: r,

@@ -178,6 +178,9 @@ pub struct FullStateEnv {
     reward_scale: f64,
     horizon: usize,
     obs_dim: usize,
+    /// Final fidelity of every episode finished since the last
+    /// [`FullStateEnv::take_episode_fidelities`] (privileged; the agent never sees it).
+    episode_fidelities: Vec<f64>,
 }
 
 impl FullStateEnv {
@@ -219,6 +222,7 @@ impl FullStateEnv {
             reward_scale: 1.0,
             horizon,
             obs_dim: expected + 2,
+            episode_fidelities: Vec::new(),
         })
     }
 
@@ -248,6 +252,13 @@ impl FullStateEnv {
     /// **Privileged:** the fidelity of the current state with the target (evaluation only).
     pub fn fidelity(&self) -> Option<f64> {
         self.env.privileged().fidelity
+    }
+
+    /// **Privileged:** the final fidelity of every episode finished since the last call, in
+    /// order (for reporting only, e.g. Zhang et al.'s best fidelity of the last training
+    /// episodes), and forgets them.
+    pub fn take_episode_fidelities(&mut self) -> Vec<f64> {
+        std::mem::take(&mut self.episode_fidelities)
     }
 
     fn with_clock(&self, mut obs: Vec<f32>) -> Vec<f32> {
@@ -286,10 +297,17 @@ impl DiscreteEnv for FullStateEnv {
             ));
         };
         let step = self.env.step(&[a])?;
+        let done = step.terminated || step.truncated;
+        if done {
+            // `new` refused configs without a target, so every state has a fidelity.
+            if let Some(f) = self.fidelity() {
+                self.episode_fidelities.push(f);
+            }
+        }
         Ok(drl::DiscreteStep {
             observation: self.with_clock(step.observation),
             reward: self.reward_scale * step.reward,
-            done: step.terminated || step.truncated,
+            done,
         })
     }
 }
@@ -442,6 +460,11 @@ pub struct DeepRun {
     /// Mean undiscounted training return of the last 10 % of the training episodes
     /// (exploration included).
     pub final_train_return: f64,
+    /// The largest final fidelity among the last 10 % of the training episodes (exploration
+    /// included): how Zhang et al.'s scripts, the source of the paper's DQL and PG rows,
+    /// report a run ("the best fidelity of the last episodes"), not a deterministic policy's.
+    #[serde(default)]
+    pub best_recent_fidelity: f64,
     /// Durations the deterministic policy applied in the first evaluation episode (at
     /// `d = 0`: the learnt open-loop sequence).
     pub durations: Vec<f64>,
@@ -472,6 +495,13 @@ pub struct DeepReport {
     pub worst: f64,
     /// Mean fidelity of doing nothing (all durations 0) on the same evaluation episodes.
     pub do_nothing: f64,
+    /// Mean over runs of [`DeepRun::best_recent_fidelity`] (Zhang et al.'s way of scoring
+    /// a run, which the paper's DQL and PG rows come from).
+    #[serde(default)]
+    pub best_recent_mean: f64,
+    /// Population standard deviation over runs of [`DeepRun::best_recent_fidelity`].
+    #[serde(default)]
+    pub best_recent_std: f64,
     /// The duration set (action `k` applies `duration_set[k]`).
     pub duration_set: Vec<f64>,
     /// The observed Pauli strings (then the two clock features).
@@ -521,30 +551,38 @@ fn one_run(
     // Training episodes use their own seed stream, apart from the evaluation seeds.
     let episode_seed = splitmix64(seed ^ 0x7EA1_7EA1);
     let (obs_dim, n_actions) = (env.obs_dim(), env.n_actions());
+    // The last 10 % of a training run's episodes (at least one).
+    let recent = |xs: &[f64]| xs[xs.len() - (xs.len() / 10).max(1).min(xs.len())..].to_vec();
     let tail = |returns: &[f64]| {
-        let k = (returns.len() / 10).max(1).min(returns.len());
-        returns[returns.len() - k..].iter().sum::<f64>() / k.max(1) as f64
+        let r = recent(returns);
+        r.iter().sum::<f64>() / r.len().max(1) as f64
     };
-    let (stats, value, first) = match opts.method {
+    let (stats, trained, value, first) = match opts.method {
         DeepMethod::Dql => {
             let mut agent = drl::Dqn::new(opts.dqn.clone().check()?, obs_dim, n_actions, seed)?;
             let stats = agent.train(&mut env, opts.episodes, episode_seed)?;
+            let trained = env.take_episode_fidelities();
             let (value, first) = score(&mut env, eval_seeds, |o| agent.greedy_action(o))?;
-            (stats, value, first)
+            (stats, trained, value, first)
         }
         DeepMethod::Pg => {
             let mut agent =
                 drl::Reinforce::new(opts.pg.clone().check()?, obs_dim, n_actions, seed)?;
             let stats = agent.train(&mut env, opts.episodes, episode_seed)?;
+            let trained = env.take_episode_fidelities();
             let (value, first) = score(&mut env, eval_seeds, |o| agent.greedy_action(o))?;
-            (stats, value, first)
+            (stats, trained, value, first)
         }
     };
+    let best_recent_fidelity = recent(&trained)
+        .into_iter()
+        .fold(f64::NEG_INFINITY, f64::max);
     Ok(DeepRun {
         run,
         seed,
         value,
         final_train_return: tail(&stats.returns),
+        best_recent_fidelity,
         durations: first,
         updates: stats.updates,
     })
@@ -594,6 +632,8 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
         .collect::<Result<Vec<_>>>()?;
     let values: Vec<f64> = outcomes.iter().map(|o| o.value).collect();
     let (mean, std) = crate::runner::mean_std(&values);
+    let recent: Vec<f64> = outcomes.iter().map(|o| o.best_recent_fidelity).collect();
+    let (best_recent_mean, best_recent_std) = crate::runner::mean_std(&recent);
     Ok(DeepReport {
         method: opts.method.name().to_owned(),
         runs: opts.runs,
@@ -605,6 +645,8 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
         best: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         worst: values.iter().copied().fold(f64::INFINITY, f64::min),
         do_nothing,
+        best_recent_mean,
+        best_recent_std,
         duration_set: durations,
         observables: pauli_labels(env_config.n_qubits()),
         options: opts.clone(),
@@ -690,7 +732,28 @@ mod tests {
             }
             let f = env.fidelity().unwrap();
             assert!(f > at_least, "{preset}: {f}");
+            // The episode's final fidelity was recorded once, at its end.
+            assert_eq!(env.take_episode_fidelities(), vec![f]);
+            assert!(env.take_episode_fidelities().is_empty());
         }
+    }
+
+    #[test]
+    fn every_finished_episode_records_its_final_fidelity() {
+        // Doing nothing (duration 0 = index 10) keeps |0>: F = 1/3 against eq. 8's target;
+        // an unfinished episode records nothing.
+        let mut env = env_for("single_qubit_d0");
+        for _ in 0..2 {
+            env.reset(1).unwrap();
+            for _ in 0..20 {
+                env.step(10).unwrap();
+            }
+        }
+        env.reset(2).unwrap();
+        env.step(3).unwrap();
+        let f = env.take_episode_fidelities();
+        assert_eq!(f.len(), 2);
+        assert!(f.iter().all(|x| (x - 1.0 / 3.0).abs() < 1e-9), "{f:?}");
     }
 
     #[test]

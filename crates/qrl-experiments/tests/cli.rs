@@ -265,6 +265,15 @@ fn deep_rl_baselines_print_rows_and_write_json() {
         assert_eq!(v["outcomes"].as_array().unwrap().len(), 2);
         assert_eq!(v["duration_set"].as_array().unwrap().len(), 21);
         assert!((v["mean"].as_f64().unwrap() - mean).abs() < 1e-6);
+        // Zhang et al.'s score, the best final fidelity of the last training episodes, is
+        // reported beside it, per run and as the row's last column.
+        for o in v["outcomes"].as_array().unwrap() {
+            let f = o["best_recent_fidelity"].as_f64().unwrap();
+            assert!(f > 1.0 / 3.0 && f <= 1.0 + 1e-9, "{o}");
+        }
+        let recent = row.split('|').nth(11).unwrap().trim();
+        let recent_mean: f64 = recent.split(' ').next().unwrap().parse().unwrap();
+        assert!((v["best_recent_mean"].as_f64().unwrap() - recent_mean).abs() < 1e-6);
     }
     // Bad input: a clear message naming the cause.
     let o = qrl(&["baseline", "dql", "--preset", "qaoa6", "--runs", "1"]);
