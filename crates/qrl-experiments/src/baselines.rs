@@ -61,6 +61,9 @@ pub struct BaselineOptions {
     pub durations: usize,
     /// Reward scale of `dql`/`pg` (`None`: [`crate::deep::DeepOptions::new`]'s default).
     pub reward_scale: Option<f64>,
+    /// Reward and stopping rule of `dql`/`pg` (`None`: [`crate::deep::RewardProtocol`]'s
+    /// default, the telescoping reward).
+    pub reward_protocol: Option<crate::deep::RewardProtocol>,
     /// `key=value` overrides of the `dql`/`pg` hyperparameters (fields of
     /// [`drl::DqnParams`] or [`drl::ReinforceParams`], values in TOML syntax).
     pub drl_overrides: Vec<String>,
@@ -79,6 +82,7 @@ impl BaselineOptions {
             episodes: None,
             durations: crate::deep::DEFAULT_DURATIONS,
             reward_scale: None,
+            reward_protocol: None,
             drl_overrides: Vec::new(),
         }
     }
@@ -100,6 +104,9 @@ impl BaselineOptions {
         o.durations = self.durations;
         if let Some(c) = self.reward_scale {
             o.reward_scale = c;
+        }
+        if let Some(p) = self.reward_protocol {
+            o.reward_protocol = p;
         }
         match method {
             DeepMethod::Dql => o.dqn = apply_params(&o.dqn, &self.drl_overrides)?,
@@ -239,9 +246,13 @@ pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<Baseline
             config, &deep,
         )?)));
     }
-    if !opts.drl_overrides.is_empty() || opts.episodes.is_some() || opts.reward_scale.is_some() {
+    if !opts.drl_overrides.is_empty()
+        || opts.episodes.is_some()
+        || opts.reward_scale.is_some()
+        || opts.reward_protocol.is_some()
+    {
         return Err(ExperimentError::invalid(
-            "--param/--episodes/--reward-scale",
+            "--param/--episodes/--reward-scale/--reward-protocol",
             "only the deep-RL methods (dql, pg) take these",
         ));
     }

@@ -32,6 +32,12 @@
 //!   `sigma sqrt(2^{N+1}) (sqrt(1 - F_0) - sqrt(1 - F_T))`, a monotone function of the final
 //!   fidelity: maximising the return is maximising `F_T`.
 //!
+//!   Or, with [`RewardProtocol::Zhang2019`], the reward and stopping rule of Zhang et al.'s
+//!   multi-qubit scripts, where the paper's DQL and PG rows come from: after step `t`
+//!   (0-based), `r_t = 0.95^t * 10 F_{t+1}` while `F_{t+1} < 0.999`, and
+//!   `r_t = 0.95^t * 2500` once `F_{t+1} >= 0.999`, which **ends the episode** there; the
+//!   fidelity an episode reports is then the one where it stopped.
+//!
 //! # The protocol ([`run`])
 //!
 //! Each of `runs` runs trains a fresh agent from its own seed for `episodes` episodes and
@@ -42,8 +48,10 @@
 //! (`splitmix64(eval.seed ^ splitmix64(i))`), so the comparison with the other methods uses
 //! common random numbers. The report gives the mean, population standard deviation, best
 //! and worst over runs (a row of Tables 1-2), beside the do-nothing fidelity (all durations
-//! 0) on the same episodes. Runs are spread over threads (rayon) but each depends only on
-//! its seed.
+//! 0) on the same episodes, and Zhang et al.'s score ([`DeepRun::best_recent_fidelity`]:
+//! the best final fidelity among the last 10 % of the training episodes, sampled actions
+//! included; their scripts take the best of the last 10 of 500). Runs are spread over
+//! threads (rayon) but each depends only on its seed.
 
 use drl::DiscreteEnv;
 use qenv::{ControlEnv, Env};
@@ -60,6 +68,22 @@ pub const DEFAULT_DURATIONS: usize = 21;
 
 /// Largest qubit count with full-state observations (`4^4 - 1 = 255` expectations).
 pub const MAX_FULL_STATE_QUBITS: usize = 4;
+
+/// The reward (and stopping rule) of the full-state task.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardProtocol {
+    /// The preset's state-transfer reward on the full Bloch vector, which telescopes to a
+    /// monotone function of the final fidelity; every episode lasts `2p` steps. The default.
+    #[default]
+    Telescoping,
+    /// Zhang et al. (2019)'s: `0.95^t * 10 F` per step, `0.95^t * 2500` and the episode's end
+    /// once `F >= 0.999` (see the [module docs](self)).
+    Zhang2019,
+}
+
+/// [`RewardProtocol::Zhang2019`]'s fidelity threshold, which ends an episode.
+pub const ZHANG_THRESHOLD: f64 = 0.999;
 
 /// Which deep-RL method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -176,6 +200,7 @@ pub struct FullStateEnv {
     env: ControlEnv,
     durations: Vec<f64>,
     reward_scale: f64,
+    protocol: RewardProtocol,
     horizon: usize,
     obs_dim: usize,
     /// Final fidelity of every episode finished since the last
@@ -220,6 +245,7 @@ impl FullStateEnv {
             env: ControlEnv::new(config)?,
             durations,
             reward_scale: 1.0,
+            protocol: RewardProtocol::Telescoping,
             horizon,
             obs_dim: expected + 2,
             episode_fidelities: Vec::new(),
@@ -237,6 +263,13 @@ impl FullStateEnv {
         }
         self.reward_scale = scale;
         Ok(self)
+    }
+
+    /// Uses `protocol`'s reward and stopping rule ([`RewardProtocol::Telescoping`] by
+    /// default).
+    pub fn with_reward_protocol(mut self, protocol: RewardProtocol) -> Self {
+        self.protocol = protocol;
+        self
     }
 
     /// The duration set: action `k` applies `durations()[k]`.
@@ -296,17 +329,28 @@ impl DiscreteEnv for FullStateEnv {
                 ),
             ));
         };
+        let t = self.env.t();
         let step = self.env.step(&[a])?;
-        let done = step.terminated || step.truncated;
-        if done {
-            // `new` refused configs without a target, so every state has a fidelity.
-            if let Some(f) = self.fidelity() {
-                self.episode_fidelities.push(f);
+        // `new` refused configs without a target, so every state has a fidelity.
+        let fidelity = self.fidelity().unwrap_or(0.0);
+        let (reward, stop) = match self.protocol {
+            RewardProtocol::Telescoping => (step.reward, false),
+            RewardProtocol::Zhang2019 => {
+                let discount = 0.95f64.powi(t as i32);
+                if fidelity >= ZHANG_THRESHOLD {
+                    (discount * 2500.0, true)
+                } else {
+                    (discount * 10.0 * fidelity, false)
+                }
             }
+        };
+        let done = stop || step.terminated || step.truncated;
+        if done {
+            self.episode_fidelities.push(fidelity);
         }
         Ok(drl::DiscreteStep {
             observation: self.with_clock(step.observation),
-            reward: self.reward_scale * step.reward,
+            reward: self.reward_scale * reward,
             done,
         })
     }
@@ -363,6 +407,9 @@ pub struct DeepOptions {
     /// possible return of both tasks to about 12-16: 1 for one qubit
     /// (`10 * 2 * sqrt(2/3) = 16.3`), 10 for two (`10 * 3.5 * sqrt(8 (1 - 0.98507)) = 12.1`).
     pub reward_scale: f64,
+    /// The reward and stopping rule (serde default: [`RewardProtocol::Telescoping`]).
+    #[serde(default)]
+    pub reward_protocol: RewardProtocol,
     /// Episodes each run is scored on at `d > 0` (one suffices at `d = 0`).
     pub eval_samples: usize,
     /// DQN hyperparameters (used when `method` is `dql`).
@@ -394,6 +441,7 @@ impl DeepOptions {
                 EnvPreset::SingleQubit => 1.0,
                 _ => 10.0,
             },
+            reward_protocol: RewardProtocol::Telescoping,
             eval_samples: 500,
             dqn: dqn_defaults(episodes, horizon),
             pg: pg_defaults(),
@@ -546,7 +594,8 @@ fn one_run(
     run: usize,
 ) -> Result<DeepRun> {
     let mut env = FullStateEnv::new(config.clone(), durations.to_vec())?
-        .with_reward_scale(opts.reward_scale)?;
+        .with_reward_scale(opts.reward_scale)?
+        .with_reward_protocol(opts.reward_protocol);
     let seed = splitmix64(opts.seed ^ splitmix64(run as u64));
     // Training episodes use their own seed stream, apart from the evaluation seeds.
     let episode_seed = splitmix64(seed ^ 0x7EA1_7EA1);
@@ -736,6 +785,44 @@ mod tests {
             assert_eq!(env.take_episode_fidelities(), vec![f]);
             assert!(env.take_episode_fidelities().is_empty());
         }
+    }
+
+    #[test]
+    fn zhang_protocol_pays_fidelity_and_stops_at_the_threshold() {
+        // The beam-search sequence of the test above reaches F > 0.99995 in six steps on two
+        // qubits; under Zhang et al.'s rule the episode ends at the first step with
+        // F >= 0.999, paying 0.95^t 2500 there and 0.95^t 10 F before.
+        let mut env = env_for("two_qubit_d0").with_reward_protocol(RewardProtocol::Zhang2019);
+        env.reset(0).unwrap();
+        let index = |env: &FullStateEnv, d: f64| env.durations().iter().position(|&x| x == d);
+        let mut stopped_at = None;
+        for (t, d) in [-3.0, 1.0, 3.0, 4.5, 0.0, 1.5].into_iter().enumerate() {
+            let s = env.step(index(&env, d).unwrap()).unwrap();
+            let f = env.fidelity().unwrap();
+            let discount = 0.95f64.powi(t as i32);
+            if f >= ZHANG_THRESHOLD {
+                assert!((s.reward - discount * 2500.0).abs() < 1e-9);
+                assert!(s.done);
+                stopped_at = Some(t);
+                break;
+            }
+            assert!((s.reward - discount * 10.0 * f).abs() < 1e-9, "t = {t}");
+            assert!(!s.done, "t = {t}: F = {f}");
+        }
+        assert!(stopped_at.is_some(), "the sequence passes the threshold");
+        let recorded = env.take_episode_fidelities();
+        assert_eq!(recorded.len(), 1);
+        assert!(recorded[0] >= ZHANG_THRESHOLD);
+        // Doing nothing never reaches it: 20 steps of 10 F = 10 * 0.98507, discounted.
+        env.reset(0).unwrap();
+        let mut total = 0.0;
+        for t in 0..20 {
+            let s = env.step(index(&env, 0.0).unwrap()).unwrap();
+            total += s.reward;
+            assert_eq!(s.done, t == 19);
+        }
+        let expected: f64 = (0..20).map(|t| 0.95f64.powi(t) * 10.0 * 0.985_071).sum();
+        assert!((total - expected).abs() < 1e-4, "{total} vs {expected}");
     }
 
     #[test]

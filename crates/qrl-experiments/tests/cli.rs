@@ -306,6 +306,15 @@ fn deep_rl_baselines_print_rows_and_write_json() {
         "5",
     ]);
     assert_fails_naming(&o, "dql, pg");
+    let o = qrl(&[
+        "baseline",
+        "grape",
+        "--preset",
+        "single_qubit_d0",
+        "--reward-protocol",
+        "zhang2019",
+    ]);
+    assert_fails_naming(&o, "dql, pg");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -159,6 +159,12 @@ enum MethodArg {
     Pg,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum RewardProtocolArg {
+    Telescoping,
+    Zhang2019,
+}
+
 #[derive(Args)]
 struct BaselineArgs {
     /// The method.
@@ -194,6 +200,11 @@ struct BaselineArgs {
     /// dql/pg: factor applied to every reward (default 1 for one qubit, 10 for more).
     #[arg(long, value_name = "C")]
     reward_scale: Option<f64>,
+    /// dql/pg: reward and stopping rule: `telescoping` (default; every episode lasts 2p
+    /// steps) or `zhang2019` (Zhang et al.'s: 10 F per step, 2500 and the end of the
+    /// episode once F >= 0.999, both discounted by 0.95^t).
+    #[arg(long, value_enum, value_name = "PROTOCOL")]
+    reward_protocol: Option<RewardProtocolArg>,
     /// dql/pg: override a hyperparameter of drl's DqnParams / ReinforceParams, e.g.
     /// `--param lr=3e-4 --param hidden=[128,128]`.
     #[arg(long = "param", value_name = "KEY=VALUE")]
@@ -426,6 +437,10 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
     opts.episodes = args.episodes;
     opts.durations = args.durations;
     opts.reward_scale = args.reward_scale;
+    opts.reward_protocol = args.reward_protocol.map(|p| match p {
+        RewardProtocolArg::Telescoping => qrl_experiments::deep::RewardProtocol::Telescoping,
+        RewardProtocolArg::Zhang2019 => qrl_experiments::deep::RewardProtocol::Zhang2019,
+    });
     opts.drl_overrides = args.params.clone();
     let out = baselines::run(&config, &opts)?;
     let text = serde_json::to_string_pretty(&out)?;
