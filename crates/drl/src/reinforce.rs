@@ -88,6 +88,15 @@ impl ReinforceParams {
         if self.batch_episodes == 0 {
             return Err(invalid("batch_episodes", 0, ">= 1"));
         }
+        // The per-step baseline of a one-episode batch is that episode's own return at each
+        // step, so every advantage would be 0 and the policy would never learn.
+        if self.batch_episodes == 1 && self.baseline == Baseline::PerStep {
+            return Err(invalid(
+                "batch_episodes",
+                1,
+                ">= 2 with the per_step baseline (one episode is its own baseline: every advantage 0); or baseline = mean_return / none",
+            ));
+        }
         if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {
             return Err(invalid("entropy_coef", self.entropy_coef, "finite, >= 0"));
         }
@@ -424,6 +433,23 @@ mod tests {
                 ..base.clone()
             }),
             "batch_episodes"
+        );
+        assert_eq!(
+            bad(ReinforceParams {
+                batch_episodes: 1,
+                baseline: Baseline::PerStep,
+                ..base.clone()
+            }),
+            "batch_episodes"
+        );
+        assert!(
+            ReinforceParams {
+                batch_episodes: 1,
+                baseline: Baseline::MeanReturn,
+                ..base.clone()
+            }
+            .check()
+            .is_ok()
         );
         assert_eq!(
             bad(ReinforceParams {
