@@ -42,7 +42,11 @@ fn shipped_sweep_files_expand_into_valid_jobs() {
     let total = all_names.len();
     all_names.sort_unstable();
     all_names.dedup();
-    assert_eq!(all_names.len(), total, "job names collide across sweep files");
+    assert_eq!(
+        all_names.len(),
+        total,
+        "job names collide across sweep files"
+    );
     assert!(
         files >= 4,
         "expected the paper's sweep files, found {files}"
