@@ -77,8 +77,8 @@ pub enum RewardProtocol {
     /// monotone function of the final fidelity; every episode lasts `2p` steps. The default.
     #[default]
     Telescoping,
-    /// Zhang et al. (2019)'s: `0.95^t * 10 F` per step, `0.95^t * 2500` and the episode's end
-    /// once `F >= 0.999` (see the [module docs](self)).
+    /// Zhang et al. (2019)'s: `0.95^t * 10 F` per step, or `0.95^t * 2500` instead once
+    /// `F >= 0.999`, which ends the episode (see the [module docs](self)).
     Zhang2019,
 }
 
