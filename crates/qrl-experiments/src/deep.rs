@@ -331,22 +331,25 @@ impl DiscreteEnv for FullStateEnv {
         };
         let t = self.env.t();
         let step = self.env.step(&[a])?;
-        // `new` refused configs without a target, so every state has a fidelity.
-        let fidelity = self.fidelity().unwrap_or(0.0);
+        // `new` refused configs without a target, so every state has a fidelity; it is
+        // computed only where the protocol or the episode's end needs it.
+        let fidelity = |env: &Self| env.fidelity().unwrap_or(0.0);
         let (reward, stop) = match self.protocol {
             RewardProtocol::Telescoping => (step.reward, false),
             RewardProtocol::Zhang2019 => {
                 let discount = 0.95f64.powi(t as i32);
-                if fidelity >= ZHANG_THRESHOLD {
+                let f = fidelity(self);
+                if f >= ZHANG_THRESHOLD {
                     (discount * 2500.0, true)
                 } else {
-                    (discount * 10.0 * fidelity, false)
+                    (discount * 10.0 * f, false)
                 }
             }
         };
         let done = stop || step.terminated || step.truncated;
         if done {
-            self.episode_fidelities.push(fidelity);
+            let f = fidelity(self);
+            self.episode_fidelities.push(f);
         }
         Ok(drl::DiscreteStep {
             observation: self.with_clock(step.observation),
