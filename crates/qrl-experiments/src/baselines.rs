@@ -24,7 +24,8 @@ pub enum BaselineMethod {
     RobustGrape,
     /// The clairvoyant ceiling at the preset's `d`: every robust-GRAPE run's controls,
     /// re-optimised on each evaluation perturbation as if it were known (best kept)
-    /// ([`qcontrol::clairvoyant_open_loop`]). No controller can beat it on average.
+    /// ([`qcontrol::clairvoyant_open_loop`]): a lower estimate of the per-perturbation
+    /// optimum, which no controller can beat on average.
     Clairvoyant,
     /// Zhang et al.'s random-direction finite-difference SGD.
     Sgd,

@@ -30,7 +30,8 @@ enum Command {
     Sweep(SweepArgs),
     /// Run a baseline on a preset's problem and print its table row (Tables 1-3): the
     /// model-based grape, robust-grape, sgd, krotov or tqa (full state, known model), the
-    /// clairvoyant ceiling (each perturbation known: what no controller can beat), or the
+    /// clairvoyant ceiling (each perturbation known: a lower estimate of what no controller
+    /// can beat), or the
     /// deep-RL dql or pg (full-state observations, discrete durations).
     Baseline(BaselineArgs),
     /// Merge run directories into one table (Markdown on stdout, optional CSV).
@@ -201,8 +202,8 @@ struct BaselineArgs {
     #[arg(long, value_name = "C")]
     reward_scale: Option<f64>,
     /// dql/pg: reward and stopping rule: `telescoping` (default; every episode lasts 2p
-    /// steps) or `zhang2019` (Zhang et al.'s: 10 F per step, 2500 and the end of the
-    /// episode once F >= 0.999, both discounted by 0.95^t).
+    /// steps) or `zhang2019` (Zhang et al.'s: 10 F per step, or 2500 instead once
+    /// F >= 0.999, which ends the episode; both discounted by 0.95^t).
     #[arg(long, value_enum, value_name = "PROTOCOL")]
     reward_protocol: Option<RewardProtocolArg>,
     /// dql/pg: override a hyperparameter of drl's DqnParams / ReinforceParams, e.g.
