@@ -37,6 +37,10 @@
 //!   (0-based), `r_t = 0.95^t * 10 F_{t+1}` while `F_{t+1} < 0.999`, and
 //!   `r_t = 0.95^t * 2500` once `F_{t+1} >= 0.999`, which **ends the episode** there; the
 //!   fidelity an episode reports is then the one where it stopped.
+//!   [`RewardProtocol::Zhang2019SingleQubit`] is their 1-qubit scripts' rule instead:
+//!   `r_t = 10 [F_{t+1} > 0.5] + 100 [F_{t+1} > 0.9] + 5000 [F_{t+1} > 0.99]`
+//!   (undiscounted; the terms add up), and the episode ends at the first step with
+//!   `F_{t+1} > 0.99`.
 //!
 //! # The protocol ([`run`])
 //!
@@ -80,10 +84,18 @@ pub enum RewardProtocol {
     /// Zhang et al. (2019)'s: `0.95^t * 10 F` per step, or `0.95^t * 2500` instead once
     /// `F >= 0.999`, which ends the episode (see the [module docs](self)).
     Zhang2019,
+    /// Zhang et al. (2019)'s 1-qubit scripts': `10 [F > 0.5] + 100 [F > 0.9] +
+    /// 5000 [F > 0.99]` per step; the episode ends once `F > 0.99` (see the
+    /// [module docs](self)).
+    Zhang2019SingleQubit,
 }
 
 /// [`RewardProtocol::Zhang2019`]'s fidelity threshold, which ends an episode.
 pub const ZHANG_THRESHOLD: f64 = 0.999;
+
+/// [`RewardProtocol::Zhang2019SingleQubit`]'s thresholds and the reward each adds when
+/// the fidelity after a step exceeds it (strictly); the last one also ends the episode.
+pub const ZHANG_SINGLE_QUBIT_STEPS: [(f64, f64); 3] = [(0.5, 10.0), (0.9, 100.0), (0.99, 5000.0)];
 
 /// Which deep-RL method.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -344,6 +356,16 @@ impl DiscreteEnv for FullStateEnv {
                 } else {
                     (discount * 10.0 * f, false)
                 }
+            }
+            RewardProtocol::Zhang2019SingleQubit => {
+                let f = fidelity(self);
+                let reward = ZHANG_SINGLE_QUBIT_STEPS
+                    .iter()
+                    .filter(|(threshold, _)| f > *threshold)
+                    .map(|(_, pay)| pay)
+                    .sum();
+                let (last, _) = ZHANG_SINGLE_QUBIT_STEPS[ZHANG_SINGLE_QUBIT_STEPS.len() - 1];
+                (reward, f > last)
             }
         };
         let done = stop || step.terminated || step.truncated;
@@ -788,6 +810,46 @@ mod tests {
             assert_eq!(env.take_episode_fidelities(), vec![f]);
             assert!(env.take_episode_fidelities().is_empty());
         }
+    }
+
+    #[test]
+    fn zhang_single_qubit_protocol_pays_thresholds_and_stops_above_0_99() {
+        // The 1-qubit beam-search sequence above passes F = 0.5, 0.9 and 0.99 on its way to
+        // F > 0.99999; each step pays the sum of the thresholds its fidelity exceeds, the
+        // first above 0.99 pays 5110 and ends the episode.
+        let mut env =
+            env_for("single_qubit_d0").with_reward_protocol(RewardProtocol::Zhang2019SingleQubit);
+        env.reset(0).unwrap();
+        let index = |env: &FullStateEnv, d: f64| env.durations().iter().position(|&x| x == d);
+        let seq = [-4.5, 4.0, -3.5, -2.0, 4.5, 1.5, -4.5, 0.0, -3.0, 0.0, 1.5];
+        let (mut stopped, mut paid_middle) = (None, false);
+        for (t, d) in seq.into_iter().enumerate() {
+            let s = env.step(index(&env, d).unwrap()).unwrap();
+            let f = env.fidelity().unwrap();
+            let expected = match f {
+                f if f > 0.99 => 5110.0,
+                f if f > 0.9 => 110.0,
+                f if f > 0.5 => 10.0,
+                _ => 0.0,
+            };
+            paid_middle |= expected == 10.0 || expected == 110.0;
+            assert_eq!(s.reward, expected, "t = {t}: F = {f}");
+            assert_eq!(s.done, f > 0.99, "t = {t}: F = {f}");
+            if s.done {
+                stopped = Some(f);
+                break;
+            }
+        }
+        let f = stopped.expect("the sequence passes F = 0.99");
+        assert!(paid_middle, "some step paid a lower threshold only");
+        assert_eq!(env.take_episode_fidelities(), vec![f]);
+        // Doing nothing keeps F = 1/3, below every threshold: no reward, all 20 steps.
+        env.reset(0).unwrap();
+        for t in 0..20 {
+            let s = env.step(index(&env, 0.0).unwrap()).unwrap();
+            assert_eq!((s.reward, s.done), (0.0, t == 19));
+        }
+        assert!((env.fidelity().unwrap() - 1.0 / 3.0).abs() < 1e-12);
     }
 
     #[test]

@@ -164,6 +164,7 @@ enum MethodArg {
 enum RewardProtocolArg {
     Telescoping,
     Zhang2019,
+    Zhang2019SingleQubit,
 }
 
 #[derive(Args)]
@@ -203,7 +204,9 @@ struct BaselineArgs {
     reward_scale: Option<f64>,
     /// dql/pg: reward and stopping rule: `telescoping` (default; every episode lasts 2p
     /// steps) or `zhang2019` (Zhang et al.'s: 10 F per step, or 2500 instead once
-    /// F >= 0.999, which ends the episode; both discounted by 0.95^t).
+    /// F >= 0.999, which ends the episode; both discounted by 0.95^t) or
+    /// `zhang2019-single-qubit` (their 1-qubit rule: 10 [F > 0.5] + 100 [F > 0.9] +
+    /// 5000 [F > 0.99] per step, ending the episode once F > 0.99).
     #[arg(long, value_enum, value_name = "PROTOCOL")]
     reward_protocol: Option<RewardProtocolArg>,
     /// dql/pg: override a hyperparameter of drl's DqnParams / ReinforceParams, e.g.
@@ -441,6 +444,9 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
     opts.reward_protocol = args.reward_protocol.map(|p| match p {
         RewardProtocolArg::Telescoping => qrl_experiments::deep::RewardProtocol::Telescoping,
         RewardProtocolArg::Zhang2019 => qrl_experiments::deep::RewardProtocol::Zhang2019,
+        RewardProtocolArg::Zhang2019SingleQubit => {
+            qrl_experiments::deep::RewardProtocol::Zhang2019SingleQubit
+        }
     });
     opts.drl_overrides = args.params.clone();
     let out = baselines::run(&config, &opts)?;
