@@ -176,6 +176,20 @@ impl ConsoleProgress {
         }
     }
 
+    /// Prints `line` to stdout. If stdout is gone (a closed pipe, a full disk) the
+    /// observer falls silent instead of failing: training goes on, and its record is the
+    /// run directory, not the console.
+    fn print_line(&mut self, line: &str) {
+        use std::io::Write;
+        let mut stdout = std::io::stdout().lock();
+        if writeln!(stdout, "{line}")
+            .and_then(|()| stdout.flush())
+            .is_err()
+        {
+            self.verbosity = Verbosity::Quiet;
+        }
+    }
+
     /// Finishes the bar, leaving the last line on screen.
     pub fn finish(&self) {
         if let Some(bar) = &self.bar {
@@ -202,7 +216,8 @@ impl Observer for ConsoleProgress {
         match self.verbosity {
             Verbosity::Quiet => {}
             Verbosity::Json => {
-                println!("{}", serde_json::to_string(r)?);
+                let line = serde_json::to_string(r)?;
+                self.print_line(&line);
             }
             Verbosity::Normal => {
                 let line = format!(
@@ -219,7 +234,7 @@ impl Observer for ConsoleProgress {
                 // indicatif drops `println` on a hidden bar (output not a terminal).
                 match &self.bar {
                     Some(bar) if !bar.is_hidden() => bar.println(line),
-                    _ => println!("{line}"),
+                    _ => self.print_line(&line),
                 }
             }
         }

@@ -410,3 +410,38 @@ fn bad_input_is_reported_clearly() {
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Runs `qrl args` with its stdout a pipe whose reader is already gone (`qrl ... | head`
+/// after `head` exited): every write to stdout fails with a broken pipe.
+fn qrl_with_closed_stdout(args: &[&str]) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_qrl"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the qrl binary runs");
+    drop(child.stdout.take());
+    child.wait_with_output().expect("qrl finishes")
+}
+
+#[test]
+fn a_closed_stdout_ends_printing_quietly_and_training_goes_on() {
+    // Printing a result into a closed pipe exits 0 without a panic (as SIGPIPE would).
+    let o = qrl_with_closed_stdout(&["presets"]);
+    assert!(o.status.success(), "{:?}: {}", o.status, stderr(&o));
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+    // Progress lines (`--json`: one per epoch) into a closed pipe: the run still trains
+    // to the end and writes its run directory.
+    let dir = tmp("pipe");
+    let run = dir.join("run");
+    let run_s = run.to_str().unwrap();
+    let mut args = train_args(run_s, &[]);
+    args.retain(|a| *a != "--quiet");
+    args.push("--json");
+    let o = qrl_with_closed_stdout(&args);
+    assert!(o.status.success(), "{:?}: {}", o.status, stderr(&o));
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+    assert!(run.join("summary.json").is_file());
+    assert!(run.join("eval.json").is_file());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -9,6 +9,44 @@ use qrl_experiments::{
     ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, presets, report, run,
 };
 
+/// `println!` to stdout, except that a closed pipe (`qrl report ... | head`) ends the
+/// program quietly instead of panicking.
+macro_rules! outln {
+    ($($arg:tt)*) => { write_stdout(&format!($($arg)*), true) };
+}
+
+/// `print!` to stdout, with [`outln!`]'s handling of a closed pipe.
+macro_rules! out {
+    ($($arg:tt)*) => { write_stdout(&format!($($arg)*), false) };
+}
+
+/// Writes `text` (and a newline) to stdout. The reader having gone away (broken pipe) is
+/// the usual end of `| head`: exit 0 as the shell's SIGPIPE default would, with nothing
+/// lost (run directories are written before anything is printed). Other write errors
+/// exit 1 with a message.
+fn write_stdout(text: &str, newline: bool) {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    let written = stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| {
+            if newline {
+                stdout.write_all(b"\n")
+            } else {
+                Ok(())
+            }
+        })
+        .and_then(|()| stdout.flush());
+    match written {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
+        Err(e) => {
+            eprintln!("error: writing to stdout: {e}");
+            std::process::exit(1);
+        }
+    }
+}
+
 /// Robust quantum control by reinforcement learning from partial observations.
 ///
 /// Every experiment of the paper (arXiv 2206.14420) is a preset: `qrl presets` lists them.
@@ -270,10 +308,10 @@ fn load_config(args: &ConfigArgs) -> Result<ExperimentConfig, ExperimentError> {
 
 fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), ExperimentError> {
     if json {
-        println!("{}", serde_json::to_string(outcome)?);
+        outln!("{}", serde_json::to_string(outcome)?);
         return Ok(());
     }
-    println!(
+    outln!(
         "run {}: {} trajectories, {} updates, {:.0} s{}",
         outcome.run_dir.display(),
         outcome.trajectories,
@@ -286,13 +324,17 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
         }
     );
     if let Some(e) = &outcome.eval {
-        println!(
+        outln!(
             "evaluation over {} trajectories: agent {:.4} ± {:.4} | do nothing {:.4} | random {:.4}",
-            e.agent.n, e.agent.mean, e.agent.std, e.do_nothing.mean, e.random.mean
+            e.agent.n,
+            e.agent.mean,
+            e.agent.std,
+            e.do_nothing.mean,
+            e.random.mean
         );
     }
     for p in &outcome.plots {
-        println!("plot: {}", p.display());
+        outln!("plot: {}", p.display());
     }
     Ok(())
 }
@@ -342,7 +384,7 @@ fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
         for &d in &deltas {
             let summary = run::evaluate_run(dir, d, &args.set)?;
             if !args.json {
-                println!(
+                outln!(
                     "{}  d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
                     dir.display(),
                     summary.agent.delta,
@@ -363,7 +405,7 @@ fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
     }
     let text = serde_json::to_string_pretty(&results)?;
     if args.json {
-        println!("{text}");
+        outln!("{text}");
     }
     if let Some(path) = &args.output {
         fsio::write_atomic(path, text.as_bytes())?;
@@ -371,7 +413,7 @@ fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
     if let Some(stem) = &args.plot {
         for p in run::plot_evaluations(stem, &results)? {
             if !args.json {
-                println!("plot: {}", p.display());
+                outln!("plot: {}", p.display());
             }
         }
     }
@@ -390,7 +432,7 @@ fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
     for job in jobs.into_iter().filter(|j| shard.contains(j.index)) {
         let dir = args.out.join(&job.name);
         let paths = fsio::RunPaths::new(&dir);
-        println!(
+        outln!(
             "job {}/{}: {} -> {}",
             job.index + 1,
             total,
@@ -404,7 +446,7 @@ fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
             let done: run::TrainOutcome =
                 serde_json::from_slice(&fsio::read(&paths.summary_json())?)?;
             if done.finished {
-                println!("  already finished, skipped");
+                outln!("  already finished, skipped");
                 continue;
             }
         }
@@ -452,9 +494,9 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
     let out = baselines::run(&config, &opts)?;
     let text = serde_json::to_string_pretty(&out)?;
     if args.json {
-        println!("{text}");
+        outln!("{text}");
     } else {
-        print!("{}", baselines::table(&config, &out));
+        out!("{}", baselines::table(&config, &out));
     }
     if let Some(path) = &args.output {
         fsio::write_atomic(path, text.as_bytes())?;
@@ -464,7 +506,7 @@ fn baseline(args: BaselineArgs) -> Result<(), ExperimentError> {
 
 fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
     let rows = report::collect(&args.dirs)?;
-    print!("{}", report::markdown(&rows));
+    out!("{}", report::markdown(&rows));
     if let Some(path) = &args.csv {
         fsio::write_atomic(path, report::csv(&rows).as_bytes())?;
     }
@@ -473,7 +515,7 @@ fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
             qrl_experiments::envs::metric_name(&r.config.env)
         });
         for p in report::plot_curves(stem, &rows, metric)? {
-            println!("  plot: {}", p.display());
+            outln!("  plot: {}", p.display());
         }
     }
     Ok(())
@@ -492,9 +534,9 @@ fn main() -> ExitCode {
             qrl_experiments::diagnose::critic_check(&a.run_dir, a.delta, a.episode_seed, a.fd_step)
                 .and_then(|c| {
                     if a.json {
-                        println!("{}", serde_json::to_string_pretty(&c)?);
+                        outln!("{}", serde_json::to_string_pretty(&c)?);
                     } else {
-                        print!("{}", c.to_markdown());
+                        out!("{}", c.to_markdown());
                     }
                     Ok(())
                 })
@@ -502,15 +544,15 @@ fn main() -> ExitCode {
         Command::Presets => {
             for p in presets::list() {
                 if p.overrides.is_empty() {
-                    println!("{}", p.name);
+                    outln!("{}", p.name);
                 } else {
-                    println!("{:<34} {} + {}", p.name, p.base, p.overrides.join(" "));
+                    outln!("{:<34} {} + {}", p.name, p.base, p.overrides.join(" "));
                 }
             }
             Ok(())
         }
         Command::ShowConfig(a) => load_config(&a).and_then(|c| {
-            print!("{}", c.to_toml_string()?);
+            out!("{}", c.to_toml_string()?);
             Ok(())
         }),
     };
