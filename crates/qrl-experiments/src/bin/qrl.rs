@@ -21,9 +21,10 @@ macro_rules! out {
 }
 
 /// Writes `text` (and a newline) to stdout. The reader having gone away (broken pipe) is
-/// the usual end of `| head`: exit 0 as the shell's SIGPIPE default would, with nothing
-/// lost (run directories are written before anything is printed). Other write errors
-/// exit 1 with a message.
+/// the usual end of `| head`: exit 0, as the shell's SIGPIPE default would stop a C tool.
+/// `train`, `eval` and `baseline` print after writing their outputs, so nothing is lost;
+/// a sweep stops before its next job (the finished ones are kept; rerunning it resumes).
+/// Other write errors exit 1 with a message.
 fn write_stdout(text: &str, newline: bool) {
     use std::io::Write;
     let mut stdout = std::io::stdout().lock();
