@@ -426,13 +426,29 @@ fn qrl_with_closed_stdout(args: &[&str]) -> Output {
 
 #[test]
 fn a_closed_stdout_ends_printing_quietly_and_training_goes_on() {
-    // Printing a result into a closed pipe exits 0 without a panic (as SIGPIPE would).
+    // Printing into a closed pipe: no panic, exit 0, and the files still written.
+    let dir = tmp("pipe");
     let o = qrl_with_closed_stdout(&["presets"]);
     assert!(o.status.success(), "{:?}: {}", o.status, stderr(&o));
     assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+    let json = dir.join("grape.json");
+    let o = qrl_with_closed_stdout(&[
+        "baseline",
+        "grape",
+        "--preset",
+        "single_qubit_d0",
+        "--runs",
+        "2",
+        "--output",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{:?}: {}", o.status, stderr(&o));
+    assert!(
+        json.is_file(),
+        "--output written after the table was dropped"
+    );
     // Progress lines (`--json`: one per epoch) into a closed pipe: the run still trains
     // to the end and writes its run directory.
-    let dir = tmp("pipe");
     let run = dir.join("run");
     let run_s = run.to_str().unwrap();
     let mut args = train_args(run_s, &[]);

@@ -9,8 +9,8 @@ use qrl_experiments::{
     ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, presets, report, run,
 };
 
-/// `println!` to stdout, except that a closed pipe (`qrl report ... | head`) ends the
-/// program quietly instead of panicking.
+/// `println!` to stdout, except that a closed pipe (`qrl report ... | head`) silences
+/// stdout instead of panicking (see [`write_stdout`]).
 macro_rules! outln {
     ($($arg:tt)*) => { write_stdout(&format!($($arg)*), true) };
 }
@@ -20,13 +20,20 @@ macro_rules! out {
     ($($arg:tt)*) => { write_stdout(&format!($($arg)*), false) };
 }
 
-/// Writes `text` (and a newline) to stdout. The reader having gone away (broken pipe) is
-/// the usual end of `| head`: exit 0, as the shell's SIGPIPE default would stop a C tool.
-/// `train`, `eval` and `baseline` print after writing their outputs, so nothing is lost;
-/// a sweep stops before its next job (the finished ones are kept; rerunning it resumes).
-/// Other write errors exit 1 with a message.
+/// Set once stdout cannot be written to; later output is dropped.
+static STDOUT_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Writes `text` (and a newline) to stdout. If that fails (the reader of a pipe has gone
+/// away, as at the end of `| head`, or a redirected file's disk is full) the command goes
+/// on without stdout: a sweep keeps training and every command still writes its files
+/// (run directories, `--output`), so nothing but the printed text is lost. Errors other
+/// than a closed pipe are reported once on stderr.
 fn write_stdout(text: &str, newline: bool) {
     use std::io::Write;
+    use std::sync::atomic::Ordering;
+    if STDOUT_GONE.load(Ordering::Relaxed) {
+        return;
+    }
     let mut stdout = std::io::stdout().lock();
     let written = stdout
         .write_all(text.as_bytes())
@@ -38,12 +45,10 @@ fn write_stdout(text: &str, newline: bool) {
             }
         })
         .and_then(|()| stdout.flush());
-    match written {
-        Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
-        Err(e) => {
-            eprintln!("error: writing to stdout: {e}");
-            std::process::exit(1);
+    if let Err(e) = written {
+        STDOUT_GONE.store(true, Ordering::Relaxed);
+        if e.kind() != std::io::ErrorKind::BrokenPipe {
+            eprintln!("warning: writing to stdout failed ({e}); printing nothing more");
         }
     }
 }
