@@ -4,6 +4,12 @@
 //! Besides trained agents, two sanity policies are evaluated the same way in every table:
 //! [`ZeroPolicy`] (all durations 0: do nothing) and [`RandomPolicy`] (uniform durations).
 //! An agent's result counts only as far as it beats them.
+//!
+//! The policy acts on all trajectories at once, one batch per step. f32 matrix products
+//! round differently for different batch sizes, so the same seed with another number of
+//! trajectories can give a (usually negligibly) different action sequence even for the
+//! same perturbation; a policy whose closed loop amplifies small action changes shows it
+//! (docs/results.md, the paper-protocol run at d = 0).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
