@@ -425,7 +425,7 @@ fn qrl_with_closed_stdout(args: &[&str]) -> Output {
 }
 
 #[test]
-fn a_closed_stdout_ends_printing_quietly_and_training_goes_on() {
+fn a_closed_stdout_is_silenced_and_the_command_goes_on() {
     // Printing into a closed pipe: no panic, exit 0, and the files still written.
     let dir = tmp("pipe");
     let o = qrl_with_closed_stdout(&["presets"]);
