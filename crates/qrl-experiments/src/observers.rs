@@ -176,24 +176,36 @@ impl ConsoleProgress {
         }
     }
 
-    /// Prints `line` to stdout. If stdout is gone (a closed pipe, a full disk) the
-    /// observer falls silent instead of failing: training goes on, and its record is the
-    /// run directory, not the console.
-    fn print_line(&mut self, line: &str) {
-        use std::io::Write;
-        let mut stdout = std::io::stdout().lock();
-        if writeln!(stdout, "{line}")
-            .and_then(|()| stdout.flush())
-            .is_err()
-        {
-            self.verbosity = Verbosity::Quiet;
-        }
-    }
-
     /// Finishes the bar, leaving the last line on screen.
     pub fn finish(&self) {
         if let Some(bar) = &self.bar {
             bar.finish();
+        }
+    }
+}
+
+/// Set once stdout could not be written to; later output is dropped.
+static STDOUT_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Writes `text` to stdout (as `print!`, without a panic). If that fails (the reader of a
+/// pipe has gone away, as at the end of `| head`, or a redirected file's disk is full)
+/// stdout falls silent for the rest of the process and the caller goes on: training keeps
+/// running and every command still writes its files (run directories, `--output`), so
+/// only the printed text is lost. Errors other than a closed pipe are reported once on
+/// stderr.
+pub fn print_stdout(text: &str) {
+    use std::sync::atomic::Ordering;
+    if STDOUT_GONE.load(Ordering::Relaxed) {
+        return;
+    }
+    let mut stdout = std::io::stdout().lock();
+    if let Err(e) = stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        STDOUT_GONE.store(true, Ordering::Relaxed);
+        if e.kind() != std::io::ErrorKind::BrokenPipe {
+            eprintln!("warning: writing to stdout failed ({e}); printing nothing more");
         }
     }
 }
@@ -216,8 +228,9 @@ impl Observer for ConsoleProgress {
         match self.verbosity {
             Verbosity::Quiet => {}
             Verbosity::Json => {
-                let line = serde_json::to_string(r)?;
-                self.print_line(&line);
+                let mut line = serde_json::to_string(r)?;
+                line.push('\n');
+                print_stdout(&line);
             }
             Verbosity::Normal => {
                 let line = format!(
@@ -234,7 +247,7 @@ impl Observer for ConsoleProgress {
                 // indicatif drops `println` on a hidden bar (output not a terminal).
                 match &self.bar {
                     Some(bar) if !bar.is_hidden() => bar.println(line),
-                    _ => self.print_line(&line),
+                    _ => print_stdout(&format!("{line}\n")),
                 }
             }
         }

@@ -6,51 +6,19 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use qrl_experiments::sweep::{Shard, SweepSpec};
 use qrl_experiments::{
-    ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, presets, report, run,
+    ExperimentConfig, ExperimentError, TrainOptions, Verbosity, fsio, observers, presets, report,
+    run,
 };
 
-/// `println!` to stdout, except that a closed pipe (`qrl report ... | head`) silences
-/// stdout instead of panicking (see [`write_stdout`]).
+/// `println!` through [`observers::print_stdout`]: a closed pipe (`qrl report ... | head`)
+/// silences stdout instead of panicking, and the command goes on.
 macro_rules! outln {
-    ($($arg:tt)*) => { write_stdout(&format!($($arg)*), true) };
+    ($($arg:tt)*) => { observers::print_stdout(&format!("{}\n", format_args!($($arg)*))) };
 }
 
-/// `print!` to stdout, with [`outln!`]'s handling of a closed pipe.
+/// `print!` through [`observers::print_stdout`].
 macro_rules! out {
-    ($($arg:tt)*) => { write_stdout(&format!($($arg)*), false) };
-}
-
-/// Set once stdout cannot be written to; later output is dropped.
-static STDOUT_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Writes `text` (and a newline) to stdout. If that fails (the reader of a pipe has gone
-/// away, as at the end of `| head`, or a redirected file's disk is full) the command goes
-/// on without stdout: a sweep keeps training and every command still writes its files
-/// (run directories, `--output`), so nothing but the printed text is lost. Errors other
-/// than a closed pipe are reported once on stderr.
-fn write_stdout(text: &str, newline: bool) {
-    use std::io::Write;
-    use std::sync::atomic::Ordering;
-    if STDOUT_GONE.load(Ordering::Relaxed) {
-        return;
-    }
-    let mut stdout = std::io::stdout().lock();
-    let written = stdout
-        .write_all(text.as_bytes())
-        .and_then(|()| {
-            if newline {
-                stdout.write_all(b"\n")
-            } else {
-                Ok(())
-            }
-        })
-        .and_then(|()| stdout.flush());
-    if let Err(e) = written {
-        STDOUT_GONE.store(true, Ordering::Relaxed);
-        if e.kind() != std::io::ErrorKind::BrokenPipe {
-            eprintln!("warning: writing to stdout failed ({e}); printing nothing more");
-        }
-    }
+    ($($arg:tt)*) => { observers::print_stdout(&format!($($arg)*)) };
 }
 
 /// Robust quantum control by reinforcement learning from partial observations.
