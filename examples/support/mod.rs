@@ -101,7 +101,8 @@ pub fn main(
     usage: &str,
     body: impl FnOnce(ExampleArgs) -> Result<(), ExperimentError>,
 ) -> ExitCode {
-    qrl_experiments::threads::default_to_one_thread();
+    // SAFETY: called first in the examples' `main`, before any other thread exists.
+    unsafe { qrl_experiments::threads::default_to_one_thread() };
     let args = match parse_args(usage) {
         Ok(a) => a,
         Err(msg) => {

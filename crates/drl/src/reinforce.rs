@@ -307,6 +307,21 @@ impl Reinforce {
     /// with `N` the number of steps in the batch. Returns `L`.
     pub fn update(&mut self, episodes: &[Episode]) -> Result<f64> {
         let p = &self.config.params;
+        // Episode's fields are public: check the shapes before indexing by step.
+        for e in episodes {
+            check_len(
+                "episode actions (one per reward)",
+                e.rewards.len(),
+                e.actions.len(),
+            )?;
+            if e.observations.len() <= e.rewards.len() {
+                return Err(DrlError::DimensionMismatch {
+                    what: "episode observations (one more than the rewards)",
+                    expected: e.rewards.len() + 1,
+                    got: e.observations.len(),
+                });
+            }
+        }
         let returns: Vec<Vec<f64>> = episodes
             .iter()
             .map(|e| returns_to_go(&e.rewards, p.gamma))
@@ -496,6 +511,35 @@ mod tests {
         // Normalised: divided by the population std of (-1, 0, 1) = sqrt(2/3).
         let s = advantages(&g, Baseline::PerStep, true);
         assert!((s[0][0] + 1.0 / (2f64 / 3.0).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn malformed_episodes_are_typed_errors_and_leave_the_policy_alone() {
+        let cfg = ReinforceParams::default().check().unwrap();
+        let mut agent = Reinforce::new(cfg, 2, 3, 1).unwrap();
+        let before = agent.probabilities(&[0.5, -0.5]).unwrap();
+        let ok = Episode {
+            observations: vec![vec![0.0; 2]; 3],
+            actions: vec![0, 1],
+            rewards: vec![1.0, 0.0],
+            done: true,
+        };
+        let too_few_observations = Episode {
+            observations: vec![vec![0.0; 2]; 2],
+            ..ok.clone()
+        };
+        let too_few_actions = Episode {
+            actions: vec![0],
+            ..ok.clone()
+        };
+        for bad in [too_few_observations, too_few_actions] {
+            let err = agent.update(&[ok.clone(), bad]).unwrap_err();
+            assert!(matches!(err, DrlError::DimensionMismatch { .. }), "{err:?}");
+        }
+        assert_eq!(agent.updates(), 0);
+        assert_eq!(agent.probabilities(&[0.5, -0.5]).unwrap(), before);
+        agent.update(&[ok]).unwrap();
+        assert_eq!(agent.updates(), 1);
     }
 
     #[test]

@@ -98,9 +98,10 @@ impl ReplayBuffer {
         check_len("next observation", self.obs_dim, t.next_obs.len())?;
         check_finite("observation", t.obs)?;
         check_finite("next observation", t.next_obs)?;
-        if !t.reward.is_finite() {
+        // Stored as f32: a finite f64 beyond f32's range (1e39) would become infinite.
+        if !(t.reward as f32).is_finite() {
             return Err(DrlError::NonFinite {
-                what: "reward",
+                what: "reward (as f32)",
                 index: 0,
             });
         }
@@ -223,10 +224,16 @@ mod tests {
             push(&mut b, &ok, 3, 0.0),
             Err(DrlError::InvalidAction { .. })
         ));
-        assert!(matches!(
-            push(&mut b, &ok, 0, f64::INFINITY),
-            Err(DrlError::NonFinite { what: "reward", .. })
-        ));
+        // 1e39 is a finite f64 but overflows the f32 the buffer stores.
+        for reward in [f64::INFINITY, f64::NAN, 1e39] {
+            assert!(matches!(
+                push(&mut b, &ok, 0, reward),
+                Err(DrlError::NonFinite {
+                    what: "reward (as f32)",
+                    ..
+                })
+            ));
+        }
         assert!(b.is_empty());
     }
 }

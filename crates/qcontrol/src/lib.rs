@@ -115,8 +115,8 @@ pub use grape::{
 };
 pub use krotov::{KrotovConfig, KrotovParams, KrotovResult, krotov};
 pub use problem::{
-    ACTION_BOUND, Bounds, ControlProblem, ControlProblemParams, Objective, QAOA6_INSTANCE_SEED,
-    qaoa_weights,
+    ACTION_BOUND, Bounds, ControlProblem, ControlProblemParams, MAX_STEPS, Objective,
+    QAOA6_INSTANCE_SEED, qaoa_weights,
 };
 pub use protocol::{
     BaselineReport, EnsembleSpec, Method, ProtocolConfig, ProtocolParams, RunOutcome, run_baseline,

@@ -107,13 +107,24 @@ pub struct ControlProblemParams {
     pub bounds: Bounds,
 }
 
+/// Largest step count a [`ControlProblem`] accepts (`p <= MAX_STEPS / 2` for QAOA and
+/// TQA): far beyond any experiment, small enough that per-step buffers always fit.
+pub const MAX_STEPS: usize = 1 << 21;
+
 impl ControlProblemParams {
-    /// Validates: `steps >= 1`, all parts on the same qubit count, finite `low < high`
+    /// Validates: `1 <= steps <=` [`MAX_STEPS`], all parts on the same qubit count, finite `low < high`
     /// with a finite width,
     /// and for an energy objective `E_max > E_min` (so `R` is defined).
     pub fn check(self) -> Result<ControlProblem> {
         if self.steps == 0 {
             return Err(QcontrolError::NoSteps);
+        }
+        if self.steps > MAX_STEPS {
+            return Err(crate::grape::invalid(
+                "steps",
+                self.steps as f64,
+                "at most MAX_STEPS (2^21)",
+            ));
         }
         let n = self.h0.n_qubits();
         for (what, found) in [
@@ -224,7 +235,8 @@ impl ControlProblem {
             initial: StateVector::plus(n_qubits)?,
             objective: Objective::Energy { h: h0.clone() },
             h0,
-            steps: 2 * p,
+            // Saturates instead of overflowing; check() rejects anything above MAX_STEPS.
+            steps: p.saturating_mul(2),
             bounds: Bounds::default(),
         }
         .check()
@@ -404,6 +416,18 @@ mod tests {
             ControlProblem::qaoa(3, &[0.1, 0.2, 0.3], 0),
             Err(QcontrolError::NoSteps)
         ));
+        // Too many steps are refused before any per-step buffer exists.
+        for p in [MAX_STEPS / 2 + 1, usize::MAX] {
+            assert!(matches!(
+                ControlProblem::qaoa(3, &[0.1, 0.2, 0.3], p),
+                Err(QcontrolError::InvalidParameter { name: "steps", .. })
+            ));
+            assert!(matches!(
+                crate::tqa_schedule(p, 0.75),
+                Err(QcontrolError::InvalidParameter { name: "p", .. })
+            ));
+        }
+        assert_eq!(crate::tqa_schedule(3, 0.75).unwrap().len(), 6);
     }
 
     #[test]

@@ -13,6 +13,9 @@ pub fn tqa_schedule(p: usize, dt: f64) -> Result<Vec<f64>> {
     if p == 0 {
         return Err(QcontrolError::NoSteps);
     }
+    if p > crate::MAX_STEPS / 2 {
+        return Err(invalid("p", p as f64, "at most MAX_STEPS / 2 (2^20)"));
+    }
     if !dt.is_finite() {
         return Err(invalid("dt", dt, "finite"));
     }

@@ -709,6 +709,15 @@ fn bad_configurations_are_typed_errors() {
     assert_eq!(check_err(&p), QenvError::InvalidDepth { p: 0 });
     p.p = usize::MAX;
     assert_eq!(check_err(&p), QenvError::InvalidDepth { p: usize::MAX });
+    p.p = crate::MAX_DEPTH + 1;
+    assert_eq!(
+        check_err(&p),
+        QenvError::InvalidDepth {
+            p: crate::MAX_DEPTH + 1
+        }
+    );
+    p.p = crate::MAX_DEPTH;
+    assert!(!matches!(p.check(), Err(QenvError::InvalidDepth { .. })));
     let mut p = base.clone();
     p.n_qubits = 0;
     assert!(matches!(check_err(&p), QenvError::InvalidQubitCount { .. }));

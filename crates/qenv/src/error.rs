@@ -118,8 +118,8 @@ pub enum QenvError {
         /// The Hamiltonian's.
         found: usize,
     },
-    /// The control depth `p` is zero or so large that `2p` overflows.
-    #[error("control depth p = {p} must be at least 1 (and 2p must fit in usize)")]
+    /// The control depth `p` is zero or above [`crate::MAX_DEPTH`].
+    #[error("control depth p = {p} must be in 1..=1048576 (MAX_DEPTH)")]
     InvalidDepth {
         /// The rejected depth.
         p: usize,

@@ -126,7 +126,7 @@ pub use observation::{
     Estimator, FinalMeasurement, Mask, Measurement, ObservationModel, ObservationParams,
 };
 pub use params::{
-    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DENSE_QUBITS, MatrixSpec,
+    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DENSE_QUBITS, MAX_DEPTH, MatrixSpec,
     PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
 };
 pub use presets::TwoQubitObservables;

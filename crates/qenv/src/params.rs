@@ -16,6 +16,10 @@ use crate::{QenvError, Result};
 /// is 256 MiB and one eigendecomposition takes seconds.
 pub const MAX_DENSE_QUBITS: usize = 12;
 
+/// Largest control depth `p` (so at most `2 p` steps per trajectory): far beyond any
+/// experiment, small enough that per-trajectory buffers of `2 p` entries always fit.
+pub const MAX_DEPTH: usize = 1 << 20;
+
 /// What to do with an action outside `[action_low, action_high]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -76,7 +80,7 @@ impl HamiltonianSpec {
         }
         Ok(match self {
             Self::PauliSum { terms } => {
-                let mut sum = PauliSum::new(n_qubits);
+                let mut sum = PauliSum::new(n_qubits)?;
                 for term in terms {
                     if !term.coeff.is_finite() {
                         return Err(QenvError::NonFiniteParameter {
@@ -366,7 +370,7 @@ impl EnvParams {
             return Err(QenvError::InvalidDelta { delta: self.delta });
         }
         let horizon = match self.p.checked_mul(2) {
-            Some(h) if self.p > 0 => h,
+            Some(h) if self.p > 0 && self.p <= MAX_DEPTH => h,
             _ => return Err(QenvError::InvalidDepth { p: self.p }),
         };
         if !(self.action_low.is_finite()

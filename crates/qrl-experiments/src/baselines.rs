@@ -181,7 +181,7 @@ pub fn control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem>
             "the baselines optimise one fixed initial/target pair",
         ));
     }
-    let steps = |default_p: usize| 2 * section.p.unwrap_or(default_p);
+    let steps = |default_p: usize| section.p.unwrap_or(default_p).saturating_mul(2);
     Ok(match section.preset {
         EnvPreset::SingleQubit => {
             let p = qcontrol::ControlProblem::single_qubit()?;

@@ -115,6 +115,49 @@ pub struct TrainSection {
     pub lr_final_fraction: f64,
 }
 
+/// The largest [`TrainSection::updates_per_step`] accepted: far beyond any useful replay
+/// ratio, and small enough that the fractional update credit stays exact in f64.
+pub const MAX_UPDATES_PER_STEP: f64 = 1e4;
+
+impl TrainSection {
+    /// Checks ranges that serde cannot (also run by [`crate::Trainer::new`] and
+    /// [`crate::Trainer::from_parts`], for sections built in code).
+    pub fn validate(&self) -> Result<()> {
+        if self.trajectories == 0 {
+            return Err(ExperimentError::invalid(
+                "train.trajectories",
+                "must be > 0",
+            ));
+        }
+        if self.epoch_trajectories == 0 {
+            return Err(ExperimentError::invalid(
+                "train.epoch_trajectories",
+                "must be > 0",
+            ));
+        }
+        let f = self.lr_final_fraction;
+        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
+            return Err(ExperimentError::invalid(
+                "train.lr_final_fraction",
+                format!("{f}: expected a fraction in (0, 1]"),
+            ));
+        }
+        if !(self.updates_per_step.is_finite()
+            && self.updates_per_step > 0.0
+            && self.updates_per_step <= MAX_UPDATES_PER_STEP)
+        {
+            return Err(ExperimentError::invalid(
+                "train.updates_per_step",
+                format!(
+                    "{}: expected a number in (0, {MAX_UPDATES_PER_STEP}]",
+                    self.updates_per_step
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// How the learning rates change over a run ([`TrainSection::lr_schedule`]); the factor
 /// applied to the configured rates at the start of trajectory `k` of `K`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -243,31 +286,7 @@ impl ExperimentConfig {
                 format!("must be finite and >= 0, got {}", self.env.delta),
             ));
         }
-        if self.train.trajectories == 0 {
-            return Err(ExperimentError::invalid(
-                "train.trajectories",
-                "must be > 0",
-            ));
-        }
-        if self.train.epoch_trajectories == 0 {
-            return Err(ExperimentError::invalid(
-                "train.epoch_trajectories",
-                "must be > 0",
-            ));
-        }
-        let f = self.train.lr_final_fraction;
-        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
-            return Err(ExperimentError::invalid(
-                "train.lr_final_fraction",
-                format!("{f}: expected a fraction in (0, 1]"),
-            ));
-        }
-        if !(self.train.updates_per_step.is_finite() && self.train.updates_per_step > 0.0) {
-            return Err(ExperimentError::invalid(
-                "train.updates_per_step",
-                "must be finite and > 0",
-            ));
-        }
+        self.train.validate()?;
         if self.eval.batch == 0 {
             return Err(ExperimentError::invalid("eval.batch", "must be > 0"));
         }

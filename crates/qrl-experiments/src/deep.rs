@@ -120,10 +120,22 @@ impl DeepMethod {
 /// Every non-identity Pauli string on `n` qubits as a dense label (qubit 1 leftmost),
 /// in base-4 order of the letters `I, X, Y, Z` with the last qubit fastest: for `n = 1`
 /// `X, Y, Z`; for `n = 2` `IX, IY, IZ, XI, XX, ..., ZZ` (15). `4^n - 1` labels.
-pub fn pauli_labels(n: usize) -> Vec<String> {
+///
+/// # Errors
+/// [`ExperimentError::InvalidValue`] for `n = 0` or `n >` [`MAX_FULL_STATE_QUBITS`] (the
+/// list grows as `4^n`).
+pub fn pauli_labels(n: usize) -> Result<Vec<String>> {
     const LETTERS: [char; 4] = ['I', 'X', 'Y', 'Z'];
+    if n == 0 || n > MAX_FULL_STATE_QUBITS {
+        return Err(ExperimentError::invalid(
+            "env.n_qubits",
+            format!(
+                "full-state observations have 4^N - 1 entries; 1 to {MAX_FULL_STATE_QUBITS} qubits, got {n}"
+            ),
+        ));
+    }
     let total = 4usize.pow(n as u32);
-    (1..total)
+    Ok((1..total)
         .map(|mut k| {
             let mut label = vec!['I'; n];
             for slot in label.iter_mut().rev() {
@@ -132,7 +144,7 @@ pub fn pauli_labels(n: usize) -> Vec<String> {
             }
             label.into_iter().collect()
         })
-        .collect()
+        .collect())
 }
 
 /// `count >= 2` evenly spaced durations from `low` to `high` (both included, finite,
@@ -192,16 +204,7 @@ pub fn full_state_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         ));
     }
     let mut params = envs::env_params(section)?;
-    if params.n_qubits > MAX_FULL_STATE_QUBITS {
-        return Err(ExperimentError::invalid(
-            "env.n_qubits",
-            format!(
-                "full-state observations have 4^N - 1 entries; at most {MAX_FULL_STATE_QUBITS} qubits, got {}",
-                params.n_qubits
-            ),
-        ));
-    }
-    params.observation = qenv::ObservationParams::exact(&pauli_labels(params.n_qubits));
+    params.observation = qenv::ObservationParams::exact(&pauli_labels(params.n_qubits)?);
     Ok(params)
 }
 
@@ -722,7 +725,7 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
         best_recent_mean,
         best_recent_std,
         duration_set: durations,
-        observables: pauli_labels(env_config.n_qubits()),
+        observables: pauli_labels(env_config.n_qubits())?,
         options: opts.clone(),
         outcomes,
     })
@@ -735,13 +738,17 @@ mod tests {
 
     #[test]
     fn pauli_labels_cover_the_bloch_vector() {
-        assert_eq!(pauli_labels(1), vec!["X", "Y", "Z"]);
-        let two = pauli_labels(2);
+        assert_eq!(pauli_labels(1).unwrap(), vec!["X", "Y", "Z"]);
+        let two = pauli_labels(2).unwrap();
         assert_eq!(two.len(), 15);
         assert_eq!(two[0], "IX");
         assert_eq!(two[3], "XI");
         assert_eq!(two[14], "ZZ");
-        assert_eq!(pauli_labels(3).len(), 63);
+        assert_eq!(pauli_labels(3).unwrap().len(), 63);
+        for n in [0, MAX_FULL_STATE_QUBITS + 1, 32, usize::MAX] {
+            let e = pauli_labels(n).unwrap_err();
+            assert!(e.to_string().contains("env.n_qubits"), "{n}: {e}");
+        }
     }
 
     #[test]

@@ -170,7 +170,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
                     config.train.clone(),
                     config.seed,
                     ck.runner.state,
-                ),
+                )?,
                 Some(ck.runner.log_bytes),
             )
         } else {

@@ -152,17 +152,15 @@ pub struct Trainer<E: qenv::Env> {
 
 impl<E: qenv::Env> Trainer<E> {
     /// A fresh run.
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`](crate::ExperimentError::InvalidValue) when `train` fails
+    /// [`TrainSection::validate`]; td3's error when the replay buffer cannot be built.
     pub fn new(env: E, agent: Agent, train: TrainSection, run_seed: u64) -> Result<Self> {
+        train.validate()?;
         let capacity = agent.config().params().buffer_capacity;
         let buffer = ReplayBuffer::new(agent.obs_dim(), agent.act_dim(), capacity)?;
-        Ok(Self::from_parts(
-            env,
-            agent,
-            buffer,
-            train,
-            run_seed,
-            TrainState::default(),
-        ))
+        Self::from_parts(env, agent, buffer, train, run_seed, TrainState::default())
     }
 
     /// A run restored from its parts (see [`Trainer::checkpoint`]).
@@ -173,9 +171,10 @@ impl<E: qenv::Env> Trainer<E> {
         train: TrainSection,
         run_seed: u64,
         state: TrainState,
-    ) -> Self {
+    ) -> Result<Self> {
+        train.validate()?;
         let updates_per_step = train.updates_per_step;
-        Self {
+        Ok(Self {
             env,
             agent,
             buffer,
@@ -183,7 +182,7 @@ impl<E: qenv::Env> Trainer<E> {
             run_seed,
             updates_per_step,
             state,
-        }
+        })
     }
 
     /// The agent, for evaluation or export.
@@ -214,7 +213,12 @@ impl<E: qenv::Env> Trainer<E> {
     ) -> Result<()> {
         let start = std::time::Instant::now();
         let base_wall = self.state.wall_s;
-        let end = (self.state.trajectories_done + max_trajectories).min(self.train.trajectories);
+        // `max_trajectories` may be usize::MAX ("to the end"): saturate instead of wrapping.
+        let end = self
+            .state
+            .trajectories_done
+            .saturating_add(max_trajectories)
+            .min(self.train.trajectories);
         while self.state.trajectories_done < end {
             let record = self.run_trajectory(observers)?;
             self.state.wall_s = base_wall + start.elapsed().as_secs_f64();
@@ -473,6 +477,57 @@ mod tests {
         trainer.run(100, &mut []).unwrap();
         let last = trainer.agent().learning_rates();
         assert!((last.actor - (1.0 - 0.8 * 19.0 / 20.0) * base.actor).abs() < 1e-15);
+    }
+
+    #[test]
+    fn run_to_the_end_after_a_partial_run_and_bad_sections_are_rejected() {
+        let overrides: Vec<String> = [
+            "train.trajectories=4",
+            "agent.hidden=8",
+            "agent.batch_size=8",
+            "agent.start_steps=0",
+            "agent.update_after=1000",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let config = crate::presets::load("single_qubit_quick", &overrides).unwrap();
+        let env_cfg = crate::envs::env_config(&config.env).unwrap();
+        let make_agent = || crate::run::build_agent(&config, env_cfg.spec()).unwrap();
+        let env = || qenv::ControlEnv::new(env_cfg.clone()).unwrap();
+        for (field, bad) in [
+            (
+                "train.updates_per_step",
+                TrainSection {
+                    updates_per_step: 1e15,
+                    ..config.train.clone()
+                },
+            ),
+            (
+                "train.updates_per_step",
+                TrainSection {
+                    updates_per_step: f64::INFINITY,
+                    ..config.train.clone()
+                },
+            ),
+            (
+                "train.trajectories",
+                TrainSection {
+                    trajectories: 0,
+                    ..config.train.clone()
+                },
+            ),
+        ] {
+            let err = Trainer::new(env(), make_agent(), bad, 1).err().unwrap();
+            assert!(err.to_string().contains(field), "{field}: {err}");
+        }
+        let mut trainer = Trainer::new(env(), make_agent(), config.train.clone(), 1).unwrap();
+        trainer.run(1, &mut []).unwrap();
+        assert_eq!(trainer.state().trajectories_done, 1);
+        // 1 + usize::MAX would overflow: "run to the end" must saturate.
+        trainer.run(usize::MAX, &mut []).unwrap();
+        assert_eq!(trainer.state().trajectories_done, 4);
+        assert!(trainer.is_finished());
     }
 
     #[test]

@@ -10,14 +10,15 @@
 /// Sets `RAYON_NUM_THREADS=1` unless the variable is already set. Returns the value in
 /// force afterwards.
 ///
-/// Call it at the very start of `main`, before any thread exists: changing the
-/// environment while other threads may read it is undefined behaviour on some platforms.
-pub fn default_to_one_thread() -> String {
+/// # Safety
+/// Call it at the very start of `main`, before any other thread exists: it writes the
+/// process environment (`std::env::set_var`), and doing so while another thread may read
+/// or write it is undefined behaviour on some platforms.
+pub unsafe fn default_to_one_thread() -> String {
     match std::env::var("RAYON_NUM_THREADS") {
         Ok(v) => v,
         Err(_) => {
-            // SAFETY: documented precondition: called from `main` before any other thread
-            // is spawned, so nothing reads the environment concurrently.
+            // SAFETY: this function's own precondition (no other thread yet).
             unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
             "1".to_owned()
         }

@@ -9,6 +9,11 @@ use crate::{QsimError, Result};
 /// series; the neglected tail is of the same size.
 const SERIES_TOLERANCE: f64 = 1e-17;
 
+/// The largest `|t| r` (duration times spectral radius) [`ChebyshevPropagator`] accepts:
+/// the series needs about that many terms, so beyond it a duration is an input error, not
+/// a computation.
+pub const MAX_CHEBYSHEV_TAU: f64 = 1e7;
+
 /// `exp(-i t H)` by the Chebyshev expansion (Tal-Ezer and Kosloff)
 ///
 /// `exp(-i tau x) = J_0(tau) + 2 sum_{k>=1} (-i)^k J_k(tau) T_k(x)` for `x` in `[-1, 1]`,
@@ -87,17 +92,40 @@ impl ChebyshevPropagator {
     }
 
     /// Number of series terms (matrix-vector products) `apply(t, ..)` uses.
-    pub fn terms(&mut self, t: f64) -> usize {
-        bessel_series(t.abs() * self.radius, &mut self.bessel);
-        self.bessel.len()
+    ///
+    /// # Errors
+    /// As [`ChebyshevPropagator::apply`]: a non-finite `t`, or `|t| r` above
+    /// [`MAX_CHEBYSHEV_TAU`].
+    pub fn terms(&mut self, t: f64) -> Result<usize> {
+        let tau = self.checked_tau(t)?;
+        bessel_series(tau.abs(), &mut self.bessel);
+        Ok(self.bessel.len())
     }
 
-    /// `|psi> <- exp(-i t H)|psi>` for any finite `t`; allocates only when `|t|` exceeds
-    /// every earlier duration (the coefficient buffer grows).
-    pub fn apply(&mut self, t: f64, state: &mut StateVector) -> Result<()> {
+    /// `tau = t r`, rejecting durations whose series could not be held in memory.
+    fn checked_tau(&self, t: f64) -> Result<f64> {
         if !t.is_finite() {
             return Err(QsimError::NonFinite { what: "duration t" });
         }
+        let tau = t * self.radius;
+        if tau.abs() > MAX_CHEBYSHEV_TAU {
+            return Err(QsimError::InvalidParameter {
+                name: "t * spectral radius",
+                value: tau,
+                reason: "at most MAX_CHEBYSHEV_TAU (1e7): the series needs about that many terms",
+            });
+        }
+        Ok(tau)
+    }
+
+    /// `|psi> <- exp(-i t H)|psi>` for any finite `t` with `|t| r <=`
+    /// [`MAX_CHEBYSHEV_TAU`]; allocates only when `|t|` exceeds every earlier duration
+    /// (the coefficient buffer grows).
+    ///
+    /// # Errors
+    /// A non-finite or too long `t`, or a state of another qubit count.
+    pub fn apply(&mut self, t: f64, state: &mut StateVector) -> Result<()> {
+        let tau = self.checked_tau(t)?;
         if state.n_qubits() != self.n_qubits {
             return Err(QsimError::DimensionMismatch {
                 expected: self.dim,
@@ -107,7 +135,6 @@ impl ChebyshevPropagator {
         if t == 0.0 {
             return Ok(());
         }
-        let tau = t * self.radius;
         bessel_series(tau.abs(), &mut self.bessel);
         #[cfg(target_arch = "x86_64")]
         if crate::eigen::simd::available() {
@@ -344,14 +371,22 @@ mod tests {
         let mut p = ChebyshevPropagator::new(&h).unwrap();
         assert_eq!(p.n_qubits(), 2);
         // Gershgorin radius of -X1 - X2 is 2; tau = 2t.
-        let k5 = p.terms(5.0);
+        let k5 = p.terms(5.0).unwrap();
         assert!(k5 > 10 && k5 < 50, "{k5}");
-        assert!(p.terms(0.5) < k5);
+        assert!(p.terms(0.5).unwrap() < k5);
         let mut psi = StateVector::zero(2).unwrap();
         assert!(matches!(
             p.apply(f64::NAN, &mut psi),
             Err(QsimError::NonFinite { .. })
         ));
+        for t in [1e300, -1e300, 1e12] {
+            assert!(matches!(
+                p.apply(t, &mut psi),
+                Err(QsimError::InvalidParameter { .. })
+            ));
+            assert!(p.terms(t).is_err());
+        }
+        assert!(p.terms(f64::INFINITY).is_err());
         let mut wrong = StateVector::zero(3).unwrap();
         assert!(matches!(
             p.apply(1.0, &mut wrong),

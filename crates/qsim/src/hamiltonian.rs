@@ -335,7 +335,7 @@ mod tests {
     }
 
     fn mixed_sum(n: usize) -> PauliSum {
-        let mut s = PauliSum::new(n);
+        let mut s = PauliSum::new(n).unwrap();
         s.push(0.7, PauliString::parse_sparse("X1 Y2", n).unwrap())
             .unwrap();
         s.push(-1.3, PauliString::parse_sparse("Z1 Z3", n).unwrap())
@@ -526,7 +526,7 @@ mod tests {
             })
         ));
         assert!(h.ground_state().is_err());
-        let mut s = PauliSum::new(13);
+        let mut s = PauliSum::new(13).unwrap();
         s.push(1.0, PauliString::parse_sparse("X1 X2", 13).unwrap())
             .unwrap();
         assert!(matches!(

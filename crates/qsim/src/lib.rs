@@ -58,7 +58,7 @@ mod pauli;
 mod propagator;
 mod state;
 
-pub use chebyshev::ChebyshevPropagator;
+pub use chebyshev::{ChebyshevPropagator, MAX_CHEBYSHEV_TAU};
 pub use error::QsimError;
 pub use hamiltonian::{GroundState, Hamiltonian, SpectrumBounds, approximation_ratio};
 pub use matrix::{DenseMatrix, HERMITIAN_TOLERANCE, HermitianMatrix};

@@ -15,9 +15,9 @@ pub struct QubitPair {
 }
 
 fn single_qubit(z: f64, x: f64) -> Hamiltonian {
-    let mut s = PauliSum::new(1);
-    // Both strings are built on 1 qubit and the coefficients are finite constants, so
-    // neither call can fail.
+    // 1 qubit is within 1..=MAX_QUBITS; both strings are built on 1 qubit and the
+    // coefficients are finite constants, so none of these calls can fail.
+    let mut s = PauliSum::new(1).expect("1 qubit is valid");
     s.push(
         z,
         PauliString::single(1, 0, Pauli::Z).expect("1 qubit is valid"),
@@ -48,7 +48,7 @@ pub fn ising_chain(n_qubits: usize, j: f64) -> Result<Hamiltonian> {
     if !j.is_finite() {
         return Err(QsimError::NonFinite { what: "coupling J" });
     }
-    let mut s = PauliSum::new(n_qubits);
+    let mut s = PauliSum::new(n_qubits)?;
     for q in 0..n_qubits.saturating_sub(1) {
         s.push(-j, PauliString::zz(n_qubits, q, q + 1)?)?;
     }
@@ -59,7 +59,7 @@ pub fn ising_chain(n_qubits: usize, j: f64) -> Result<Hamiltonian> {
 /// product of single-qubit rotations.
 pub fn transverse_field(n_qubits: usize) -> Result<Hamiltonian> {
     checked_dim(n_qubits)?;
-    let mut s = PauliSum::new(n_qubits);
+    let mut s = PauliSum::new(n_qubits)?;
     for q in 0..n_qubits {
         s.push(-1.0, PauliString::single(n_qubits, q, Pauli::X)?)?;
     }
@@ -67,8 +67,13 @@ pub fn transverse_field(n_qubits: usize) -> Result<Hamiltonian> {
 }
 
 /// All pairs `j < k` in the order of eq. 6-4: `(0,1), (0,2), ..., (0,N-1), (1,2), ...,
-/// (N-2,N-1)`; `N(N-1)/2` of them.
+/// (N-2,N-1)`; `N(N-1)/2` of them. Empty beyond [`crate::MAX_QUBITS`]: no operator on so
+/// many qubits can be built (its constructors return [`QsimError::TooManyQubits`]), so the
+/// `O(N^2)` list is not allocated.
 pub fn zz_pairs(n_qubits: usize) -> Vec<QubitPair> {
+    if n_qubits > crate::MAX_QUBITS {
+        return Vec::new();
+    }
     (0..n_qubits)
         .flat_map(|a| {
             (a + 1..n_qubits).map(move |b| QubitPair {
@@ -107,8 +112,13 @@ pub fn weighted_zz(n_qubits: usize, weights: &[f64]) -> Result<Hamiltonian> {
     Hamiltonian::diagonal(n_qubits, diag)
 }
 
-/// `N(N-1)/2` weights `w_jk ~ U(0,1)` in [`zz_pairs`] order (Section IV.C).
+/// `N(N-1)/2` weights `w_jk ~ U(0,1)` in [`zz_pairs`] order (Section IV.C). Empty (and
+/// no draws) beyond [`crate::MAX_QUBITS`], as [`zz_pairs`]; [`weighted_zz`] then reports
+/// the qubit count.
 pub fn random_weights<R: rand::Rng + ?Sized>(n_qubits: usize, rng: &mut R) -> Vec<f64> {
+    if n_qubits > crate::MAX_QUBITS {
+        return Vec::new();
+    }
     let m = n_qubits * n_qubits.saturating_sub(1) / 2;
     (0..m).map(|_| rng.random::<f64>()).collect()
 }
@@ -141,6 +151,14 @@ mod tests {
 
     #[test]
     fn pairs_and_weighted_zz() {
+        assert!(zz_pairs(crate::MAX_QUBITS + 1).is_empty());
+        assert!(zz_pairs(usize::MAX).is_empty());
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        assert!(random_weights(1 << 40, &mut r).is_empty());
+        assert!(matches!(
+            weighted_zz(1 << 40, &random_weights(1 << 40, &mut r)),
+            Err(QsimError::TooManyQubits { .. })
+        ));
         let p = zz_pairs(4);
         assert_eq!(p.len(), 6);
         assert_eq!(

@@ -504,11 +504,16 @@ pub struct PauliSum {
 
 impl PauliSum {
     /// The empty (zero) sum on `n_qubits` qubits.
-    pub fn new(n_qubits: usize) -> Self {
-        Self {
+    ///
+    /// # Errors
+    /// [`QsimError::TooManyQubits`] unless `1 <= n_qubits <= MAX_QUBITS` (an operator on
+    /// more qubits could not be turned into a matrix or propagator).
+    pub fn new(n_qubits: usize) -> Result<Self> {
+        crate::state::checked_dim(n_qubits)?;
+        Ok(Self {
             n_qubits,
             terms: Vec::new(),
-        }
+        })
     }
 
     /// Appends `coeff * string`; the coefficient must be finite and the qubit counts equal.
@@ -530,7 +535,7 @@ impl PauliSum {
 
     /// A sum from terms, each checked as in [`PauliSum::push`].
     pub fn from_terms(n_qubits: usize, terms: Vec<PauliTerm>) -> Result<Self> {
-        let mut s = Self::new(n_qubits);
+        let mut s = Self::new(n_qubits)?;
         for t in terms {
             s.push(t.coeff, t.string)?;
         }
@@ -848,8 +853,19 @@ mod tests {
     }
 
     #[test]
+    fn pauli_sum_qubit_counts_are_checked_before_any_matrix_exists() {
+        for n in [0, MAX_QUBITS + 1, 64, usize::MAX] {
+            assert!(
+                matches!(PauliSum::new(n), Err(QsimError::TooManyQubits { .. })),
+                "{n}"
+            );
+        }
+        assert_eq!(PauliSum::new(MAX_QUBITS).unwrap().n_qubits(), MAX_QUBITS);
+    }
+
+    #[test]
     fn pauli_sum_basics() {
-        let mut s = PauliSum::new(2);
+        let mut s = PauliSum::new(2).unwrap();
         s.push(0.5, PauliString::parse_dense("ZZ").unwrap())
             .unwrap();
         s.push(-1.0, PauliString::parse_dense("XI").unwrap())
@@ -941,7 +957,7 @@ mod tests {
                 max: 12
             })
         ));
-        let mut s = PauliSum::new(20);
+        let mut s = PauliSum::new(20).unwrap();
         s.push(0.5, p).unwrap();
         assert!(matches!(
             s.to_matrix(),

@@ -305,7 +305,7 @@ mod tests {
     fn all_methods_match_taylor_reference() {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let n = 3;
-        let mut local = PauliSum::new(n);
+        let mut local = PauliSum::new(n).unwrap();
         local
             .push(0.8, PauliString::parse_sparse("X1", n).unwrap())
             .unwrap();

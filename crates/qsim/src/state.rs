@@ -82,11 +82,23 @@ impl StateVector {
     }
 
     /// A state from `2^N` finite amplitudes, divided by their norm.
+    ///
+    /// Amplitudes near the ends of the f64 range (`1e200`, `1e-200`), whose sum of squares
+    /// overflows or underflows, are first scaled by their largest component, so they
+    /// normalise too (ordinary input takes the direct path, bit for bit as before).
     pub fn from_amplitudes_normalized(mut amps: Vec<C64>) -> Result<Self> {
         let n_qubits = qubits_for_len(amps.len())?;
-        let norm = finite_norm(&amps)?;
-        if norm == 0.0 {
-            return Err(QsimError::ZeroNorm);
+        let mut norm = finite_norm(&amps)?;
+        if !(norm.is_finite() && norm > 1e-150) {
+            let largest = amps
+                .iter()
+                .map(|a| a.re.abs().max(a.im.abs()))
+                .fold(0.0, f64::max);
+            if largest == 0.0 {
+                return Err(QsimError::ZeroNorm);
+            }
+            amps.iter_mut().for_each(|a| *a /= largest);
+            norm = finite_norm(&amps)?;
         }
         let inv = 1.0 / norm;
         amps.iter_mut().for_each(|a| *a *= inv);
@@ -277,6 +289,17 @@ mod tests {
                 .unwrap();
         assert!((s.amplitudes()[0].re - 0.6).abs() < 1e-15);
         assert!((s.amplitudes()[1].im - 0.8).abs() < 1e-15);
+        // Sums of squares that overflow (1e400) or underflow (1e-400) still normalise to
+        // (0.6, 0.8 i).
+        for scale in [1e200, 1e-200, 1e-310] {
+            let s = StateVector::from_amplitudes_normalized(vec![
+                C64::new(3.0 * scale, 0.0),
+                C64::new(0.0, 4.0 * scale),
+            ])
+            .unwrap();
+            assert!((s.amplitudes()[0].re - 0.6).abs() < 1e-12, "{scale}");
+            assert!((s.amplitudes()[1].im - 0.8).abs() < 1e-12, "{scale}");
+        }
     }
 
     #[test]

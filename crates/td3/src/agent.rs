@@ -38,6 +38,9 @@ const TARGET_PREFIX: &str = "target.";
 const MAX_DIM: usize = 1 << 20;
 /// Largest accepted parameter count of actor + two critics (1 GiB of `f32`).
 const MAX_PARAMS: u128 = 1 << 28;
+/// Largest `batch_size * history_len * (obs_dim + act_dim)`: one sampled batch's history
+/// windows (two f32 arrays of that many entries, 1 GiB each at the limit).
+const MAX_BATCH_HISTORY: u128 = 1 << 28;
 
 fn lock(vm: &VarMap) -> std::sync::MutexGuard<'_, HashMap<String, Var>> {
     // A poisoned lock only means another thread panicked; the map itself is intact.
@@ -564,33 +567,54 @@ impl std::fmt::Debug for Agent {
     }
 }
 
+/// Dimension and parameter-count limits shared by [`Agent::new`] and [`Policy::load`]: they
+/// keep corrupt checkpoints and absurd configurations from requesting huge allocations.
+fn check_sizes(p: &Td3Params, obs_dim: usize, bounds: &ActionBounds, roles: &[Role]) -> Result<()> {
+    for (field, v) in [("obs_dim", obs_dim), ("act_dim", bounds.dim())] {
+        if v == 0 || v > MAX_DIM {
+            return Err(Td3Error::InvalidParameter {
+                field,
+                value: v.to_string(),
+                expected: "in 1..=1048576",
+            });
+        }
+    }
+    let total: u128 = roles
+        .iter()
+        .map(|&r| param_count(p, obs_dim, bounds.dim(), r))
+        .sum();
+    if total > MAX_PARAMS {
+        return Err(Td3Error::InvalidParameter {
+            field: "hidden",
+            value: format!("{total} parameters per network set"),
+            expected: "networks with at most 2^28 parameters in all",
+        });
+    }
+    Ok(())
+}
+
 impl Agent {
     /// A fresh agent; weights and all later noise come from `ChaCha8Rng::seed_from_u64(seed)`.
     /// Targets start as exact copies of the online networks.
     pub fn new(config: Td3Config, obs_dim: usize, bounds: ActionBounds) -> Result<Self> {
         bounds.check()?;
-        // The upper limits keep corrupt checkpoints from requesting absurd allocations.
-        for (field, v) in [("obs_dim", obs_dim), ("act_dim", bounds.dim())] {
-            if v == 0 || v > MAX_DIM {
-                return Err(Td3Error::InvalidParameter {
-                    field,
-                    value: v.to_string(),
-                    expected: "in 1..=1048576",
-                });
-            }
-        }
-        let p = config.params().clone();
-        let total: u128 = [Role::Actor, Role::Critic, Role::Critic]
-            .iter()
-            .map(|&r| param_count(&p, obs_dim, bounds.dim(), r))
-            .sum();
-        if total > MAX_PARAMS {
+        check_sizes(
+            config.params(),
+            obs_dim,
+            &bounds,
+            &[Role::Actor, Role::Critic, Role::Critic],
+        )?;
+        let history = config.params().batch_size as u128
+            * config.params().history_len as u128
+            * (obs_dim + bounds.dim()) as u128;
+        if history > MAX_BATCH_HISTORY {
             return Err(Td3Error::InvalidParameter {
-                field: "hidden",
-                value: format!("{total} parameters per network set"),
-                expected: "networks with at most 2^28 parameters in all",
+                field: "batch_size",
+                value: format!("{history} history entries per batch"),
+                expected: "batch_size * history_len * (obs_dim + act_dim) <= 2^28",
             });
         }
+        let p = config.params().clone();
         let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
         let online = VarMap::new();
         let nets = build_nets(&online, &p, obs_dim, &bounds, &mut rng)?;
@@ -1078,6 +1102,7 @@ impl Policy {
             serde_json::from_slice(&meta).map_err(|e| corrupt(format!("metadata: {e}")))?;
         let config = meta.params.check()?;
         meta.bounds.check()?;
+        check_sizes(config.params(), meta.obs_dim, &meta.bounds, &[Role::Actor])?;
         let vm = VarMap::new();
         let actor = Net::new(
             &vm,
@@ -1685,6 +1710,67 @@ mod tests {
             Agent::load_checkpoint(bytes.as_slice()),
             Err(Td3Error::Corrupt { .. })
         ));
+    }
+
+    #[test]
+    fn batches_whose_history_windows_cannot_fit_are_refused_at_construction() {
+        let b = ActionBounds::new(vec![-1.0, 0.0], vec![1.0, 3.0]).unwrap();
+        let mut p = small_params(1 << 16);
+        p.batch_size = 1 << 16;
+        let err = Agent::new(p.check().unwrap(), 3, b.clone()).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                Td3Error::InvalidParameter {
+                    field: "batch_size",
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        // 2^28 / 5 entries per window row: a batch of 1024 windows of 20 is far inside.
+        let mut p = small_params(20);
+        p.batch_size = 1024;
+        assert!(Agent::new(p.check().unwrap(), 3, b).is_ok());
+    }
+
+    #[test]
+    fn a_policy_file_asking_for_absurd_sizes_is_refused_before_allocating() {
+        let a = agent(&small_params(3));
+        let mut bytes = Vec::new();
+        a.export_policy(&mut bytes).unwrap();
+        let (meta, weights) = read_framed(bytes.as_slice(), POLICY_MAGIC).unwrap();
+        let meta: PolicyMeta = serde_json::from_slice(&meta).unwrap();
+        // Each width passes Td3Params::check (<= 65536); together 3.6e9 parameters.
+        let mut huge_layers = meta.params.clone();
+        huge_layers.cur_layers = vec![60_000, 60_000];
+        assert!(huge_layers.check().is_ok());
+        for (obs_dim, params) in [
+            (0, meta.params.clone()),
+            (1 << 40, meta.params.clone()),
+            (meta.obs_dim, huge_layers),
+        ] {
+            let bad = PolicyMeta {
+                params,
+                obs_dim,
+                bounds: meta.bounds.clone(),
+            };
+            let mut file = Vec::new();
+            write_framed(
+                &mut file,
+                POLICY_MAGIC,
+                &serde_json::to_vec(&bad).unwrap(),
+                &weights,
+            )
+            .unwrap();
+            assert!(
+                matches!(
+                    Policy::load(file.as_slice()),
+                    Err(Td3Error::InvalidParameter { .. })
+                ),
+                "obs_dim {obs_dim}"
+            );
+        }
     }
 
     #[test]

@@ -397,7 +397,7 @@ impl ReplayBuffer {
             return Err(Td3Error::InvalidParameter {
                 field: "history_len",
                 value: history_len.to_string(),
-                expected: "batch_size * history_len * (obs_dim + act_dim) to fit in memory",
+                expected: "batch_size * history_len * (obs_dim + act_dim) to fit in usize",
             });
         }
         let idx: Vec<u64> = (0..batch_size)

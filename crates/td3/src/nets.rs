@@ -31,6 +31,10 @@ fn param(v: &Var, mode: GradMode) -> Tensor {
 }
 
 /// Creates a `U(-bound, bound)` parameter from `rng` and registers it in `vm` as `name`.
+///
+/// # Errors
+/// [`Td3Error::InvalidParameter`](crate::Td3Error::InvalidParameter) unless `bound` is
+/// finite and `>= 0`, or when the shape has more than `2^28` entries.
 pub fn uniform_var(
     vm: &VarMap,
     name: &str,
@@ -38,7 +42,22 @@ pub fn uniform_var(
     bound: f32,
     rng: &mut ChaCha8Rng,
 ) -> Result<Var> {
-    let n: usize = shape.iter().product();
+    if !(bound.is_finite() && bound >= 0.0) {
+        return Err(crate::Td3Error::InvalidParameter {
+            field: "bound",
+            value: bound.to_string(),
+            expected: "finite and >= 0",
+        });
+    }
+    let n = shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .filter(|&n| n <= 1 << 28)
+        .ok_or_else(|| crate::Td3Error::InvalidParameter {
+            field: "shape",
+            value: format!("{shape:?}"),
+            expected: "at most 2^28 entries",
+        })?;
     let data: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..=bound)).collect();
     let var = Var::from_tensor(&Tensor::from_vec(data, shape, &Device::Cpu)?)?;
     vm.data()
@@ -77,6 +96,10 @@ impl Linear {
 
     /// As [`Linear::new`], with weights and bias drawn from `U(-bound, bound)` (the same
     /// number of draws, so later layers get the same initial weights whatever the bound).
+    ///
+    /// # Errors
+    /// [`Td3Error::InvalidParameter`](crate::Td3Error::InvalidParameter) for a zero
+    /// `fan_in` or `fan_out`, or a bound [`uniform_var`] refuses.
     pub fn with_bound(
         vm: &VarMap,
         name: &str,
@@ -85,6 +108,15 @@ impl Linear {
         bound: f32,
         rng: &mut ChaCha8Rng,
     ) -> Result<Self> {
+        for (field, v) in [("fan_in", fan_in), ("fan_out", fan_out)] {
+            if v == 0 {
+                return Err(crate::Td3Error::InvalidParameter {
+                    field,
+                    value: v.to_string(),
+                    expected: ">= 1",
+                });
+            }
+        }
         let w = uniform_var(
             vm,
             &format!("{name}.weight"),
@@ -684,6 +716,25 @@ impl Net {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn bad_bounds_and_empty_layers_are_typed_errors() {
+        let vm = VarMap::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for bound in [-1.0, f32::NAN, f32::INFINITY] {
+            assert!(
+                uniform_var(&vm, "w", &[2, 2], bound, &mut rng).is_err(),
+                "{bound}"
+            );
+        }
+        assert!(uniform_var(&vm, "w", &[1 << 20, 1 << 20], 0.1, &mut rng).is_err());
+        assert!(uniform_var(&vm, "w", &[usize::MAX, 2], 0.1, &mut rng).is_err());
+        assert!(Linear::new(&vm, "l", 3, 0, &mut rng).is_err());
+        assert!(Linear::new(&vm, "l", 0, 3, &mut rng).is_err());
+        let zero = uniform_var(&vm, "z", &[3], 0.0, &mut rng).unwrap();
+        assert_eq!(zero.to_vec1::<f32>().unwrap(), vec![0.0; 3]);
+        assert!(Linear::new(&vm, "ok", 3, 2, &mut rng).is_ok());
+    }
 
     #[test]
     fn packing_drops_padding_and_keeps_a_placeholder_for_empty_histories() {

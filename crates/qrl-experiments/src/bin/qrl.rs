@@ -496,7 +496,8 @@ fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
 }
 
 fn main() -> ExitCode {
-    qrl_experiments::threads::default_to_one_thread();
+    // SAFETY: the first statement of `main`; no other thread exists yet.
+    unsafe { qrl_experiments::threads::default_to_one_thread() };
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(a) => train(a),
