@@ -126,3 +126,8 @@ pub use tqa::{ScanPoint, TqaConfig, TqaParams, TqaResult, tqa, tqa_schedule};
 
 /// The crate's result type.
 pub type Result<T> = std::result::Result<T, QcontrolError>;
+
+/// The README's example, compiled and run as a doctest so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

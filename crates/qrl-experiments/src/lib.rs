@@ -60,3 +60,8 @@ pub use eval::{BatchPolicy, EvalReport, RandomPolicy, ZeroPolicy};
 pub use observers::Verbosity;
 pub use run::{EvalSummary, TrainOptions, TrainOutcome};
 pub use runner::{EpochRecord, Observer, StepEvent, Trainer, TrajectoryRecord};
+
+/// The README's example, compiled and run as a doctest so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

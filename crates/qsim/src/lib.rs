@@ -109,3 +109,8 @@ pub(crate) fn check_dense_dim(dim: usize) -> Result<()> {
 pub fn fidelity(a: &StateVector, b: &StateVector) -> Result<f64> {
     a.fidelity(b)
 }
+
+/// The README's example, compiled and run as a doctest so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

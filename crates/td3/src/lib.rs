@@ -199,3 +199,8 @@ pub use error::{Result, Td3Error};
 pub use nets::{
     GradMode, HistoryEncoder, Linear, LstmEncoder, MlpEncoder, Packing, build_encoder, uniform_var,
 };
+
+/// The README's example, compiled and run as a doctest so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
