@@ -157,13 +157,16 @@ impl<E: qenv::Env> Trainer<E> {
     /// [`ExperimentError::InvalidValue`](crate::ExperimentError::InvalidValue) when `train` fails
     /// [`TrainSection::validate`]; td3's error when the replay buffer cannot be built.
     pub fn new(env: E, agent: Agent, train: TrainSection, run_seed: u64) -> Result<Self> {
-        train.validate()?;
         let capacity = agent.config().params().buffer_capacity;
         let buffer = ReplayBuffer::new(agent.obs_dim(), agent.act_dim(), capacity)?;
         Self::from_parts(env, agent, buffer, train, run_seed, TrainState::default())
     }
 
     /// A run restored from its parts (see [`Trainer::checkpoint`]).
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`](crate::ExperimentError::InvalidValue) when `train` fails
+    /// [`TrainSection::validate`].
     pub fn from_parts(
         env: E,
         agent: Agent,
