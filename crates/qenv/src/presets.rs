@@ -174,10 +174,7 @@ pub fn spin_chain(n_qubits: usize, p: usize, delta: f64) -> EnvParams {
 /// The QAOA weights of an instance: `N(N-1)/2` values `U(0,1)` in eq. 6-4 order, from
 /// `ChaCha8Rng::seed_from_u64(instance_seed)`.
 pub fn qaoa_weights(n_qubits: usize, instance_seed: u64) -> Vec<f64> {
-    if n_qubits > qsim::MAX_QUBITS {
-        // Unsimulable anyway (check() rejects it); do not allocate N^2/2 weights.
-        return Vec::new();
-    }
+    // Beyond qsim's limit `random_weights` returns no weights and check() rejects the size.
     let mut rng = ChaCha8Rng::seed_from_u64(instance_seed);
     models::random_weights(n_qubits, &mut rng)
 }
@@ -199,12 +196,8 @@ pub fn qaoa(n_qubits: usize, p: usize, delta: f64, instance_seed: u64) -> EnvPar
         p,
         delta,
     );
-    // Beyond qsim's limit check() fails on n_qubits; skip the O(N^2) lists.
-    let pairs = if n_qubits > qsim::MAX_QUBITS {
-        Vec::new()
-    } else {
-        models::zz_pairs(n_qubits)
-    };
+    // Beyond qsim's limit `zz_pairs` is empty and check() fails on n_qubits.
+    let pairs = models::zz_pairs(n_qubits);
     let labels: Vec<String> = pairs
         .iter()
         .map(|pair| format!("Z{} Z{}", pair.first + 1, pair.second + 1))
