@@ -137,6 +137,47 @@ fn a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one() {
 }
 
 #[test]
+fn a_resume_rewrites_epoch_rows_the_checkpoint_does_not_know() {
+    // Epochs of 4 trajectories, checkpoints every 8: a run killed after trajectory 12 has
+    // written three epoch rows, but its checkpoint knows only the first two.
+    let config = tiny(&["train.epoch_trajectories=4"]);
+    let full = tmp("csv-full");
+    run::train(&config, &quiet(&full)).unwrap();
+    let full_rows: Vec<String> = std::fs::read_to_string(full.join("epochs.csv"))
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect();
+    assert_eq!(full_rows.len(), 7, "header and six epochs");
+
+    let killed = tmp("csv-killed");
+    let mut first = quiet(&killed);
+    first.stop_after = Some(8);
+    run::train(&config, &first).unwrap();
+    // What the kill left: the checkpoint at 8 and a row for the epoch ending at 12.
+    std::fs::write(killed.join("epochs.csv"), full_rows[..4].join("\n") + "\n").unwrap();
+
+    // Finishing it at the checkpoint (resume with the trajectories done) keeps two rows.
+    let mut r = quiet(&killed);
+    r.resume = true;
+    let at_checkpoint = run::train(
+        &tiny(&["train.epoch_trajectories=4", "train.trajectories=8"]),
+        &r,
+    )
+    .unwrap();
+    assert!(at_checkpoint.finished);
+    let rows = std::fs::read_to_string(killed.join("epochs.csv")).unwrap();
+    let trajectories: Vec<&str> = rows
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap())
+        .collect();
+    assert_eq!(trajectories, ["4", "8"], "{rows}");
+    std::fs::remove_dir_all(&full).unwrap();
+    std::fs::remove_dir_all(&killed).unwrap();
+}
+
+#[test]
 fn resuming_with_another_configuration_is_refused_and_changes_nothing() {
     let dir = tmp("mismatch");
     let config = tiny(&[]);

@@ -94,12 +94,17 @@ pub struct CsvSummary {
 }
 
 impl CsvSummary {
-    /// A summary at `path` that starts from already completed epochs (on resume).
-    pub fn new(path: &Path, previous: &[EpochRecord]) -> Self {
-        Self {
+    /// A summary at `path` that starts from already completed epochs (on resume), written
+    /// at once: a run killed between an epoch boundary and its next checkpoint left rows the
+    /// checkpoint does not know, and they must not survive a resume that ends before the
+    /// next epoch.
+    pub fn open(path: &Path, previous: &[EpochRecord]) -> Result<Self> {
+        let summary = Self {
             path: path.to_owned(),
             rows: previous.to_vec(),
-        }
+        };
+        crate::fsio::write_atomic(&summary.path, Self::render(&summary.rows).as_bytes())?;
+        Ok(summary)
     }
 
     /// The CSV text of the given epochs.

@@ -197,7 +197,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
 
     let metric_name = envs::metric_name(&config.env);
     let mut log = JsonlLogger::open(&paths.log(), log_keep, config.train.log_trajectories)?;
-    let mut csv = CsvSummary::new(&paths.epochs_csv(), &trainer.state().epochs);
+    let mut csv = CsvSummary::open(&paths.epochs_csv(), &trainer.state().epochs)?;
     let mut progress = ConsoleProgress::new(
         config.train.trajectories,
         trainer.state().trajectories_done,
