@@ -5,6 +5,7 @@
 //! ```text
 //! cargo run --example qaoa6                 # quick default (minutes on 2 cores)
 //! cargo run --example qaoa6 -- --paper      # the paper's protocol (20 000 trajectories)
+//! cargo run --example qaoa6 -- --preset qaoa6_residual   # residual agent on the TQA ramp
 //! cargo run --example qaoa6 -- --set env.delta=0.05 --seed 3 --out runs
 //! ```
 
@@ -14,16 +15,11 @@ use std::process::ExitCode;
 
 use qrl_experiments::{TrainOptions, presets, run};
 
-const USAGE: &str =
-    "usage: qaoa6 [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
+const USAGE: &str = "usage: qaoa6 [--paper | --preset NAME] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
     support::main(USAGE, |args| {
-        let preset = if args.paper {
-            "qaoa6_d0.01"
-        } else {
-            "qaoa6_quick"
-        };
+        let preset = args.preset_name("qaoa6_quick", "qaoa6_d0.01");
         let config = presets::load(preset, &args.overrides)?;
         println!(
             "6-qubit QAOA (p = {}, d = {}), preset `{preset}`: {} trajectories",

@@ -13,16 +13,11 @@ use std::process::ExitCode;
 
 use qrl_experiments::{TrainOptions, presets, run};
 
-const USAGE: &str =
-    "usage: single_qubit [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
+const USAGE: &str = "usage: single_qubit [--paper | --preset NAME] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
     support::main(USAGE, |args| {
-        let preset = if args.paper {
-            "single_qubit_d0.1"
-        } else {
-            "single_qubit_quick"
-        };
+        let preset = args.preset_name("single_qubit_quick", "single_qubit_d0.1");
         let config = presets::load(preset, &args.overrides)?;
         println!(
             "1-qubit state transfer (d = {}), preset `{preset}`: {} trajectories",

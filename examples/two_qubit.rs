@@ -14,16 +14,11 @@ use std::process::ExitCode;
 
 use qrl_experiments::{TrainOptions, presets, run};
 
-const USAGE: &str =
-    "usage: two_qubit [--paper] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
+const USAGE: &str = "usage: two_qubit [--paper | --preset NAME] [--set KEY=VALUE]... [--trajectories N] [--seed N] [--out DIR]";
 
 fn main() -> ExitCode {
     support::main(USAGE, |args| {
-        let preset = if args.paper {
-            "two_qubit_d0.01"
-        } else {
-            "two_qubit_quick"
-        };
+        let preset = args.preset_name("two_qubit_quick", "two_qubit_d0.01");
         let config = presets::load(preset, &args.overrides)?;
         println!(
             "2-qubit spin chain (d = {}), preset `{preset}`: {} trajectories",

@@ -10,16 +10,20 @@ use qrl_experiments::{ExperimentError, TrainOutcome};
 pub struct ExampleArgs {
     /// Run the paper's full protocol instead of the quick default.
     pub paper: bool,
+    /// `--preset NAME`: any shipped preset instead of the example's own (`qrl presets`).
+    pub preset: Option<String>,
     /// `--set key=value` overrides.
     pub overrides: Vec<String>,
     /// Where run directories go.
     pub out: PathBuf,
 }
 
-/// Parses `--paper`, `--set KEY=VALUE`, `--trajectories N`, `--seed N`, `--out DIR`.
+/// Parses `--paper`, `--preset NAME`, `--set KEY=VALUE`, `--trajectories N`, `--seed N`,
+/// `--out DIR`.
 pub fn parse_args(usage: &str) -> Result<ExampleArgs, String> {
     let mut args = ExampleArgs {
         paper: false,
+        preset: None,
         overrides: Vec::new(),
         out: PathBuf::from("runs"),
     };
@@ -31,6 +35,7 @@ pub fn parse_args(usage: &str) -> Result<ExampleArgs, String> {
         };
         match a.as_str() {
             "--paper" => args.paper = true,
+            "--preset" => args.preset = Some(value("--preset")?),
             "--set" => args.overrides.push(value("--set")?),
             "--trajectories" => args
                 .overrides
@@ -41,7 +46,21 @@ pub fn parse_args(usage: &str) -> Result<ExampleArgs, String> {
             other => return Err(format!("unknown argument `{other}`\n{usage}")),
         }
     }
+    if args.paper && args.preset.is_some() {
+        return Err(format!("give --paper or --preset, not both\n{usage}"));
+    }
     Ok(args)
+}
+
+impl ExampleArgs {
+    /// The preset to run: `--preset`, else the paper's with `--paper`, else the quick one.
+    pub fn preset_name<'a>(&'a self, quick: &'a str, paper: &'a str) -> &'a str {
+        match (&self.preset, self.paper) {
+            (Some(name), _) => name,
+            (None, true) => paper,
+            (None, false) => quick,
+        }
+    }
 }
 
 /// A run directory under `out` that does not exist yet: `<out>/<name>`, then `<name>-2`, ...

@@ -56,6 +56,16 @@ pub struct EnvSection {
     /// Symmetric action bound `A`: durations are confined to `[-A, A]` (the paper: 5).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_bound: Option<f64>,
+    /// Lower end of asymmetric action bounds `[action_low, action_high]` (beyond the paper;
+    /// give both, and not with `action_bound`). `[0, 1]` admits only non-negative durations
+    /// of at most one unit: it breaks the mirror symmetry `R(-gamma, -beta) = R(gamma, beta)`
+    /// of the QAOA landscape, whose mixed-sign local optima trap the symmetric agent, and the
+    /// actor's zero output maps to the middle, 0.5 per step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_low: Option<f64>,
+    /// Upper end of asymmetric action bounds (see `action_low`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_high: Option<f64>,
     /// How the last step is measured (`masked`, `full_before_and_after`: the paper's QAOA
     /// rule, or `full_after`: only `o_{2p+1}` in full, so the observed-energy rewards
     /// telescope to the final energy; see [`qenv::FinalMeasurement`]). Absent: the preset's.

@@ -89,6 +89,33 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         params.action_low = -a;
         params.action_high = a;
     }
+    match (section.action_low, section.action_high) {
+        (None, None) => {}
+        (Some(low), Some(high)) => {
+            if section.action_bound.is_some() {
+                return Err(ExperimentError::invalid(
+                    "env.action_low",
+                    "give either env.action_bound or env.action_low and env.action_high, not both",
+                ));
+            }
+            if !(low.is_finite() && high.is_finite() && low < high) {
+                return Err(ExperimentError::invalid(
+                    "env.action_low",
+                    format!(
+                        "needs finite bounds with action_low < action_high, got [{low}, {high}]"
+                    ),
+                ));
+            }
+            params.action_low = low;
+            params.action_high = high;
+        }
+        (Some(_), None) | (None, Some(_)) => {
+            return Err(ExperimentError::invalid(
+                "env.action_low",
+                "give env.action_low and env.action_high together",
+            ));
+        }
+    }
     if let Some(fm) = section.final_measurement {
         params.observation.final_measurement = fm;
     }
@@ -162,6 +189,42 @@ mod tests {
         // A list of the wrong length is qenv's typed error at check time.
         let short = params(&["env.action_offset=[0.1, 0.2]"]).unwrap();
         assert!(short.check().is_err());
+    }
+
+    #[test]
+    fn asymmetric_action_bounds_reach_the_environment_and_bad_ones_are_refused() {
+        let params = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            env_params(&presets::load("qaoa6", &set)?.env)
+        };
+        let paper = params(&[]).unwrap();
+        assert_eq!((paper.action_low, paper.action_high), (-5.0, 5.0));
+        let boxed = params(&["env.action_low=0", "env.action_high=1"]).unwrap();
+        assert_eq!((boxed.action_low, boxed.action_high), (0.0, 1.0));
+        let config = boxed.check().unwrap();
+        assert_eq!(config.spec().action_low, [0.0]);
+        assert_eq!(config.spec().action_high, [1.0]);
+        for (set, key) in [
+            (&["env.action_low=0"][..], "together"),
+            (&["env.action_high=1"][..], "together"),
+            (&["env.action_low=1", "env.action_high=1"][..], "[1, 1]"),
+            (&["env.action_low=2", "env.action_high=1"][..], "[2, 1]"),
+            (&["env.action_low=0", "env.action_high=inf"][..], "finite"),
+            (
+                &[
+                    "env.action_low=0",
+                    "env.action_high=1",
+                    "env.action_bound=2",
+                ][..],
+                "not both",
+            ),
+        ] {
+            let err = params(set).unwrap_err().to_string();
+            assert!(
+                err.contains(key) && err.contains("env.action_low"),
+                "{set:?}: {err}"
+            );
+        }
     }
 
     #[test]
