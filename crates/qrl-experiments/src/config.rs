@@ -57,10 +57,9 @@ pub struct EnvSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_bound: Option<f64>,
     /// Lower end of asymmetric action bounds `[action_low, action_high]` (beyond the paper;
-    /// give both, and not with `action_bound`). `[0, 1]` admits only non-negative durations
-    /// of at most one unit: it breaks the mirror symmetry `R(-gamma, -beta) = R(gamma, beta)`
-    /// of the QAOA landscape, whose mixed-sign local optima trap the symmetric agent, and the
-    /// actor's zero output maps to the middle, 0.5 per step.
+    /// give both, and not with `action_bound`). The actor's `tanh` output is mapped affinely
+    /// onto the bounds, so its zero output plays their middle (0.5 per step for `[0, 1]`,
+    /// the QAOA quick preset's non-negative durations of at most one unit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_low: Option<f64>,
     /// Upper end of asymmetric action bounds (see `action_low`).
