@@ -938,7 +938,13 @@ impl Agent {
             if p.action_penalty > 0.0
                 && let Some(u) = actor.unit_action(&a)?
             {
-                loss = (loss + (u.sqr()?.mean_all()? * p.action_penalty)?)?;
+                let excess = if p.action_penalty_deadzone > 0.0 {
+                    (u.abs()? - p.action_penalty_deadzone)?.relu()?
+                } else {
+                    // The plain penalty keeps its exact arithmetic (and so old runs' numbers).
+                    u
+                };
+                loss = (loss + (excess.sqr()?.mean_all()? * p.action_penalty)?)?;
             }
             let v = loss.to_scalar::<f32>()?;
             if !v.is_finite() {
@@ -1342,6 +1348,73 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    /// Largest rescaled action `|u|` of the deterministic policy on `mean_u2`'s observations.
+    fn max_abs_u(a: &mut Agent) -> f32 {
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let h = a.new_history();
+        let (mid, half) = ([0.0f32, 1.5], [1.0f32, 1.5]);
+        let mut max = 0.0f32;
+        for _ in 0..20 {
+            let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let act = a.act(&o, &h, false).unwrap();
+            for k in 0..2 {
+                max = max.max(((act[k] - mid[k]) / half[k]).abs());
+            }
+        }
+        max
+    }
+
+    #[test]
+    fn a_penalty_dead_zone_pushes_back_only_the_actions_beyond_it() {
+        // As above, the critic gives no consistent direction. With a dead zone of 0.1 the
+        // penalty brings every action inside it but, unlike the plain penalty, does not pull
+        // the policy on to the centre.
+        let run = |deadzone: f64| {
+            let p = Td3Params {
+                action_penalty: 10.0,
+                action_penalty_deadzone: deadzone,
+                actor_lr: 1e-2,
+                ..small_params(2)
+            };
+            let mut a = agent(&p);
+            let start = (mean_u2(&mut a), max_abs_u(&mut a));
+            let buf = buffer(60, 1.0);
+            for _ in 0..60 {
+                a.update(&buf).unwrap();
+            }
+            (start, mean_u2(&mut a), max_abs_u(&mut a))
+        };
+        let ((start_u2, start_max), plain_u2, _) = run(0.0);
+        let (_, dead_u2, dead_max) = run(0.1);
+        // Measured: start max |u| 0.184, after 0.126 with the dead zone; mean u^2 0.0056
+        // with it, 0.0002 without.
+        assert!(
+            start_max > 0.15,
+            "the initial policy reaches past the dead zone: {start_max}"
+        );
+        assert!(
+            dead_max < 0.8 * start_max,
+            "actions pushed back towards the dead zone: {start_max} -> {dead_max}"
+        );
+        assert!(
+            dead_u2 > 10.0 * plain_u2,
+            "start {start_u2}, plain {plain_u2}, dead zone {dead_u2}"
+        );
+        for bad in [-0.1, 1.0, f64::NAN] {
+            assert!(matches!(
+                Td3Params {
+                    action_penalty_deadzone: bad,
+                    ..Td3Params::default()
+                }
+                .check(),
+                Err(Td3Error::InvalidParameter {
+                    field: "action_penalty_deadzone",
+                    ..
+                })
+            ));
+        }
     }
 
     #[test]

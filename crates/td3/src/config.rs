@@ -107,6 +107,12 @@ pub struct Td3Params {
     /// `c` breaks ties between actions the critic values alike in favour of the centre of the
     /// box, and keeps the actor's `tanh` away from saturation at the bounds.
     pub action_penalty: f64,
+    /// Dead zone `tau` of the action penalty, in `[0, 1)`: the penalty becomes
+    /// `c * mean(max(|u| - tau, 0)^2)`, so actions within `tau` of the centre (in units of the
+    /// half-width) cost nothing and only those near the bounds are pushed back. 0, the
+    /// default, is the plain `c * mean(u^2)`. A dead zone keeps the actor off the saturated
+    /// `tanh` without biasing the policy towards the centre where the optimum lies inside.
+    pub action_penalty_deadzone: f64,
     /// Initial weights and bias of the actor's output layer from `U(-x, x)` when `x > 0`
     /// (DDPG's final-layer initialisation, `x = 3e-3`), so that the initial policy acts at
     /// the centre of the box; 0 (the default) keeps PyTorch's `U(-1/sqrt(fan_in), ..)`.
@@ -150,6 +156,7 @@ impl Default for Td3Params {
             noise_clip: 0.5,
             policy_delay: 2,
             action_penalty: 0.0,
+            action_penalty_deadzone: 0.0,
             actor_out_init: 0.0,
             start_steps: 10_000,
             update_after: 1_000,
@@ -243,6 +250,11 @@ impl Td3Params {
         non_negative("noise_clip", self.noise_clip)?;
         positive("policy_delay", self.policy_delay)?;
         non_negative("action_penalty", self.action_penalty)?;
+        unit_interval(
+            "action_penalty_deadzone",
+            self.action_penalty_deadzone,
+            false,
+        )?;
         non_negative("actor_out_init", self.actor_out_init)?;
         positive("update_every", self.update_every)?;
         positive("n_step", self.n_step)?;

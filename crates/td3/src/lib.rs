@@ -28,8 +28,9 @@
 //!    `sum_{j<m} gamma^j r_{t+j} + gamma^m (1 - d) min_j Q'_j` at `m = min(n, steps left)`);
 //! 3. critic step: Adam on `L_Q = mean((Q_1(o,a,h) - y)^2) + mean((Q_2(o,a,h) - y)^2)`;
 //! 4. every `policy_delay`-th update (`i % policy_delay == 0`): actor step on
-//!    `L_mu = -mean(Q_1(o, mu(o, h), h)) + c mean(u^2)` with `u = (mu - mid) / half` and
-//!    `c = action_penalty` (0 by default: plain TD3; the critic is held fixed, its memory
+//!    `L_mu = -mean(Q_1(o, mu(o, h), h)) + c mean(max(|u| - tau, 0)^2)` with
+//!    `u = (mu - mid) / half`, `c = action_penalty` and `tau = action_penalty_deadzone` (both 0
+//!    by default: plain TD3; `tau = 0` is the plain `c mean(u^2)`; the critic is held fixed, its memory
 //!    branch is evaluated without autograd), then Polyak averaging of all three targets,
 //!    `theta' <- rho theta' + (1 - rho) theta`.
 //!
