@@ -41,7 +41,10 @@ pub struct EnvSection {
     /// Seed of the QAOA instance weights `w_jk ~ U(0,1)`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub instance_seed: Option<u64>,
-    /// Two-qubit observation set: `O`, `O1`, `O2`, `O3` or `O4` (eq. 18-22).
+    /// Observables: a two-qubit set by name, `O`, `O1`, `O2`, `O3` or `O4` (eq. 18-22), or,
+    /// for every state-transfer preset, an explicit list of Pauli strings separated by
+    /// commas (`"X, Y, Z"`, `"X1, Z1, Z1 Z2"`) that replaces the preset's (the reward and the
+    /// target's coordinates follow it; beyond the paper). Absent: the preset's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observables: Option<String>,
     /// Reward scale `sigma`.

@@ -21,6 +21,22 @@ pub fn two_qubit_set(name: &str) -> Result<qenv::presets::TwoQubitObservables> {
     })
 }
 
+/// The two-qubit observation sets known by name.
+const NAMED_SETS: [&str; 5] = ["O", "O1", "O2", "O3", "O4"];
+
+/// An explicit observable list, `"X, Z"` or `"X1, Z1, X1 X2"`: Pauli strings separated by
+/// commas (qenv checks each string when the environment is built).
+fn observable_list(spec: &str) -> Result<Vec<String>> {
+    let labels: Vec<String> = spec.split(',').map(|l| l.trim().to_owned()).collect();
+    if labels.iter().any(String::is_empty) {
+        return Err(ExperimentError::invalid(
+            "env.observables",
+            format!("`{spec}`: expected Pauli strings separated by commas, e.g. \"X, Y, Z\""),
+        ));
+    }
+    Ok(labels)
+}
+
 /// The unchecked environment parameters a section describes: the preset's values with the
 /// section's overrides applied.
 pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
@@ -28,8 +44,11 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     let mut params = match section.preset {
         EnvPreset::SingleQubit => qenv::presets::single_qubit(d),
         EnvPreset::TwoQubit => {
-            let set = two_qubit_set(section.observables.as_deref().unwrap_or("O"))?;
-            qenv::presets::two_qubit(d, set)
+            let name = match section.observables.as_deref() {
+                Some(spec) if !NAMED_SETS.contains(&spec) => "O",
+                named => named.unwrap_or("O"),
+            };
+            qenv::presets::two_qubit(d, two_qubit_set(name)?)
         }
         EnvPreset::Qaoa => qenv::presets::qaoa(
             section.n_qubits.unwrap_or(6),
@@ -43,11 +62,20 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
             qenv::presets::spin_chain(section.n_qubits.unwrap_or(2), section.p.unwrap_or(10), d)
         }
     };
-    if section.observables.is_some() && section.preset != EnvPreset::TwoQubit {
-        return Err(ExperimentError::invalid(
-            "env.observables",
-            "only the two_qubit preset has named observation sets",
-        ));
+    if let Some(spec) = section.observables.as_deref() {
+        let named = section.preset == EnvPreset::TwoQubit && NAMED_SETS.contains(&spec);
+        if section.preset == EnvPreset::Qaoa {
+            // The energy reward's weights follow the ZZ observables one to one.
+            return Err(ExperimentError::invalid(
+                "env.observables",
+                "the QAOA observables are fixed by its energy reward",
+            ));
+        }
+        if !named {
+            // The state-transfer reward and the target's coordinates follow the list.
+            params.observation.observables = observable_list(spec)?;
+            params.observation.mask = qenv::Mask::None;
+        }
     }
     if let Some(p) = section.p {
         params.p = p;
@@ -157,6 +185,34 @@ pub fn metric_name(section: &EnvSection) -> &'static str {
 mod tests {
     use super::*;
     use crate::presets;
+
+    #[test]
+    fn observables_by_name_or_as_a_list() {
+        let params = |preset: &str, set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            env_params(&presets::load(preset, &set)?.env)
+        };
+        let paper = params("single_qubit_quick", &[]).unwrap();
+        assert_eq!(paper.observation.observables, ["X", "Z"]);
+        let full = params("single_qubit_quick", &["env.observables=\"X, Y,Z\""]).unwrap();
+        assert_eq!(full.observation.observables, ["X", "Y", "Z"]);
+        let env = full.check().unwrap();
+        assert_eq!(env.observation().len(), 3);
+        let o1 = params("two_qubit_quick", &["env.observables=O1"]).unwrap();
+        assert_eq!(o1.observation.observables.len(), 4);
+        let listed = params("two_qubit_quick", &["env.observables=\"X1 X2, Z1 Z2\""]).unwrap();
+        assert_eq!(listed.observation.observables, ["X1 X2", "Z1 Z2"]);
+        for (preset, bad) in [
+            ("single_qubit_quick", "env.observables=\"X,,Z\""),
+            ("qaoa6_quick", "env.observables=\"Z1 Z2\""),
+        ] {
+            let err = params(preset, &[bad]).unwrap_err();
+            assert!(err.to_string().contains("env.observables"), "{err}");
+        }
+        // A malformed Pauli string is qenv's typed error when the environment is built.
+        let odd = params("single_qubit_quick", &["env.observables=\"X, Q\""]).unwrap();
+        assert!(odd.check().is_err());
+    }
 
     #[test]
     fn action_offsets_from_a_list_or_the_tqa_ramp() {
