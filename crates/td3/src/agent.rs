@@ -1369,8 +1369,8 @@ mod tests {
     #[test]
     fn a_penalty_dead_zone_pushes_back_only_the_actions_beyond_it() {
         // As above, the critic gives no consistent direction. With a dead zone of 0.1 the
-        // penalty brings every action inside it but, unlike the plain penalty, does not pull
-        // the policy on to the centre.
+        // penalty pushes the actions beyond it back but, unlike the plain penalty, does not
+        // pull the policy on to the centre.
         let run = |deadzone: f64| {
             let p = Td3Params {
                 action_penalty: 10.0,
