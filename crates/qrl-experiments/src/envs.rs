@@ -21,9 +21,6 @@ pub fn two_qubit_set(name: &str) -> Result<qenv::presets::TwoQubitObservables> {
     })
 }
 
-/// The two-qubit observation sets known by name.
-const NAMED_SETS: [&str; 5] = ["O", "O1", "O2", "O3", "O4"];
-
 /// An explicit observable list, `"X, Z"` or `"X1, Z1, X1 X2"`: Pauli strings separated by
 /// commas (qenv checks each string when the environment is built).
 fn observable_list(spec: &str) -> Result<Vec<String>> {
@@ -41,15 +38,18 @@ fn observable_list(spec: &str) -> Result<Vec<String>> {
 /// section's overrides applied.
 pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     let d = section.delta;
+    let spec = section.observables.as_deref();
+    // A two-qubit spec that names a set picks it; any other spec is an explicit list below.
+    let named_set = match (section.preset, spec) {
+        (EnvPreset::TwoQubit, Some(spec)) => two_qubit_set(spec).ok(),
+        _ => None,
+    };
     let mut params = match section.preset {
         EnvPreset::SingleQubit => qenv::presets::single_qubit(d),
-        EnvPreset::TwoQubit => {
-            let name = match section.observables.as_deref() {
-                Some(spec) if !NAMED_SETS.contains(&spec) => "O",
-                named => named.unwrap_or("O"),
-            };
-            qenv::presets::two_qubit(d, two_qubit_set(name)?)
-        }
+        EnvPreset::TwoQubit => qenv::presets::two_qubit(
+            d,
+            named_set.unwrap_or(qenv::presets::TwoQubitObservables::O),
+        ),
         EnvPreset::Qaoa => qenv::presets::qaoa(
             section.n_qubits.unwrap_or(6),
             section.p.unwrap_or(5),
@@ -62,8 +62,7 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
             qenv::presets::spin_chain(section.n_qubits.unwrap_or(2), section.p.unwrap_or(10), d)
         }
     };
-    if let Some(spec) = section.observables.as_deref() {
-        let named = section.preset == EnvPreset::TwoQubit && NAMED_SETS.contains(&spec);
+    if let Some(spec) = spec {
         if section.preset == EnvPreset::Qaoa {
             // The energy reward's weights follow the ZZ observables one to one.
             return Err(ExperimentError::invalid(
@@ -71,7 +70,7 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
                 "the QAOA observables are fixed by its energy reward",
             ));
         }
-        if !named {
+        if named_set.is_none() {
             // The state-transfer reward and the target's coordinates follow the list.
             params.observation.observables = observable_list(spec)?;
             params.observation.mask = qenv::Mask::None;

@@ -1295,21 +1295,33 @@ mod tests {
         );
     }
 
-    /// Mean squared rescaled action `u = (a - mid) / half` of the deterministic policy on
-    /// fixed observations with an empty history.
-    fn mean_u2(a: &mut Agent) -> f32 {
+    /// Statistics of the rescaled actions `u = (a - mid) / half` of the deterministic policy
+    /// on fixed observations with an empty history.
+    struct ActionStats {
+        /// Mean of `u^2` over all action components.
+        mean_u2: f32,
+        /// Largest `|u|`.
+        max_abs_u: f32,
+    }
+
+    fn action_stats(a: &mut Agent) -> ActionStats {
         let mut rng = ChaCha8Rng::seed_from_u64(77);
         let h = a.new_history();
         let (mid, half) = ([0.0f32, 1.5], [1.0f32, 1.5]);
-        let mut sum = 0.0;
+        let (mut sum, mut max) = (0.0f32, 0.0f32);
         for _ in 0..20 {
             let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
             let act = a.act(&o, &h, false).unwrap();
-            sum += (0..2)
-                .map(|k| ((act[k] - mid[k]) / half[k]).powi(2))
-                .sum::<f32>();
+            for k in 0..2 {
+                let u = (act[k] - mid[k]) / half[k];
+                sum += u * u;
+                max = max.max(u.abs());
+            }
         }
-        sum / 40.0
+        ActionStats {
+            mean_u2: sum / 40.0,
+            max_abs_u: max,
+        }
     }
 
     #[test]
@@ -1323,12 +1335,12 @@ mod tests {
                 ..small_params(2)
             };
             let mut a = agent(&p);
-            let start = mean_u2(&mut a);
+            let start = action_stats(&mut a).mean_u2;
             let buf = buffer(60, 1.0);
             for _ in 0..60 {
                 a.update(&buf).unwrap();
             }
-            (start, mean_u2(&mut a))
+            (start, action_stats(&mut a).mean_u2)
         };
         let (start, plain) = run(0.0);
         let (start_p, penalised) = run(10.0);
@@ -1350,22 +1362,6 @@ mod tests {
         ));
     }
 
-    /// Largest rescaled action `|u|` of the deterministic policy on `mean_u2`'s observations.
-    fn max_abs_u(a: &mut Agent) -> f32 {
-        let mut rng = ChaCha8Rng::seed_from_u64(77);
-        let h = a.new_history();
-        let (mid, half) = ([0.0f32, 1.5], [1.0f32, 1.5]);
-        let mut max = 0.0f32;
-        for _ in 0..20 {
-            let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let act = a.act(&o, &h, false).unwrap();
-            for k in 0..2 {
-                max = max.max(((act[k] - mid[k]) / half[k]).abs());
-            }
-        }
-        max
-    }
-
     #[test]
     fn a_penalty_dead_zone_pushes_back_only_the_actions_beyond_it() {
         // As above, the critic gives no consistent direction. With a dead zone of 0.1 the
@@ -1379,15 +1375,17 @@ mod tests {
                 ..small_params(2)
             };
             let mut a = agent(&p);
-            let start = (mean_u2(&mut a), max_abs_u(&mut a));
+            let start = action_stats(&mut a);
             let buf = buffer(60, 1.0);
             for _ in 0..60 {
                 a.update(&buf).unwrap();
             }
-            (start, mean_u2(&mut a), max_abs_u(&mut a))
+            (start, action_stats(&mut a))
         };
-        let ((start_u2, start_max), plain_u2, _) = run(0.0);
-        let (_, dead_u2, dead_max) = run(0.1);
+        let (start, plain) = run(0.0);
+        let (_, dead) = run(0.1);
+        let (start_u2, start_max) = (start.mean_u2, start.max_abs_u);
+        let (plain_u2, dead_u2, dead_max) = (plain.mean_u2, dead.mean_u2, dead.max_abs_u);
         // Measured: start max |u| 0.184, after 0.126 with the dead zone; mean u^2 0.0056
         // with it, 0.0002 without.
         assert!(
