@@ -157,6 +157,22 @@ mod tests {
     }
 
     #[test]
+    fn quick_presets_keep_the_actor_off_its_bound_by_default() {
+        // Both quick presets penalise mean(u^2) with episode batching (docs/results.md,
+        // Table 2: without it two_qubit_quick's seed 2 saturates at d = 0); the override
+        // restores the paper's unpenalised reward.
+        for name in ["single_qubit_quick", "two_qubit_quick"] {
+            let cfg = load(name, &[]).unwrap();
+            assert_eq!(cfg.agent.action_penalty, 1.0, "{name}");
+            assert_eq!(cfg.agent.batching, td3::Batching::Episodes, "{name}");
+            let off = load(name, &["agent.action_penalty=0".to_owned()]).unwrap();
+            assert_eq!(off.agent.action_penalty, 0.0, "{name}");
+        }
+        // The paper's own protocol stays unpenalised.
+        assert_eq!(load("two_qubit", &[]).unwrap().agent.action_penalty, 0.0);
+    }
+
+    #[test]
     fn misspelt_override_names_the_key() {
         let err = load("qaoa6", &["env.deltaa=0.1".to_owned()])
             .unwrap_err()
