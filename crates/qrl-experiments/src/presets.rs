@@ -160,7 +160,7 @@ mod tests {
     fn quick_presets_keep_the_actor_off_its_bound_by_default() {
         // Both quick presets penalise mean(u^2) with episode batching (docs/results.md,
         // Table 2: without it two_qubit_quick's seed 2 saturates at d = 0); the override
-        // restores the paper's unpenalised reward.
+        // restores the paper's unpenalised actor loss.
         for name in ["single_qubit_quick", "two_qubit_quick"] {
             let cfg = load(name, &[]).unwrap();
             assert_eq!(cfg.agent.action_penalty, 1.0, "{name}");
