@@ -1,6 +1,7 @@
 //! The control environment of eq. 1 and 7.
 
 use qsim::{C64, Hamiltonian, HermitianMatrix, Propagator, PropagatorKind, StateVector};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
@@ -87,6 +88,8 @@ pub struct ControlEnv {
     props: Propagators,
     /// True when the propagators are redrawn at every reset (fresh perturbation, `d > 0`).
     fresh: bool,
+    /// The perturbation strength of the current trajectory.
+    strength: f64,
     state: StateVector,
     target: Option<StateVector>,
     target_obs: Vec<f64>,
@@ -150,6 +153,7 @@ impl ControlEnv {
         Ok(Self {
             props,
             fresh,
+            strength: delta,
             state,
             target: None,
             target_obs: Vec::new(),
@@ -215,6 +219,13 @@ impl ControlEnv {
             h0: self.props.h0.kind(),
             h1: self.props.h1.kind(),
         }
+    }
+
+    /// **Privileged:** the perturbation strength `d` of the current trajectory: `delta`,
+    /// or the strength drawn at the last reset when [`crate::EnvParams::delta_low`] sets a
+    /// spread. For evaluation, logging and tests only.
+    pub fn strength(&self) -> f64 {
+        self.strength
     }
 
     /// Privileged metrics of the current true state: fidelity to the target (state
@@ -326,6 +337,7 @@ impl Env for ControlEnv {
         let config = &self.config;
         let n = config.n_qubits();
         // Everything is computed into locals first, so an error leaves `self` unchanged.
+        let mut strength = config.params.delta;
         let props = if self.fresh {
             let mut rng = stream_rng(seed, STREAM_PERTURBATION);
             let dim = config.h0.dim();
@@ -333,11 +345,12 @@ impl Env for ControlEnv {
                 h0: HermitianMatrix::random_perturbation(dim, &mut rng)?,
                 h1: HermitianMatrix::random_perturbation(dim, &mut rng)?,
             };
+            // Drawn after the pair, so the pair of a seed does not depend on the spread.
+            if let Some(low) = config.params.delta_low {
+                strength = low + (config.params.delta - low) * rng.random::<f64>();
+            }
             Some(Propagators::perturbed(
-                &config.h0,
-                &config.h1,
-                config.params.delta,
-                &pair,
+                &config.h0, &config.h1, strength, &pair,
             )?)
         } else {
             None
@@ -362,6 +375,7 @@ impl Env for ControlEnv {
         if let Some(props) = props {
             self.props = props;
         }
+        self.strength = strength;
         self.state = state;
         self.target = target;
         self.target_obs = target_obs;

@@ -544,6 +544,49 @@ fn fixed_perturbation_is_shared_by_all_trajectories_fresh_is_not() {
 }
 
 #[test]
+fn a_strength_spread_draws_each_trajectorys_d_and_keeps_its_pair() {
+    let mut params = presets::two_qubit(0.2, TwoQubitObservables::O);
+    params.delta_low = Some(0.05);
+    let mut spread = env(&params);
+    let mut strengths = Vec::new();
+    for seed in 0..200 {
+        spread.reset(seed).unwrap();
+        strengths.push(spread.strength());
+    }
+    assert!(strengths.iter().all(|d| (0.05..0.2).contains(d)));
+    let (lo, hi) = strengths
+        .iter()
+        .fold((1.0f64, 0.0f64), |(l, h), &d| (l.min(d), h.max(d)));
+    // 200 uniform draws: the extreme ones lie within 0.01 of the ends with probability
+    // above 1 - 2 (1 - 0.01/0.15)^200 > 0.999998.
+    assert!(lo < 0.06 && hi > 0.19, "{lo} {hi}");
+    // The trajectory is the fixed-d one at the drawn strength: same seed, same pair.
+    for seed in [3, 11] {
+        let spread_run = run_episode(&mut spread, seed);
+        let d = spread.strength();
+        let fixed_run = run_episode(
+            &mut env(&presets::two_qubit(d, TwoQubitObservables::O)),
+            seed,
+        );
+        assert_eq!(spread_run, fixed_run);
+        let other = run_episode(
+            &mut env(&presets::two_qubit(0.2, TwoQubitObservables::O)),
+            seed,
+        );
+        assert_ne!(spread_run.2, other.2);
+    }
+    // A degenerate spread is the fixed strength.
+    params.delta_low = Some(0.2);
+    assert_eq!(
+        run_episode(&mut env(&params), 5),
+        run_episode(
+            &mut env(&presets::two_qubit(0.2, TwoQubitObservables::O)),
+            5
+        )
+    );
+}
+
+#[test]
 fn random_states_per_trajectory_for_the_generalisation_test() {
     let mut e = env(&presets::single_qubit_random_states(0.1));
     let mut seen = Vec::new();
@@ -642,6 +685,21 @@ fn bad_configurations_are_typed_errors() {
     assert_eq!(check_err(&p), QenvError::InvalidDelta { delta: -0.1 });
     p.delta = f64::NAN;
     assert!(matches!(check_err(&p), QenvError::InvalidDelta { .. }));
+    for low in [-0.1, 0.2, f64::NAN] {
+        let mut p = base.clone();
+        p.delta_low = Some(low);
+        assert!(matches!(
+            check_err(&p),
+            QenvError::InvalidDeltaRange {
+                reason: "needs 0 <= low <= delta",
+                ..
+            }
+        ));
+    }
+    let mut p = base.clone();
+    p.delta_low = Some(0.0);
+    p.perturbation = PerturbationMode::FixedSeed { seed: 1 };
+    assert!(matches!(check_err(&p), QenvError::InvalidDeltaRange { .. }));
 
     for fraction in [-0.1, 1.5, f64::NAN] {
         let mut p = presets::qaoa6(0.0);

@@ -54,6 +54,16 @@ pub enum QenvError {
         /// The rejected value.
         delta: f64,
     },
+    /// A spread of perturbation strengths that cannot be drawn from.
+    #[error("perturbation strengths [{low}, {high}]: {reason}")]
+    InvalidDeltaRange {
+        /// The rejected lower end.
+        low: f64,
+        /// The upper end (`delta`).
+        high: f64,
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// The masked fraction is outside [0, 1] or not finite.
     #[error("masked fraction {fraction} must lie in [0, 1]")]
     InvalidMaskedFraction {

@@ -30,6 +30,10 @@
 //! action plays the schedule (residual control); [`EnvParams::action_scale`] `s` (default
 //! 1) sets the durations per unit of action.
 //!
+//! Also beyond the paper, [`EnvParams::delta_low`] draws each trajectory's strength from
+//! `U[d_low, d]` instead of fixing it (training over a range of strengths;
+//! [`ControlEnv::strength`] reports the one drawn).
+//!
 //! ## Observations
 //!
 //! `o_t` holds expectations `<psi_t|P|psi_t>` of a chosen set of Pauli strings, i.e. some

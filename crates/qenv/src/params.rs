@@ -259,7 +259,16 @@ pub struct EnvParams {
     /// Control depth `p`: an episode has `2p` steps.
     pub p: usize,
     /// Perturbation strength `d >= 0` in `H_k + d H~_k`; at `d = 0` nothing is drawn.
+    /// With [`EnvParams::delta_low`] set, the upper end of the strengths drawn.
     pub delta: f64,
+    /// A spread of strengths (beyond the paper): `Some(low)` draws each trajectory's
+    /// strength uniformly from `[low, delta]`, after its perturbation pair, from the same
+    /// seeded stream (so a seed keeps its pair whatever the spread). For a controller that
+    /// must work over a range of `d` rather than at one. Needs
+    /// [`PerturbationMode::Fresh`] and `0 <= low <= delta`; `None` (the default): every
+    /// trajectory has strength `delta`, the paper's protocol.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub delta_low: Option<f64>,
     /// How `H~_0, H~_1` are chosen.
     pub perturbation: PerturbationMode,
     /// Initial state `|psi_i>`.
@@ -368,6 +377,22 @@ impl EnvParams {
         }
         if !(self.delta.is_finite() && self.delta >= 0.0) {
             return Err(QenvError::InvalidDelta { delta: self.delta });
+        }
+        if let Some(low) = self.delta_low {
+            let reason = if !(low.is_finite() && low >= 0.0 && low <= self.delta) {
+                Some("needs 0 <= low <= delta")
+            } else if self.perturbation != PerturbationMode::Fresh {
+                Some("needs a fresh perturbation per trajectory")
+            } else {
+                None
+            };
+            if let Some(reason) = reason {
+                return Err(QenvError::InvalidDeltaRange {
+                    low,
+                    high: self.delta,
+                    reason,
+                });
+            }
         }
         let horizon = match self.p.checked_mul(2) {
             Some(h) if self.p > 0 && self.p <= MAX_DEPTH => h,

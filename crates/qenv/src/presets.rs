@@ -76,6 +76,7 @@ fn base(
         h1,
         p,
         delta,
+        delta_low: None,
         perturbation: PerturbationMode::Fresh,
         initial: StateSpec::Plus,
         target: None,

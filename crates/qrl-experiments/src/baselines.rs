@@ -214,6 +214,12 @@ pub fn control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem>
 /// Runs a baseline on the problem of `config`'s `[env]` section.
 pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<BaselineOutput> {
     let env = &config.env;
+    if env.delta_low.is_some() {
+        return Err(ExperimentError::invalid(
+            "env.delta_low",
+            "the baselines optimise and score at one strength: run them at each d of the spread",
+        ));
+    }
     if opts.method == BaselineMethod::Tqa {
         if env.preset != EnvPreset::Qaoa {
             return Err(ExperimentError::invalid(

@@ -30,8 +30,14 @@ pub enum EnvPreset {
 pub struct EnvSection {
     /// The environment family.
     pub preset: EnvPreset,
-    /// Perturbation strength `d` of `H(d) = H + d H~` (paper Section IV.A).
+    /// Perturbation strength `d` of `H(d) = H + d H~` (paper Section IV.A); with
+    /// `delta_low`, the upper end of a spread.
     pub delta: f64,
+    /// A spread of strengths (beyond the paper): each trajectory draws its `d` uniformly
+    /// from `[delta_low, delta]` (see `qenv::EnvParams::delta_low`). Absent: every
+    /// trajectory has `d = delta`. `qrl eval --delta D` tests at the one strength `D`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_low: Option<f64>,
     /// Number of qubits (`qaoa` and `spin_chain` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub n_qubits: Option<usize>,

@@ -181,6 +181,7 @@ pub fn critic_check(
         ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
     if let Some(d) = delta {
         config.env.delta = d;
+        config.env.delta_low = None;
         config.validate()?;
     }
     let agent = run::load_agent(&paths.checkpoint())?;

@@ -76,6 +76,7 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
             params.observation.mask = qenv::Mask::None;
         }
     }
+    params.delta_low = section.delta_low;
     if let Some(p) = section.p {
         params.p = p;
     }
@@ -184,6 +185,33 @@ pub fn metric_name(section: &EnvSection) -> &'static str {
 mod tests {
     use super::*;
     use crate::presets;
+
+    #[test]
+    fn a_strength_spread_reaches_the_environment_and_is_checked_there() {
+        let load = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            presets::load("two_qubit_quick", &set)
+        };
+        let config = load(&["env.delta=0.2", "env.delta_low=0.1"]).unwrap();
+        let mut env = qenv::ControlEnv::new(env_config(&config.env).unwrap()).unwrap();
+        let strengths: Vec<f64> = (0..20)
+            .map(|seed| {
+                qenv::Env::reset(&mut env, seed).unwrap();
+                env.strength()
+            })
+            .collect();
+        assert!(strengths.iter().all(|d| (0.1..0.2).contains(d)));
+        assert!(strengths.iter().any(|&d| d != strengths[0]));
+        // The lower end above the upper one: qenv's typed error, named in the message.
+        let bad = load(&["env.delta=0.2", "env.delta_low=0.3"]).unwrap();
+        let err = env_config(&bad.env).unwrap_err();
+        assert!(err.to_string().contains("[0.3, 0.2]"), "{err}");
+        // The model-based baselines work at one strength and say so.
+        let opts =
+            crate::baselines::BaselineOptions::new(crate::baselines::BaselineMethod::RobustGrape);
+        let err = crate::baselines::run(&config, &opts).unwrap_err();
+        assert!(err.to_string().contains("env.delta_low"), "{err}");
+    }
 
     #[test]
     fn observables_by_name_or_as_a_list() {

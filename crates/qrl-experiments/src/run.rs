@@ -394,6 +394,8 @@ pub fn evaluate_run(
         ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
     if let Some(d) = delta {
         config.env.delta = d;
+        // A test strength replaces a training spread.
+        config.env.delta_low = None;
         config.validate()?;
     }
     let env_cfg = envs::env_config(&config.env)?;
