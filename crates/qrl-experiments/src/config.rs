@@ -105,6 +105,21 @@ pub struct EnvSection {
     pub goal_conditioned: bool,
 }
 
+impl EnvSection {
+    /// The perturbation strength for tables and labels: `0.1`, or `0-0.2` for a spread.
+    pub fn strength_label(&self) -> String {
+        strength_label(self.delta, self.delta_low)
+    }
+}
+
+/// `delta`, or `low-delta` for a spread of strengths (tables and plot labels).
+pub fn strength_label(delta: f64, delta_low: Option<f64>) -> String {
+    match delta_low {
+        Some(low) => format!("{low}-{delta}"),
+        None => delta.to_string(),
+    }
+}
+
 /// The training section (`[train]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -147,8 +147,12 @@ pub struct HistogramBin {
 pub struct EvalReport {
     /// Number of trajectories.
     pub n: usize,
-    /// Perturbation strength the environments were built with.
+    /// Perturbation strength the environments were built with (the upper end of a spread).
     pub delta: f64,
+    /// The lower end when each trajectory drew its strength from `[delta_low, delta]`
+    /// (`env.delta_low`); `None` for one strength.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_low: Option<f64>,
     /// Mean of the headline metric (fidelity or approximation ratio).
     pub mean: f64,
     /// Standard deviation of the headline metric.
@@ -266,8 +270,15 @@ pub fn evaluate(
         first_actions,
         durations,
         shots,
-        config.params().delta,
+        (config.params().delta, config.params().delta_low),
     ))
+}
+
+impl EvalReport {
+    /// The strength tested at, for tables: `0.1`, or `0-0.2` for a spread.
+    pub fn strength_label(&self) -> String {
+        crate::config::strength_label(self.delta, self.delta_low)
+    }
 }
 
 fn summarise(
@@ -277,7 +288,7 @@ fn summarise(
     first_actions: Vec<f64>,
     durations: Vec<f64>,
     shots: u64,
-    delta: f64,
+    (delta, delta_low): (f64, Option<f64>),
 ) -> EvalReport {
     let n = metrics.len();
     let (mean, std) = mean_std(&metrics);
@@ -300,6 +311,7 @@ fn summarise(
     EvalReport {
         n,
         delta,
+        delta_low,
         mean,
         std,
         min: sorted.first().copied().unwrap_or(f64::NAN),
@@ -348,5 +360,23 @@ mod tests {
             r.mean
         );
         assert!(r.std < 1e-12);
+        assert_eq!((r.delta, r.delta_low), (0.0, None));
+    }
+
+    #[test]
+    fn a_spread_is_reported_with_both_ends() {
+        let set: Vec<String> = ["env.delta=0.2", "env.delta_low=0.05"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let config = crate::presets::load("two_qubit_quick", &set).unwrap();
+        let env = crate::envs::env_config(&config.env).unwrap();
+        let mut zero = ZeroPolicy {
+            obs_dim: env.spec().obs_dim,
+            act_dim: 1,
+        };
+        let r = evaluate(&mut zero, &env, 2, 1, 2).unwrap();
+        assert_eq!((r.delta, r.delta_low), (0.2, Some(0.05)));
+        assert_eq!(r.strength_label(), "0.05-0.2");
     }
 }

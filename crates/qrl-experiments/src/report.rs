@@ -88,7 +88,7 @@ pub fn markdown(rows: &[ReportRow]) -> String {
             "| {} | {:?} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.config.name,
             r.config.env.preset,
-            r.config.env.delta,
+            r.config.env.strength_label(),
             r.config.seed,
             o.map_or("-".to_owned(), |o| format!(
                 "{}{}",
@@ -155,7 +155,13 @@ pub struct Curve {
 
 /// Reads the training curve of every row (rows without an `epochs.csv` yet are an error).
 pub fn curves(rows: &[ReportRow]) -> Result<Vec<Curve>> {
-    let short = |r: &ReportRow| format!("d = {}, seed {}", r.config.env.delta, r.config.seed);
+    let short = |r: &ReportRow| {
+        format!(
+            "d = {}, seed {}",
+            r.config.env.strength_label(),
+            r.config.seed
+        )
+    };
     let labels: Vec<String> = rows.iter().map(short).collect();
     let unique = labels
         .iter()

@@ -361,7 +361,7 @@ fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
                 outln!(
                     "{}  d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
                     dir.display(),
-                    summary.agent.delta,
+                    summary.agent.strength_label(),
                     summary.agent.mean,
                     summary.agent.std,
                     summary.agent.n,
