@@ -292,6 +292,22 @@ impl ExperimentConfig {
         Ok(config)
     }
 
+    /// Tests at the one strength `delta`: sets `env.delta`, drops a training spread
+    /// (`env.delta_low`) and validates the result (`qrl eval --delta`, the critic check).
+    ///
+    /// An invalid strength gets an error naming `env.delta` and leaves the configuration
+    /// as it was.
+    pub fn set_test_strength(&mut self, delta: f64) -> Result<()> {
+        let kept = (self.env.delta, self.env.delta_low);
+        self.env.delta = delta;
+        self.env.delta_low = None;
+        let checked = self.validate();
+        if checked.is_err() {
+            (self.env.delta, self.env.delta_low) = kept;
+        }
+        checked
+    }
+
     /// Serialises the configuration as TOML (the `config.toml` of a run directory).
     pub fn to_toml_string(&self) -> Result<String> {
         toml::to_string_pretty(self).map_err(|e| ExperimentError::Config {
@@ -411,6 +427,23 @@ mod tests {
             assert!(e.to_string().contains("lr_final_fraction"), "{bad}: {e}");
         }
         assert!(load(&["train.lr_schedule=exponential"]).is_err());
+    }
+
+    #[test]
+    fn a_test_strength_replaces_a_spread_and_bad_ones_change_nothing() {
+        let o: Vec<String> = ["env.delta=0.2", "env.delta_low=0.05"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let mut config = crate::presets::load("two_qubit_quick", &o).unwrap();
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            let e = config.set_test_strength(bad).unwrap_err();
+            assert!(e.to_string().contains("env.delta"), "{bad}: {e}");
+            assert_eq!((config.env.delta, config.env.delta_low), (0.2, Some(0.05)));
+        }
+        config.set_test_strength(0.1).unwrap();
+        assert_eq!((config.env.delta, config.env.delta_low), (0.1, None));
+        assert_eq!(config.env.strength_label(), "0.1");
     }
 
     #[test]

@@ -180,9 +180,7 @@ pub fn critic_check(
     let mut config =
         ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
     if let Some(d) = delta {
-        config.env.delta = d;
-        config.env.delta_low = None;
-        config.validate()?;
+        config.set_test_strength(d)?;
     }
     let agent = run::load_agent(&paths.checkpoint())?;
     critic_check_agent(&agent, &config.env, episode_seed, fd_step)

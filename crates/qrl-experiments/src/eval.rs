@@ -270,7 +270,10 @@ pub fn evaluate(
         first_actions,
         durations,
         shots,
-        (config.params().delta, config.params().delta_low),
+        Strength {
+            delta: config.params().delta,
+            delta_low: config.params().delta_low,
+        },
     ))
 }
 
@@ -281,6 +284,12 @@ impl EvalReport {
     }
 }
 
+/// The strength an evaluation ran at: one `delta`, or the spread `[delta_low, delta]`.
+struct Strength {
+    delta: f64,
+    delta_low: Option<f64>,
+}
+
 fn summarise(
     metrics: Vec<f64>,
     returns: Vec<f64>,
@@ -288,7 +297,7 @@ fn summarise(
     first_actions: Vec<f64>,
     durations: Vec<f64>,
     shots: u64,
-    (delta, delta_low): (f64, Option<f64>),
+    Strength { delta, delta_low }: Strength,
 ) -> EvalReport {
     let n = metrics.len();
     let (mean, std) = mean_std(&metrics);
@@ -331,21 +340,28 @@ fn summarise(
 mod tests {
     use super::*;
 
+    /// A preset with overrides, its environment, and the do-nothing policy for it.
+    fn doing_nothing(
+        preset: &str,
+        set: &[&str],
+    ) -> (crate::ExperimentConfig, qenv::EnvConfig, ZeroPolicy) {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        let config = crate::presets::load(preset, &set).unwrap();
+        let env = crate::envs::env_config(&config.env).unwrap();
+        let zero = ZeroPolicy {
+            obs_dim: env.spec().obs_dim,
+            act_dim: 1,
+        };
+        (config, env, zero)
+    }
+
     #[test]
     fn applied_durations_include_the_reference_schedule() {
         // Doing nothing on the TQA ramp plays the ramp: its coefficients are the ramp, and
         // at d = 0 its ratio is the model's value for the ramp (qcontrol, independently).
-        let set: Vec<String> = ["env.delta=0.0", "env.tqa_offset_dt=0.75"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        let config = crate::presets::load("qaoa6_quick", &set).unwrap();
-        let env = crate::envs::env_config(&config.env).unwrap();
+        let (config, env, mut zero) =
+            doing_nothing("qaoa6_quick", &["env.delta=0.0", "env.tqa_offset_dt=0.75"]);
         let ramp = qcontrol::tqa_schedule(5, 0.75).unwrap();
-        let mut zero = ZeroPolicy {
-            obs_dim: env.spec().obs_dim,
-            act_dim: 1,
-        };
         let r = evaluate(&mut zero, &env, 3, 1, 3).unwrap();
         for (m, x) in r.mean_actions.iter().zip(&ramp) {
             assert!((m - x).abs() < 1e-12, "{m} vs {x}");
@@ -365,16 +381,8 @@ mod tests {
 
     #[test]
     fn a_spread_is_reported_with_both_ends() {
-        let set: Vec<String> = ["env.delta=0.2", "env.delta_low=0.05"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        let config = crate::presets::load("two_qubit_quick", &set).unwrap();
-        let env = crate::envs::env_config(&config.env).unwrap();
-        let mut zero = ZeroPolicy {
-            obs_dim: env.spec().obs_dim,
-            act_dim: 1,
-        };
+        let (_, env, mut zero) =
+            doing_nothing("two_qubit_quick", &["env.delta=0.2", "env.delta_low=0.05"]);
         let r = evaluate(&mut zero, &env, 2, 1, 2).unwrap();
         assert_eq!((r.delta, r.delta_low), (0.2, Some(0.05)));
         assert_eq!(r.strength_label(), "0.05-0.2");

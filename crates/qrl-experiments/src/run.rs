@@ -393,10 +393,7 @@ pub fn evaluate_run(
     let mut config =
         ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
     if let Some(d) = delta {
-        config.env.delta = d;
-        // A test strength replaces a training spread.
-        config.env.delta_low = None;
-        config.validate()?;
+        config.set_test_strength(d)?;
     }
     let env_cfg = envs::env_config(&config.env)?;
     let mut policy = td3::Policy::load(fsio::read(&paths.policy())?.as_slice())?;
