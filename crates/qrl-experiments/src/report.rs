@@ -110,20 +110,25 @@ pub fn markdown(rows: &[ReportRow]) -> String {
     s
 }
 
-/// The rows as CSV.
+/// The rows as CSV. `delta_low` is the lower end of a training spread of strengths
+/// (`env.delta_low`; empty for one strength, when `delta` is the strength itself).
 pub fn csv(rows: &[ReportRow]) -> String {
     let mut s = String::from(
-        "run,preset,delta,seed,trajectories,finished,last_epoch_metric,agent_mean,agent_std,agent_n,do_nothing_mean,random_mean,wall_s\n",
+        "run,preset,delta,delta_low,seed,trajectories,finished,last_epoch_metric,agent_mean,agent_std,agent_n,do_nothing_mean,random_mean,wall_s\n",
     );
     for r in rows {
         let o = r.outcome.as_ref();
         let e = o.and_then(|o| o.eval.as_ref());
         let f = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.6}"));
         s.push_str(&format!(
-            "{},{:?},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{:?},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.config.name,
             r.config.env.preset,
             r.config.env.delta,
+            r.config
+                .env
+                .delta_low
+                .map_or(String::new(), |l| l.to_string()),
             r.config.seed,
             o.map_or(0, |o| o.trajectories),
             o.is_some_and(|o| o.finished),
@@ -274,6 +279,29 @@ pub fn plot_curves(stem: &Path, rows: &[ReportRow], metric: &str) -> Result<Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn csv_gives_both_ends_of_a_spread() {
+        let row = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            ReportRow {
+                run_dir: PathBuf::from("r"),
+                config: crate::presets::load("two_qubit_quick", &set).unwrap(),
+                outcome: None,
+            }
+        };
+        let text = csv(&[
+            row(&["env.delta=0.2", "env.delta_low=0.05"]),
+            row(&["env.delta=0.01"]),
+        ]);
+        let lines: Vec<Vec<&str>> = text.lines().map(|l| l.split(',').collect()).collect();
+        assert_eq!(lines.len(), 3);
+        let col = |name: &str| lines[0].iter().position(|c| *c == name).unwrap();
+        let (d, low) = (col("delta"), col("delta_low"));
+        assert!(lines.iter().all(|l| l.len() == lines[0].len()), "{text}");
+        assert_eq!((lines[1][d], lines[1][low]), ("0.2", "0.05"));
+        assert_eq!((lines[2][d], lines[2][low]), ("0.01", ""));
+    }
 
     #[test]
     fn epochs_csv_is_read_by_column_name() {
