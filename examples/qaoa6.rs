@@ -24,7 +24,7 @@ fn main() -> ExitCode {
         println!(
             "6-qubit QAOA (p = {}, d = {}), preset `{preset}`: {} trajectories",
             config.env.p.unwrap_or(5),
-            config.env.delta,
+            config.env.strength_label(),
             config.train.trajectories
         );
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));

@@ -21,7 +21,8 @@ fn main() -> ExitCode {
         let config = presets::load(preset, &args.overrides)?;
         println!(
             "1-qubit state transfer (d = {}), preset `{preset}`: {} trajectories",
-            config.env.delta, config.train.trajectories
+            config.env.strength_label(),
+            config.train.trajectories
         );
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
         let outcome = run::train(&config, &TrainOptions::new(dir))?;

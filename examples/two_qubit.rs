@@ -5,6 +5,7 @@
 //! ```text
 //! cargo run --example two_qubit                 # quick default (minutes on 2 cores)
 //! cargo run --example two_qubit -- --paper      # the paper's protocol (20 000 trajectories)
+//! cargo run --example two_qubit -- --preset two_qubit_spread   # d ~ U[0, 0.2] per trajectory
 //! cargo run --example two_qubit -- --set env.observables=O1 --seed 3 --out runs
 //! ```
 
@@ -22,7 +23,8 @@ fn main() -> ExitCode {
         let config = presets::load(preset, &args.overrides)?;
         println!(
             "2-qubit spin chain (d = {}), preset `{preset}`: {} trajectories",
-            config.env.delta, config.train.trajectories
+            config.env.strength_label(),
+            config.train.trajectories
         );
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
         let outcome = run::train(&config, &TrainOptions::new(dir))?;

@@ -120,6 +120,17 @@ mod tests {
     }
 
     #[test]
+    fn the_spread_preset_draws_d_from_zero_to_its_delta() {
+        let cfg = load("two_qubit_spread", &[]).unwrap();
+        assert_eq!((cfg.env.delta, cfg.env.delta_low), (0.2, Some(0.0)));
+        assert_eq!(cfg.env.strength_label(), "0-0.2");
+        assert_eq!(cfg.train.trajectories, 3000);
+        // Everything else is two_qubit_quick's.
+        let quick = load("two_qubit_quick", &[]).unwrap();
+        assert_eq!(cfg.agent, quick.agent);
+    }
+
+    #[test]
     fn unknown_preset_lists_the_available_ones() {
         let err = load("nope", &[]).unwrap_err().to_string();
         assert!(err.contains("nope") && err.contains("qaoa6"), "{err}");
