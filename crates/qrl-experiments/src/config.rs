@@ -415,10 +415,7 @@ mod tests {
 
     #[test]
     fn lr_schedule_settings_are_checked() {
-        let load = |o: &[&str]| {
-            let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
-            crate::presets::load("single_qubit_quick", &o)
-        };
+        let load = |o: &[&str]| crate::presets::load_with("single_qubit_quick", o);
         let ok = load(&["train.lr_schedule=cosine", "train.lr_final_fraction=0.05"]).unwrap();
         assert_eq!(ok.train.lr_schedule, LrSchedule::Cosine);
         assert_eq!(load(&[]).unwrap().train.lr_schedule, LrSchedule::Constant);

@@ -1035,10 +1035,7 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_typed_errors() {
-        let load = |p: &str, set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            presets::load(p, &set).unwrap()
-        };
+        let load = |p: &str, set: &[&str]| presets::load_with(p, set).unwrap();
         let invalid_key = |r: Result<qenv::EnvParams>| match r {
             Err(ExperimentError::InvalidValue { key, .. }) => key,
             other => panic!("expected an invalid value, got {other:?}"),

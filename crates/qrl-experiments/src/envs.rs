@@ -188,10 +188,7 @@ mod tests {
 
     #[test]
     fn a_strength_spread_reaches_the_environment_and_is_checked_there() {
-        let load = |set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            presets::load("two_qubit_quick", &set)
-        };
+        let load = |set: &[&str]| presets::load_with("two_qubit_quick", set);
         let config = load(&["env.delta=0.2", "env.delta_low=0.1"]).unwrap();
         let mut env = qenv::ControlEnv::new(env_config(&config.env).unwrap()).unwrap();
         let strengths: Vec<f64> = (0..20)
@@ -215,10 +212,7 @@ mod tests {
 
     #[test]
     fn observables_by_name_or_as_a_list() {
-        let params = |preset: &str, set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            env_params(&presets::load(preset, &set)?.env)
-        };
+        let params = |preset: &str, set: &[&str]| env_params(&presets::load_with(preset, set)?.env);
         let paper = params("single_qubit_quick", &[]).unwrap();
         assert_eq!(paper.observation.observables, ["X", "Z"]);
         let full = params("single_qubit_quick", &["env.observables=\"X, Y,Z\""]).unwrap();
@@ -243,10 +237,7 @@ mod tests {
 
     #[test]
     fn action_offsets_from_a_list_or_the_tqa_ramp() {
-        let params = |set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            env_params(&presets::load("qaoa6_quick", &set)?.env)
-        };
+        let params = |set: &[&str]| env_params(&presets::load_with("qaoa6_quick", set)?.env);
         assert!(params(&[]).unwrap().action_offset.is_empty());
         // p = 5, dt = 0.5: gamma_i = (i - 1/2)/5 * 0.5, beta_i = 0.5 - gamma_i.
         let ramp = params(&["env.tqa_offset_dt=0.5"]).unwrap().action_offset;
@@ -276,10 +267,7 @@ mod tests {
 
     #[test]
     fn asymmetric_action_bounds_reach_the_environment_and_bad_ones_are_refused() {
-        let params = |set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            env_params(&presets::load("qaoa6", &set)?.env)
-        };
+        let params = |set: &[&str]| env_params(&presets::load_with("qaoa6", set)?.env);
         let paper = params(&[]).unwrap();
         assert_eq!((paper.action_low, paper.action_high), (-5.0, 5.0));
         let boxed = params(&["env.action_low=0", "env.action_high=1"]).unwrap();
@@ -313,8 +301,7 @@ mod tests {
     #[test]
     fn final_measurement_override_reaches_the_environment() {
         let fm_of = |preset: &str, set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            let cfg = presets::load(preset, &set).unwrap();
+            let cfg = presets::load_with(preset, set).unwrap();
             env_config(&cfg.env)
                 .unwrap()
                 .observation()
@@ -333,7 +320,7 @@ mod tests {
             fm(&["env.final_measurement=masked"]),
             qenv::FinalMeasurement::Masked
         );
-        let err = presets::load("qaoa6_quick", &["env.final_measurement=sometimes".into()])
+        let err = presets::load_with("qaoa6_quick", &["env.final_measurement=sometimes"])
             .unwrap_err()
             .to_string();
         assert!(err.contains("full_after"), "{err}");

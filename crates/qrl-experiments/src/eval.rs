@@ -345,8 +345,7 @@ mod tests {
         preset: &str,
         set: &[&str],
     ) -> (crate::ExperimentConfig, qenv::EnvConfig, ZeroPolicy) {
-        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-        let config = crate::presets::load(preset, &set).unwrap();
+        let config = crate::presets::load_with(preset, set).unwrap();
         let env = crate::envs::env_config(&config.env).unwrap();
         let zero = ZeroPolicy {
             obs_dim: env.spec().obs_dim,

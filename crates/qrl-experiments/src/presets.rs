@@ -105,6 +105,13 @@ pub fn load(name: &str, overrides: &[String]) -> Result<ExperimentConfig> {
     ExperimentConfig::from_toml_str(&format!("preset `{name}`"), text, &all)
 }
 
+/// [`load`] with overrides written as string literals, for tests across the crate.
+#[cfg(test)]
+pub(crate) fn load_with(name: &str, overrides: &[&str]) -> Result<ExperimentConfig> {
+    let owned: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    load(name, &owned)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -176,7 +183,7 @@ mod tests {
             let cfg = load(name, &[]).unwrap();
             assert_eq!(cfg.agent.action_penalty, 1.0, "{name}");
             assert_eq!(cfg.agent.batching, td3::Batching::Episodes, "{name}");
-            let off = load(name, &["agent.action_penalty=0".to_owned()]).unwrap();
+            let off = load_with(name, &["agent.action_penalty=0"]).unwrap();
             assert_eq!(off.agent.action_penalty, 0.0, "{name}");
         }
         // The paper's own protocol stays unpenalised.
@@ -185,7 +192,7 @@ mod tests {
 
     #[test]
     fn misspelt_override_names_the_key() {
-        let err = load("qaoa6", &["env.deltaa=0.1".to_owned()])
+        let err = load_with("qaoa6", &["env.deltaa=0.1"])
             .unwrap_err()
             .to_string();
         assert!(err.contains("deltaa"), "{err}");

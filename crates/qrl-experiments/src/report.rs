@@ -282,13 +282,10 @@ mod tests {
 
     #[test]
     fn csv_gives_both_ends_of_a_spread() {
-        let row = |set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            ReportRow {
-                run_dir: PathBuf::from("r"),
-                config: crate::presets::load("two_qubit_quick", &set).unwrap(),
-                outcome: None,
-            }
+        let row = |set: &[&str]| ReportRow {
+            run_dir: PathBuf::from("r"),
+            config: crate::presets::load_with("two_qubit_quick", set).unwrap(),
+            outcome: None,
         };
         let text = csv(&[
             row(&["env.delta=0.2", "env.delta_low=0.05"]),
