@@ -347,7 +347,15 @@ impl Env for ControlEnv {
             };
             // Drawn after the pair, so the pair of a seed does not depend on the spread.
             if let Some(low) = config.params.delta_low {
-                strength = low + (config.params.delta - low) * rng.random::<f64>();
+                let u = rng.random::<f64>();
+                // Power 1 keeps `u` itself: a uniform spread's draws stay bit for bit.
+                let power = config.params.delta_power;
+                let x = if power == 1.0 {
+                    u
+                } else {
+                    u.powf(power.recip())
+                };
+                strength = low + (config.params.delta - low) * x;
             }
             Some(Propagators::perturbed(
                 &config.h0, &config.h1, strength, &pair,

@@ -575,6 +575,27 @@ fn a_strength_spread_draws_each_trajectorys_d_and_keeps_its_pair() {
         );
         assert_ne!(spread_run.2, other.2);
     }
+    // Power 2: density 2 (d - low) / (high - low)^2, so P(d > midpoint) = 1 - 1/4 = 3/4;
+    // over 400 draws the share has std 0.022, and [0.65, 0.85] is 4.6 std either side.
+    params.delta_power = 2.0;
+    let mut skewed = env(&params);
+    let mut upper = 0;
+    for seed in 0..400 {
+        skewed.reset(seed).unwrap();
+        let d = skewed.strength();
+        assert!((0.05..0.2).contains(&d), "{d}");
+        upper += usize::from(d > 0.125);
+    }
+    assert!(
+        (260..=340).contains(&upper),
+        "{upper} of 400 above the midpoint"
+    );
+    // Same seed, same u: the skewed strength is the uniform one mapped by u -> u^(1/2).
+    skewed.reset(7).unwrap();
+    spread.reset(7).unwrap();
+    let u = (spread.strength() - 0.05) / 0.15;
+    assert!((skewed.strength() - (0.05 + 0.15 * u.sqrt())).abs() < 1e-12);
+    params.delta_power = 1.0;
     // A degenerate spread is the fixed strength.
     params.delta_low = Some(0.2);
     assert_eq!(
@@ -700,6 +721,23 @@ fn bad_configurations_are_typed_errors() {
     p.delta_low = Some(0.0);
     p.perturbation = PerturbationMode::FixedSeed { seed: 1 };
     assert!(matches!(check_err(&p), QenvError::InvalidDeltaRange { .. }));
+    for power in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let mut p = base.clone();
+        p.delta_low = Some(0.0);
+        p.delta_power = power;
+        assert!(matches!(
+            check_err(&p),
+            QenvError::InvalidDeltaPower {
+                reason: "must be finite and > 0",
+                ..
+            }
+        ));
+    }
+    // A law without a spread would silently do nothing: refused.
+    let mut p = base.clone();
+    p.delta_power = 2.0;
+    let e = check_err(&p);
+    assert!(e.to_string().contains("delta_low"), "{e}");
 
     for fraction in [-0.1, 1.5, f64::NAN] {
         let mut p = presets::qaoa6(0.0);

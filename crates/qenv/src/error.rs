@@ -64,6 +64,14 @@ pub enum QenvError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// The power of a spread's law is not finite and positive, or there is no spread.
+    #[error("delta_power = {power}: {reason}")]
+    InvalidDeltaPower {
+        /// The rejected power.
+        power: f64,
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// The masked fraction is outside [0, 1] or not finite.
     #[error("masked fraction {fraction} must lie in [0, 1]")]
     InvalidMaskedFraction {

@@ -32,7 +32,8 @@
 //!
 //! Also beyond the paper, [`EnvParams::delta_low`] draws each trajectory's strength from
 //! `U[d_low, d]` instead of fixing it (training over a range of strengths;
-//! [`ControlEnv::strength`] reports the one drawn).
+//! [`ControlEnv::strength`] reports the one drawn); [`EnvParams::delta_power`] `k` weights
+//! the draws towards the top of the range (density `∝ (d - d_low)^(k - 1)`).
 //!
 //! ## Observations
 //!

@@ -269,6 +269,14 @@ pub struct EnvParams {
     /// trajectory has strength `delta`, the paper's protocol.
     #[cfg_attr(feature = "serde", serde(default))]
     pub delta_low: Option<f64>,
+    /// The law of a spread's strengths (beyond the paper): with [`EnvParams::delta_low`]
+    /// `= Some(low)`, a trajectory's strength is `low + (delta - low) u^(1/k)`, `u ~ U[0, 1)`,
+    /// `k` this power, i.e. the density of `d` on `[low, delta]` is proportional to
+    /// `(d - low)^(k - 1)`. `1` (the default): uniform, as [`EnvParams::delta_low`] alone;
+    /// `2`: a density rising linearly to the top of the range, for a range whose largest
+    /// strengths are the hardest. Finite and `> 0`; other than 1 only with a spread.
+    #[cfg_attr(feature = "serde", serde(default = "unit_scale"))]
+    pub delta_power: f64,
     /// How `H~_0, H~_1` are chosen.
     pub perturbation: PerturbationMode,
     /// Initial state `|psi_i>`.
@@ -393,6 +401,19 @@ impl EnvParams {
                     reason,
                 });
             }
+        }
+        let power_reason = if !(self.delta_power.is_finite() && self.delta_power > 0.0) {
+            Some("must be finite and > 0")
+        } else if self.delta_low.is_none() && self.delta_power != 1.0 {
+            Some("shapes a spread of strengths: set delta_low too")
+        } else {
+            None
+        };
+        if let Some(reason) = power_reason {
+            return Err(QenvError::InvalidDeltaPower {
+                power: self.delta_power,
+                reason,
+            });
         }
         let horizon = match self.p.checked_mul(2) {
             Some(h) if self.p > 0 && self.p <= MAX_DEPTH => h,

@@ -77,6 +77,7 @@ fn base(
         p,
         delta,
         delta_low: None,
+        delta_power: 1.0,
         perturbation: PerturbationMode::Fresh,
         initial: StateSpec::Plus,
         target: None,

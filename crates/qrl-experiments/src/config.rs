@@ -38,6 +38,12 @@ pub struct EnvSection {
     /// trajectory has `d = delta`. `qrl eval --delta D` tests at the one strength `D`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delta_low: Option<f64>,
+    /// The law of a spread (beyond the paper): `d = delta_low + (delta - delta_low)
+    /// u^(1/k)`, `u ~ U[0, 1)`, `k` this power, so the density rises as `(d -
+    /// delta_low)^(k - 1)` towards `delta` (see `qenv::EnvParams::delta_power`). Absent or 1:
+    /// uniform. Needs `delta_low`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_power: Option<f64>,
     /// Number of qubits (`qaoa` and `spin_chain` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub n_qubits: Option<usize>,
@@ -106,17 +112,20 @@ pub struct EnvSection {
 }
 
 impl EnvSection {
-    /// The perturbation strength for tables and labels: `0.1`, or `0-0.2` for a spread.
+    /// The perturbation strength for tables and labels: `0.1`, `0-0.2` for a uniform
+    /// spread, `0-0.2 (power 2)` for a skewed one.
     pub fn strength_label(&self) -> String {
-        strength_label(self.delta, self.delta_low)
+        strength_label(self.delta, self.delta_low, self.delta_power)
     }
 }
 
-/// `delta`, or `low-delta` for a spread of strengths (tables and plot labels).
-pub fn strength_label(delta: f64, delta_low: Option<f64>) -> String {
-    match delta_low {
-        Some(low) => format!("{low}-{delta}"),
-        None => delta.to_string(),
+/// `delta`, or `low-delta` for a spread of strengths, followed by ` (power k)` when the
+/// spread's law is not uniform (tables and plot labels).
+pub fn strength_label(delta: f64, delta_low: Option<f64>, delta_power: Option<f64>) -> String {
+    match (delta_low, delta_power) {
+        (Some(low), Some(k)) if k != 1.0 => format!("{low}-{delta} (power {k})"),
+        (Some(low), _) => format!("{low}-{delta}"),
+        (None, _) => delta.to_string(),
     }
 }
 
@@ -293,17 +302,19 @@ impl ExperimentConfig {
     }
 
     /// Tests at the one strength `delta`: sets `env.delta`, drops a training spread
-    /// (`env.delta_low`) and validates the result (`qrl eval --delta`, the critic check).
+    /// (`env.delta_low`, `env.delta_power`) and validates the result (`qrl eval --delta`,
+    /// the critic check).
     ///
     /// An invalid strength gets an error naming `env.delta` and leaves the configuration
     /// as it was.
     pub fn set_test_strength(&mut self, delta: f64) -> Result<()> {
-        let kept = (self.env.delta, self.env.delta_low);
+        let kept = (self.env.delta, self.env.delta_low, self.env.delta_power);
         self.env.delta = delta;
         self.env.delta_low = None;
+        self.env.delta_power = None;
         let checked = self.validate();
         if checked.is_err() {
-            (self.env.delta, self.env.delta_low) = kept;
+            (self.env.delta, self.env.delta_low, self.env.delta_power) = kept;
         }
         checked
     }
@@ -428,18 +439,17 @@ mod tests {
 
     #[test]
     fn a_test_strength_replaces_a_spread_and_bad_ones_change_nothing() {
-        let o: Vec<String> = ["env.delta=0.2", "env.delta_low=0.05"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        let mut config = crate::presets::load("two_qubit_quick", &o).unwrap();
+        let spread = ["env.delta=0.2", "env.delta_low=0.05", "env.delta_power=2"];
+        let mut config = crate::presets::load_with("two_qubit_quick", &spread).unwrap();
+        assert_eq!(config.env.strength_label(), "0.05-0.2 (power 2)");
+        let kept = |c: &ExperimentConfig| (c.env.delta, c.env.delta_low, c.env.delta_power);
         for bad in [-0.1, f64::NAN, f64::INFINITY] {
             let e = config.set_test_strength(bad).unwrap_err();
             assert!(e.to_string().contains("env.delta"), "{bad}: {e}");
-            assert_eq!((config.env.delta, config.env.delta_low), (0.2, Some(0.05)));
+            assert_eq!(kept(&config), (0.2, Some(0.05), Some(2.0)));
         }
         config.set_test_strength(0.1).unwrap();
-        assert_eq!((config.env.delta, config.env.delta_low), (0.1, None));
+        assert_eq!(kept(&config), (0.1, None, None));
         assert_eq!(config.env.strength_label(), "0.1");
     }
 

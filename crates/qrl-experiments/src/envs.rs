@@ -77,6 +77,7 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         }
     }
     params.delta_low = section.delta_low;
+    params.delta_power = section.delta_power.unwrap_or(1.0);
     if let Some(p) = section.p {
         params.p = p;
     }
@@ -203,6 +204,18 @@ mod tests {
         let bad = load(&["env.delta=0.2", "env.delta_low=0.3"]).unwrap();
         let err = env_config(&bad.env).unwrap_err();
         assert!(err.to_string().contains("[0.3, 0.2]"), "{err}");
+        // The law's power reaches qenv: same seeds, strengths mapped by u -> u^(1/2).
+        let skewed = load(&["env.delta=0.2", "env.delta_low=0.1", "env.delta_power=2"]).unwrap();
+        let mut env = qenv::ControlEnv::new(env_config(&skewed.env).unwrap()).unwrap();
+        for (seed, d) in strengths.iter().enumerate() {
+            qenv::Env::reset(&mut env, seed as u64).unwrap();
+            let u = (d - 0.1) / 0.1;
+            assert!((env.strength() - (0.1 + 0.1 * u.sqrt())).abs() < 1e-12);
+        }
+        // A power without a spread is refused, naming the key.
+        let lone = load(&["env.delta=0.2", "env.delta_power=2"]).unwrap();
+        let err = env_config(&lone.env).unwrap_err();
+        assert!(err.to_string().contains("delta_power"), "{err}");
         // The model-based baselines work at one strength and say so.
         let opts =
             crate::baselines::BaselineOptions::new(crate::baselines::BaselineMethod::RobustGrape);

@@ -153,6 +153,10 @@ pub struct EvalReport {
     /// (`env.delta_low`); `None` for one strength.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delta_low: Option<f64>,
+    /// The power of a skewed spread's law (`env.delta_power`); `None` for a uniform spread
+    /// or one strength.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_power: Option<f64>,
     /// Mean of the headline metric (fidelity or approximation ratio).
     pub mean: f64,
     /// Standard deviation of the headline metric.
@@ -273,6 +277,8 @@ pub fn evaluate(
         Strength {
             delta: config.params().delta,
             delta_low: config.params().delta_low,
+            // qenv accepts a power other than 1 only with a spread.
+            delta_power: Some(config.params().delta_power).filter(|&k| k != 1.0),
         },
     ))
 }
@@ -280,14 +286,16 @@ pub fn evaluate(
 impl EvalReport {
     /// The strength tested at, for tables: `0.1`, or `0-0.2` for a spread.
     pub fn strength_label(&self) -> String {
-        crate::config::strength_label(self.delta, self.delta_low)
+        crate::config::strength_label(self.delta, self.delta_low, self.delta_power)
     }
 }
 
-/// The strength an evaluation ran at: one `delta`, or the spread `[delta_low, delta]`.
+/// The strength an evaluation ran at: one `delta`, or the spread `[delta_low, delta]`
+/// with the power of its law.
 struct Strength {
     delta: f64,
     delta_low: Option<f64>,
+    delta_power: Option<f64>,
 }
 
 fn summarise(
@@ -297,7 +305,11 @@ fn summarise(
     first_actions: Vec<f64>,
     durations: Vec<f64>,
     shots: u64,
-    Strength { delta, delta_low }: Strength,
+    Strength {
+        delta,
+        delta_low,
+        delta_power,
+    }: Strength,
 ) -> EvalReport {
     let n = metrics.len();
     let (mean, std) = mean_std(&metrics);
@@ -321,6 +333,7 @@ fn summarise(
         n,
         delta,
         delta_low,
+        delta_power,
         mean,
         std,
         min: sorted.first().copied().unwrap_or(f64::NAN),

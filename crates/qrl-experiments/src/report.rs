@@ -111,17 +111,18 @@ pub fn markdown(rows: &[ReportRow]) -> String {
 }
 
 /// The rows as CSV. `delta_low` is the lower end of a training spread of strengths
-/// (`env.delta_low`; empty for one strength, when `delta` is the strength itself).
+/// (`env.delta_low`; empty for one strength, when `delta` is the strength itself), and
+/// `delta_power` the power of its law (`env.delta_power`; empty when uniform).
 pub fn csv(rows: &[ReportRow]) -> String {
     let mut s = String::from(
-        "run,preset,delta,delta_low,seed,trajectories,finished,last_epoch_metric,agent_mean,agent_std,agent_n,do_nothing_mean,random_mean,wall_s\n",
+        "run,preset,delta,delta_low,delta_power,seed,trajectories,finished,last_epoch_metric,agent_mean,agent_std,agent_n,do_nothing_mean,random_mean,wall_s\n",
     );
     for r in rows {
         let o = r.outcome.as_ref();
         let e = o.and_then(|o| o.eval.as_ref());
         let f = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.6}"));
         s.push_str(&format!(
-            "{},{:?},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.config.name,
             r.config.env.preset,
             r.config.env.delta,
@@ -129,6 +130,10 @@ pub fn csv(rows: &[ReportRow]) -> String {
                 .env
                 .delta_low
                 .map_or(String::new(), |l| l.to_string()),
+            r.config
+                .env
+                .delta_power
+                .map_or(String::new(), |k| k.to_string()),
             r.config.seed,
             o.map_or(0, |o| o.trajectories),
             o.is_some_and(|o| o.finished),
@@ -290,14 +295,19 @@ mod tests {
         let text = csv(&[
             row(&["env.delta=0.2", "env.delta_low=0.05"]),
             row(&["env.delta=0.01"]),
+            row(&["env.delta=0.2", "env.delta_low=0", "env.delta_power=2"]),
         ]);
         let lines: Vec<Vec<&str>> = text.lines().map(|l| l.split(',').collect()).collect();
-        assert_eq!(lines.len(), 3);
+        assert_eq!(lines.len(), 4);
         let col = |name: &str| lines[0].iter().position(|c| *c == name).unwrap();
-        let (d, low) = (col("delta"), col("delta_low"));
+        let (d, low, k) = (col("delta"), col("delta_low"), col("delta_power"));
         assert!(lines.iter().all(|l| l.len() == lines[0].len()), "{text}");
-        assert_eq!((lines[1][d], lines[1][low]), ("0.2", "0.05"));
-        assert_eq!((lines[2][d], lines[2][low]), ("0.01", ""));
+        assert_eq!(
+            (lines[1][d], lines[1][low], lines[1][k]),
+            ("0.2", "0.05", "")
+        );
+        assert_eq!((lines[2][d], lines[2][low], lines[2][k]), ("0.01", "", ""));
+        assert_eq!((lines[3][d], lines[3][low], lines[3][k]), ("0.2", "0", "2"));
     }
 
     #[test]
