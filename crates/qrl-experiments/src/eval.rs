@@ -284,7 +284,8 @@ pub fn evaluate(
 }
 
 impl EvalReport {
-    /// The strength tested at, for tables: `0.1`, or `0-0.2` for a spread.
+    /// The strength tested at, for tables: `0.1`, `0-0.2` for a uniform spread, or
+    /// `0-0.2 (power 2)` for a skewed one.
     pub fn strength_label(&self) -> String {
         crate::config::strength_label(self.delta, self.delta_low, self.delta_power)
     }
@@ -396,7 +397,15 @@ mod tests {
         let (_, env, mut zero) =
             doing_nothing("two_qubit_quick", &["env.delta=0.2", "env.delta_low=0.05"]);
         let r = evaluate(&mut zero, &env, 2, 1, 2).unwrap();
-        assert_eq!((r.delta, r.delta_low), (0.2, Some(0.05)));
+        assert_eq!(
+            (r.delta, r.delta_low, r.delta_power),
+            (0.2, Some(0.05), None)
+        );
         assert_eq!(r.strength_label(), "0.05-0.2");
+        let skewed = ["env.delta=0.2", "env.delta_low=0.05", "env.delta_power=2"];
+        let (_, env, mut zero) = doing_nothing("two_qubit_quick", &skewed);
+        let r = evaluate(&mut zero, &env, 2, 1, 2).unwrap();
+        assert_eq!(r.delta_power, Some(2.0));
+        assert_eq!(r.strength_label(), "0.05-0.2 (power 2)");
     }
 }
