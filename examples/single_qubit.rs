@@ -5,6 +5,7 @@
 //! cargo run --example single_qubit                 # quick default (minutes on 2 cores)
 //! cargo run --example single_qubit -- --paper      # the paper's protocol (20 000 trajectories)
 //! cargo run --example single_qubit -- --set env.delta=0.5 --seed 3 --out runs
+//! cargo run --example single_qubit -- --preset single_qubit_spread # d in [0, 1], weighted to 1
 //! ```
 
 mod support;

@@ -138,6 +138,20 @@ mod tests {
     }
 
     #[test]
+    fn the_one_qubit_spread_preset_weights_the_top_of_its_range() {
+        let cfg = load("single_qubit_spread", &[]).unwrap();
+        let env = (cfg.env.delta, cfg.env.delta_low, cfg.env.delta_power);
+        assert_eq!(env, (1.0, Some(0.0), Some(2.0)));
+        assert_eq!(cfg.env.strength_label(), "0-1 (power 2)");
+        assert_eq!(cfg.train.trajectories, 8000);
+        let quick = load("single_qubit_quick", &[]).unwrap();
+        assert_eq!(cfg.agent, quick.agent);
+        // The law reaches the environment.
+        let params = crate::envs::env_params(&cfg.env).unwrap();
+        assert_eq!((params.delta_low, params.delta_power), (Some(0.0), 2.0));
+    }
+
+    #[test]
     fn unknown_preset_lists_the_available_ones() {
         let err = load("nope", &[]).unwrap_err().to_string();
         assert!(err.contains("nope") && err.contains("qaoa6"), "{err}");
