@@ -118,11 +118,11 @@ fn td3_bench() {
         let mut agent =
             Agent::new(params.check().expect("valid"), 2, bounds.clone()).expect("agent");
         for _ in 0..4 {
-            agent.update(&buf).expect("update");
+            agent.update_from(&buf).expect("update");
         }
         let t0 = Instant::now();
         for _ in 0..n {
-            agent.update(&buf).expect("update");
+            agent.update_from(&buf).expect("update");
         }
         t0.elapsed().as_secs_f64() * 1e3 / n as f64
     };

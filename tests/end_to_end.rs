@@ -12,9 +12,9 @@ fn tiny(extra: &[&str]) -> qrl_experiments::ExperimentConfig {
         "train.checkpoint_every=8",
         "agent.hidden=16",
         "agent.batch_size=16",
-        "agent.start_steps=100",
-        "agent.update_after=60",
-        "agent.update_every=20",
+        "train.start_steps=100",
+        "train.update_after=60",
+        "train.update_every=20",
         "eval.trajectories=16",
         "eval.batch=8",
     ]
@@ -86,8 +86,8 @@ fn a_tiny_run_writes_every_output_and_they_parse() {
 
     for f in [
         "summary.json",
-        "policy.ckpt",
-        "checkpoint.bin",
+        "policy.safetensors",
+        "checkpoint.safetensors",
         "training.png",
         "training.svg",
         "eval_hist.png",
@@ -117,8 +117,8 @@ fn a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one() {
     assert!(resumed.finished);
 
     // The exported policies are byte-identical, and so are the trajectory records.
-    let a = std::fs::read(full.join("policy.ckpt")).unwrap();
-    let b = std::fs::read(split.join("policy.ckpt")).unwrap();
+    let a = std::fs::read(full.join("policy.safetensors")).unwrap();
+    let b = std::fs::read(split.join("policy.safetensors")).unwrap();
     assert!(a == b, "policies differ after resume");
     let traj = |d: &Path| -> Vec<serde_json::Value> {
         std::fs::read_to_string(d.join("log.jsonl"))
@@ -184,7 +184,7 @@ fn resuming_with_another_configuration_is_refused_and_changes_nothing() {
     let mut o = quiet(&dir);
     o.stop_after = Some(8);
     run::train(&config, &o).unwrap();
-    let before = std::fs::read(dir.join("checkpoint.bin")).unwrap();
+    let before = std::fs::read(dir.join("checkpoint.safetensors")).unwrap();
     let other = tiny(&["env.delta=0.5"]);
     let mut r = quiet(&dir);
     r.resume = true;
@@ -194,7 +194,10 @@ fn resuming_with_another_configuration_is_refused_and_changes_nothing() {
         "{err}"
     );
     assert!(err.to_string().contains("delta"), "{err}");
-    assert_eq!(std::fs::read(dir.join("checkpoint.bin")).unwrap(), before);
+    assert_eq!(
+        std::fs::read(dir.join("checkpoint.safetensors")).unwrap(),
+        before
+    );
     // A fresh run into the same directory is refused too.
     let err = run::train(&config, &quiet(&dir)).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
@@ -235,8 +238,8 @@ fn a_finished_run_extended_to_more_trajectories_matches_a_longer_run() {
         "the saved config records the new length"
     );
 
-    let a = std::fs::read(full.join("policy.ckpt")).unwrap();
-    let b = std::fs::read(ext.join("policy.ckpt")).unwrap();
+    let a = std::fs::read(full.join("policy.safetensors")).unwrap();
+    let b = std::fs::read(ext.join("policy.safetensors")).unwrap();
     assert!(a == b, "extended policy differs from the longer run's");
     let ea = std::fs::read_to_string(full.join("eval.json")).unwrap();
     let eb = std::fs::read_to_string(ext.join("eval.json")).unwrap();

@@ -277,12 +277,24 @@ impl Dqn {
         }
     }
 
+    /// Stores a transition and advances the step counter (and so the exploration decay),
+    /// without updating: for a loop that schedules the updates itself.
+    pub fn store(&mut self, t: &Transition<'_>) -> Result<()> {
+        self.buffer.push(t)?;
+        self.env_steps += 1;
+        Ok(())
+    }
+
+    /// A uniformly random action index (draws from the agent's RNG).
+    pub fn random_action(&mut self) -> usize {
+        self.rng.random_range(0..self.n_actions)
+    }
+
     /// Stores a transition, advances the step counter and, on schedule, performs one update
     /// (and the target copy). Returns the loss of the update when one happened. This is one
     /// step of [`Dqn::train`], exposed for custom loops.
     pub fn observe(&mut self, t: &Transition<'_>) -> Result<Option<f64>> {
-        self.buffer.push(t)?;
-        self.env_steps += 1;
+        self.store(t)?;
         let p = &self.config.params;
         if self.env_steps < p.learning_starts as u64
             || !self.env_steps.is_multiple_of(p.train_every as u64)

@@ -97,6 +97,7 @@
 //! # Ok::<(), drl::DrlError>(())
 //! ```
 
+mod agent;
 mod dqn;
 mod env;
 mod error;
@@ -104,6 +105,7 @@ mod mlp;
 mod reinforce;
 mod replay;
 
+pub use agent::{DqnAgent, DqnPolicy};
 pub use dqn::{Dqn, DqnConfig, DqnParams, QLoss};
 pub use env::{DiscreteEnv, DiscreteStep, Episode, rollout};
 pub use error::{DrlError, Result};
@@ -129,18 +131,10 @@ pub struct TrainStats {
 }
 
 /// The reset seed of episode `k` of a training run with seed `seed`:
-/// `splitmix64(seed ^ splitmix64(k))`.
-pub fn episode_seed(seed: u64, k: u64) -> u64 {
-    splitmix64(seed ^ splitmix64(k))
-}
-
-/// SplitMix64 finaliser: a cheap, well-mixed hash of a 64-bit integer.
-pub fn splitmix64(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
+/// `splitmix64(seed ^ splitmix64(k))` (`rl-core`'s [`rl_core::episode_seed`]).
+pub use rl_core::episode_seed;
+/// SplitMix64 finaliser (`rl-core`'s).
+pub use rl_core::splitmix64;
 
 /// Hidden widths must all be `>= 1`.
 pub(crate) fn check_hidden(hidden: &[usize]) -> Result<()> {

@@ -6,7 +6,6 @@
 //! [`Var`]. Same seed, same weights, on every machine.
 
 use candle_core::{Device, Tensor, Var};
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Result, check_finite, check_len};
@@ -20,7 +19,7 @@ struct Layer {
 
 fn uniform(shape: &[usize], bound: f32, rng: &mut ChaCha8Rng) -> Result<Var> {
     let n: usize = shape.iter().product();
-    let data: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..=bound)).collect();
+    let data = rl_core::uniform_init(n, bound, rng);
     Ok(Var::from_tensor(&Tensor::from_vec(
         data,
         shape,
@@ -56,7 +55,7 @@ impl Mlp {
             .windows(2)
             .map(|w| {
                 let (fan_in, fan_out) = (w[0], w[1]);
-                let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+                let bound = rl_core::fan_in_bound(fan_in);
                 Ok(Layer {
                     w: uniform(&[fan_out, fan_in], bound, rng)?,
                     b: uniform(&[fan_out], bound, rng)?,

@@ -140,14 +140,14 @@ impl BatchEnv {
 
     /// Privileged metrics of every environment (evaluation and logging only).
     pub fn privileged(&self) -> Vec<Privileged> {
-        self.envs.iter().map(Env::privileged).collect()
+        self.envs.iter().map(ControlEnv::privileged).collect()
     }
 
     /// Shots spent by all environments since creation.
     pub fn shots_total(&self) -> u64 {
         self.envs
             .iter()
-            .map(Env::shots_total)
+            .map(ControlEnv::shots_total)
             .fold(0, u64::saturating_add)
     }
 }

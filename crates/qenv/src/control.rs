@@ -101,6 +101,8 @@ pub struct ControlEnv {
     after: Measurement,
     shots_total: u64,
     shots_episode: u64,
+    /// The duration the last step applied (offset and scale included).
+    applied: [f64; 1],
 }
 
 impl std::fmt::Debug for ControlEnv {
@@ -168,6 +170,7 @@ impl ControlEnv {
             after: Measurement::default(),
             shots_total: 0,
             shots_episode: 0,
+            applied: [0.0],
             config,
         })
     }
@@ -229,10 +232,34 @@ impl ControlEnv {
     }
 
     /// Privileged metrics of the current true state: fidelity to the target (state
-    /// transfer) or `<H0>` and the approximation ratio (QAOA). Evaluation and logging only;
-    /// the same as [`Env::privileged`], callable without importing the trait.
+    /// transfer) or `<H0>` and the approximation ratio (QAOA). Evaluation and logging only.
     pub fn privileged(&self) -> Privileged {
-        <Self as Env>::privileged(self)
+        if self.phase == Phase::NotReset {
+            return Privileged::default();
+        }
+        // Dimensions agree by construction, so these qsim calls cannot fail; `ok()` keeps
+        // the library panic-free regardless.
+        let fidelity = self
+            .target
+            .as_ref()
+            .and_then(|t| qsim::fidelity(&self.state, t).ok());
+        let (energy, approximation_ratio) = match self.config.energy_bounds {
+            Some(bounds) => {
+                let e = self.config.h0.expectation(&self.state).ok();
+                (e, e.map(|e| qsim::approximation_ratio(e, bounds)))
+            }
+            None => (None, None),
+        };
+        Privileged {
+            fidelity,
+            energy,
+            approximation_ratio,
+        }
+    }
+
+    /// Measurement shots spent since the environment was created.
+    pub fn shots_total(&self) -> u64 {
+        self.shots_total
     }
 
     /// Validate an action without touching the environment; returns the duration to apply.
@@ -288,10 +315,9 @@ impl ControlEnv {
         } else {
             &mut self.props.h1
         };
-        prop.apply(
-            self.config.params.applied_duration(self.t, a),
-            &mut self.state,
-        )?;
+        let duration = self.config.params.applied_duration(self.t, a);
+        prop.apply(duration, &mut self.state)?;
+        self.applied = [duration];
         shots = shots.saturating_add(model.measure(
             &self.state,
             full,
@@ -322,13 +348,16 @@ impl ControlEnv {
                 t: t_next,
                 shots_this_step: shots,
                 shots_episode: self.shots_episode,
-                privileged: <Self as Env>::privileged(self),
+                privileged: self.privileged(),
             },
         })
     }
 }
 
 impl Env for ControlEnv {
+    type Info = StepInfo;
+    type Error = QenvError;
+
     fn spec(&self) -> &EnvSpec {
         &self.config.spec
     }
@@ -401,32 +430,16 @@ impl Env for ControlEnv {
         self.step_validated(a)
     }
 
-    fn privileged(&self) -> Privileged {
-        if self.phase == Phase::NotReset {
-            return Privileged::default();
-        }
-        // Dimensions agree by construction, so these qsim calls cannot fail; `ok()` keeps
-        // the library panic-free regardless.
-        let fidelity = self
-            .target
-            .as_ref()
-            .and_then(|t| qsim::fidelity(&self.state, t).ok());
-        let (energy, approximation_ratio) = match self.config.energy_bounds {
-            Some(bounds) => {
-                let e = self.config.h0.expectation(&self.state).ok();
-                (e, e.map(|e| qsim::approximation_ratio(e, bounds)))
-            }
-            None => (None, None),
-        };
-        Privileged {
-            fidelity,
-            energy,
-            approximation_ratio,
-        }
+    fn metric(&self) -> Option<f64> {
+        self.privileged().headline()
     }
 
-    fn shots_total(&self) -> u64 {
+    fn samples_used(&self) -> u64 {
         self.shots_total
+    }
+
+    fn applied_action(&self) -> Option<&[f64]> {
+        (self.t > 0).then_some(self.applied.as_slice())
     }
 }
 

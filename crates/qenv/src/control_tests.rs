@@ -1123,7 +1123,7 @@ fn goal_conditioned_observations_carry_each_trajectorys_target() {
         assert_eq!(&step.observation[2..], o_star.as_slice());
     }
     // Usable behind `dyn Env`.
-    let dyn_env: &mut dyn Env = &mut e;
+    let dyn_env: &mut dyn Env<Info = crate::StepInfo, Error = crate::QenvError> = &mut e;
     assert_eq!(dyn_env.reset(0).unwrap().len(), dyn_env.spec().obs_dim);
 }
 

@@ -1,39 +1,12 @@
 //! The Gymnasium-shaped environment interface.
 
-use crate::Result;
+/// Static description of an environment: sizes, action bounds and horizon (`rl-core`'s).
+pub use rl_core::EnvSpec;
 
-/// Static description of an environment: sizes, action bounds and horizon.
-#[derive(Clone, Debug, PartialEq)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
-pub struct EnvSpec {
-    /// Length of every observation vector.
-    pub obs_dim: usize,
-    /// Length of every action vector (1 for the control environments: one duration).
-    pub act_dim: usize,
-    /// Per-component lower action bound.
-    pub action_low: Vec<f64>,
-    /// Per-component upper action bound.
-    pub action_high: Vec<f64>,
-    /// Steps per episode (`2p` for the control environments).
-    pub horizon: usize,
-}
-
-/// What one call of [`Env::step`] returns.
-#[derive(Clone, Debug)]
-pub struct Step {
-    /// The next observation `o_{t+1}` (f32, length [`EnvSpec::obs_dim`]).
-    pub observation: Vec<f32>,
-    /// The reward `r_t`, computed from observations only.
-    pub reward: f64,
-    /// The episode reached its natural end (the paper's done flag `f_t = 1` at `t = 2p`).
-    pub terminated: bool,
-    /// The episode was cut short by a time limit. The control environments end only
-    /// by termination, so this is always `false` for them; it is kept apart so that
-    /// agents bootstrap correctly from environments that do truncate.
-    pub truncated: bool,
-    /// Diagnostics for logging.
-    pub info: StepInfo,
-}
+/// What one call of [`Env::step`] returns: `rl-core`'s step with this crate's
+/// [`StepInfo`]. The control environments end only by termination (the paper's done flag
+/// `f_t = 1` at `t = 2p`), so `truncated` is always `false` for them.
+pub type Step = rl_core::Step<StepInfo>;
 
 /// Side information of a step. The privileged part must not be fed to the agent.
 #[derive(Clone, Debug, Default)]
@@ -64,23 +37,22 @@ pub struct Privileged {
     pub approximation_ratio: Option<f64>,
 }
 
-/// A partially observed environment with continuous actions, shaped like Gymnasium's.
+/// The environment interface: `rl-core`'s Gymnasium-shaped [`rl_core::Env`].
 ///
 /// Protocol: `reset(seed)` starts an episode and returns the first observation; `step`
 /// may then be called until a step reports `terminated` or `truncated`; a further `step`
 /// fails with [`crate::QenvError::EpisodeEnded`] until the next `reset`. A call that fails
-/// leaves the environment unchanged.
-pub trait Env {
-    /// Sizes, bounds and horizon.
-    fn spec(&self) -> &EnvSpec;
-    /// Start a new episode. Everything random in it (perturbation, random states,
-    /// observation noise) is drawn from generators seeded by `seed`, so the same seed
-    /// replays the same episode for the same actions.
-    fn reset(&mut self, seed: u64) -> Result<Vec<f32>>;
-    /// Apply one action and observe.
-    fn step(&mut self, action: &[f64]) -> Result<Step>;
-    /// Privileged metrics of the current true state (evaluation and logging only).
-    fn privileged(&self) -> Privileged;
-    /// Measurement shots spent since the environment was created.
-    fn shots_total(&self) -> u64;
+/// leaves the environment unchanged. The control environments report their headline
+/// figure of merit (fidelity, else approximation ratio) as [`rl_core::Env::metric`], their
+/// measurement shots as [`rl_core::Env::samples_used`] and the duration they applied as
+/// [`rl_core::Env::applied_action`]; all three, like [`Privileged`], are for evaluation and
+/// logging only.
+pub use rl_core::Env;
+
+impl Privileged {
+    /// The headline figure of merit: the fidelity for state transfer, else the
+    /// approximation ratio (QAOA).
+    pub fn headline(&self) -> Option<f64> {
+        self.fidelity.or(self.approximation_ratio)
+    }
 }

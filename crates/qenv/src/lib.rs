@@ -73,7 +73,7 @@
 //!
 //! Fidelity to the target `|<psi_t|psi_f>|^2` (eq. 2), `<H0>`, the approximation ratio
 //! `R = 1 - (E - E_min)/(E_max - E_min)` and the true state are available through
-//! [`Privileged`] ([`Env::privileged`], [`StepInfo::privileged`]) and
+//! [`Privileged`] ([`ControlEnv::privileged`], [`StepInfo::privileged`]; the headline one as `rl_core::Env::metric`) and
 //! [`ControlEnv::state`]. **Invariant:** they are for evaluation and logging only and
 //! never enter an observation or a reward.
 //!

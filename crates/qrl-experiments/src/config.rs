@@ -143,6 +143,16 @@ pub struct TrainSection {
     /// Write one JSONL record per trajectory (epochs are always logged).
     #[serde(default = "default_true")]
     pub log_trajectories: bool,
+    /// Environment steps with uniformly random actions before the policy acts (LSTM-TD3:
+    /// 10 000).
+    #[serde(default = "default_start_steps")]
+    pub start_steps: usize,
+    /// Environment steps before the first update (LSTM-TD3: 1 000).
+    #[serde(default = "default_update_after")]
+    pub update_after: usize,
+    /// Updates come in blocks every `update_every` environment steps (LSTM-TD3: 50).
+    #[serde(default = "default_update_every")]
+    pub update_every: usize,
     /// Agent updates per environment step (LSTM-TD3 and the paper: 1).
     #[serde(default = "default_one")]
     pub updates_per_step: f64,
@@ -157,73 +167,43 @@ pub struct TrainSection {
     pub lr_final_fraction: f64,
 }
 
-/// The largest [`TrainSection::updates_per_step`] accepted: far beyond any useful replay
-/// ratio, and small enough that the fractional update credit stays exact in f64.
-pub const MAX_UPDATES_PER_STEP: f64 = 1e4;
+pub use rl_core::{LrSchedule, MAX_UPDATES_PER_STEP};
 
 impl TrainSection {
-    /// Checks ranges that serde cannot (also run by [`crate::Trainer::new`] and
-    /// [`crate::Trainer::from_parts`], for sections built in code).
-    pub fn validate(&self) -> Result<()> {
-        if self.trajectories == 0 {
-            return Err(ExperimentError::invalid(
-                "train.trajectories",
-                "must be > 0",
-            ));
+    /// The training loop's settings (`rl-core`'s), unchecked.
+    pub fn trainer_params(&self) -> rl_core::TrainerParams {
+        rl_core::TrainerParams {
+            trajectories: self.trajectories,
+            epoch_trajectories: self.epoch_trajectories,
+            start_steps: self.start_steps,
+            update_after: self.update_after,
+            update_every: self.update_every,
+            updates_per_step: self.updates_per_step,
+            lr_schedule: self.lr_schedule,
+            lr_final_fraction: self.lr_final_fraction,
         }
-        if self.epoch_trajectories == 0 {
-            return Err(ExperimentError::invalid(
-                "train.epoch_trajectories",
-                "must be > 0",
-            ));
-        }
-        let f = self.lr_final_fraction;
-        if !(f.is_finite() && f > 0.0 && f <= 1.0) {
-            return Err(ExperimentError::invalid(
-                "train.lr_final_fraction",
-                format!("{f}: expected a fraction in (0, 1]"),
-            ));
-        }
-        if !(self.updates_per_step.is_finite()
-            && self.updates_per_step > 0.0
-            && self.updates_per_step <= MAX_UPDATES_PER_STEP)
-        {
-            return Err(ExperimentError::invalid(
-                "train.updates_per_step",
-                format!(
-                    "{}: expected a number in (0, {MAX_UPDATES_PER_STEP}]",
-                    self.updates_per_step
-                ),
-            ));
-        }
-        Ok(())
     }
-}
 
-/// How the learning rates change over a run ([`TrainSection::lr_schedule`]); the factor
-/// applied to the configured rates at the start of trajectory `k` of `K`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LrSchedule {
-    /// Factor 1 throughout (the paper).
-    #[default]
-    Constant,
-    /// `1 - (1 - f) k / K`.
-    Linear,
-    /// `f + (1 - f) (1 + cos(pi k / K)) / 2`.
-    Cosine,
-}
+    /// The checked loop settings: the ranges serde cannot check, with the error naming the
+    /// key (`train.trajectories`, ...).
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`] naming the key.
+    pub fn trainer_config(&self) -> Result<rl_core::TrainerConfig> {
+        self.trainer_params().check().map_err(|e| match e {
+            rl_core::RlError::InvalidConfig { field, reason } => {
+                ExperimentError::invalid(format!("train.{field}"), reason)
+            }
+            other => other.into(),
+        })
+    }
 
-impl LrSchedule {
-    /// The factor at `progress = k / K` (clamped to `[0, 1]`) for final fraction `f`.
-    pub fn factor(self, progress: f64, final_fraction: f64) -> f64 {
-        let x = progress.clamp(0.0, 1.0);
-        let f = final_fraction;
-        match self {
-            Self::Constant => 1.0,
-            Self::Linear => 1.0 - (1.0 - f) * x,
-            Self::Cosine => f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * x).cos()),
-        }
+    /// Checks ranges that serde cannot (see [`TrainSection::trainer_config`]).
+    ///
+    /// # Errors
+    /// As [`TrainSection::trainer_config`].
+    pub fn validate(&self) -> Result<()> {
+        self.trainer_config().map(|_| ())
     }
 }
 
@@ -250,6 +230,38 @@ fn default_true() -> bool {
 
 fn default_one() -> f64 {
     1.0
+}
+
+fn default_start_steps() -> usize {
+    10_000
+}
+
+fn default_update_after() -> usize {
+    1_000
+}
+
+fn default_update_every() -> usize {
+    50
+}
+
+/// The keys that moved from `[agent]` to `[train]`: the training loop's settings, which the
+/// agent never reads.
+const MOVED_TO_TRAIN: [&str; 3] = ["start_steps", "update_after", "update_every"];
+
+/// An error naming a moved key, so a configuration written for an older layout says how to
+/// convert itself.
+fn check_moved_keys(origin: &str, table: &toml::Table) -> Result<()> {
+    if let Some(toml::Value::Table(agent)) = table.get("agent")
+        && let Some(key) = MOVED_TO_TRAIN.iter().find(|k| agent.contains_key(**k))
+    {
+        return Err(ExperimentError::Config {
+            origin: origin.to_owned(),
+            message: format!(
+                "`agent.{key}` is now `train.{key}` (a setting of the training loop, not of the agent): move it to the [train] section"
+            ),
+        });
+    }
+    Ok(())
 }
 
 fn default_eval_batch() -> usize {
@@ -286,6 +298,7 @@ impl ExperimentConfig {
         for ov in overrides {
             apply_override(&mut table, ov)?;
         }
+        check_moved_keys(origin, &table)?;
         let config: ExperimentConfig =
             toml::Value::Table(table)
                 .try_into()

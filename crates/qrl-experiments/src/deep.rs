@@ -65,7 +65,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{EnvPreset, EnvSection, ExperimentConfig};
 use crate::envs;
 use crate::error::{ExperimentError, Result};
-use crate::runner::splitmix64;
+use rl_core::splitmix64;
 
 /// Default number of durations in the action set: 21, i.e. `-5, -4.5, ..., 5`.
 pub const DEFAULT_DURATIONS: usize = 21;
@@ -699,7 +699,7 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
             while !env.is_done() {
                 env.step(&[0.0])?;
             }
-            total += crate::runner::headline_metric(&env.privileged());
+            total += env.privileged().headline().unwrap_or(f64::NAN);
         }
         total / eval_seeds.len() as f64
     };
@@ -708,9 +708,9 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
         .map(|r| one_run(&env_config, &durations, opts, &eval_seeds, r))
         .collect::<Result<Vec<_>>>()?;
     let values: Vec<f64> = outcomes.iter().map(|o| o.value).collect();
-    let (mean, std) = crate::runner::mean_std(&values);
+    let (mean, std) = rl_core::mean_std(&values);
     let recent: Vec<f64> = outcomes.iter().map(|o| o.best_recent_fidelity).collect();
-    let (best_recent_mean, best_recent_std) = crate::runner::mean_std(&recent);
+    let (best_recent_mean, best_recent_std) = rl_core::mean_std(&recent);
     Ok(DeepReport {
         method: opts.method.name().to_owned(),
         runs: opts.runs,
@@ -965,7 +965,7 @@ mod tests {
                 a.mean
             );
             assert!(a.worst > 1.0 / 3.0, "{}: worst {}", a.method, a.worst);
-            let (m, sd) = crate::runner::mean_std(&[a.outcomes[0].value, a.outcomes[1].value]);
+            let (m, sd) = rl_core::mean_std(&[a.outcomes[0].value, a.outcomes[1].value]);
             assert_eq!((a.mean, a.std), (m, sd));
             assert_ne!(a.outcomes[0].seed, a.outcomes[1].seed);
             for o in &a.outcomes {

@@ -78,6 +78,10 @@ pub enum ExperimentError {
     /// A model-based baseline reported an error.
     #[error(transparent)]
     Control(#[from] qcontrol::QcontrolError),
+    /// The training loop or the evaluation reported an error of its own (a setting out of
+    /// range, a size mismatch, an unreadable tensor file).
+    #[error(transparent)]
+    Rl(rl_core::RlError),
     /// A plot could not be drawn.
     #[error("plotting `{path}`: {message}")]
     Plot {
@@ -90,6 +94,32 @@ pub enum ExperimentError {
 
 /// Result alias for this crate.
 pub type Result<T> = std::result::Result<T, ExperimentError>;
+
+impl From<rl_core::RlError> for ExperimentError {
+    /// Unwraps the errors of the components `rl-core` is generic over, so an environment's,
+    /// agent's or observer's error keeps its own variant.
+    fn from(e: rl_core::RlError) -> Self {
+        use rl_core::RlError as R;
+        match e {
+            R::Env(b) => match b.downcast::<qenv::QenvError>() {
+                Ok(q) => Self::Env(*q),
+                Err(b) => Self::Rl(R::Env(b)),
+            },
+            R::Agent(b) => match b.downcast::<td3::Td3Error>() {
+                Ok(t) => Self::Agent(*t),
+                Err(b) => match b.downcast::<drl::DrlError>() {
+                    Ok(d) => Self::Drl(*d),
+                    Err(b) => Self::Rl(R::Agent(b)),
+                },
+            },
+            R::Observer(b) => match b.downcast::<ExperimentError>() {
+                Ok(x) => *x,
+                Err(b) => Self::Rl(R::Observer(b)),
+            },
+            other => Self::Rl(other),
+        }
+    }
+}
 
 impl ExperimentError {
     /// Wraps an IO error with the action and path it concerns.

@@ -11,136 +11,10 @@
 //! same perturbation; a policy whose closed loop amplifies small action changes shows it
 //! (docs/results.md, the paper-protocol run at d = 0).
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use td3::History;
 
-use crate::error::{ExperimentError, Result};
-use crate::runner::{headline_metric, mean_std, splitmix64};
-
-/// A deterministic controller that acts on a batch of (observation, history) pairs.
-pub trait BatchPolicy {
-    /// Observation size it expects.
-    fn obs_dim(&self) -> usize;
-    /// Action size it produces.
-    fn act_dim(&self) -> usize;
-    /// How many past (observation, action) pairs it reads.
-    fn history_len(&self) -> usize;
-    /// One action per (observation, history) pair.
-    fn act_batch(&mut self, obs: &[&[f32]], histories: &[&History]) -> Result<Vec<Vec<f32>>>;
-}
-
-impl BatchPolicy for td3::Agent {
-    fn obs_dim(&self) -> usize {
-        td3::Agent::obs_dim(self)
-    }
-    fn act_dim(&self) -> usize {
-        td3::Agent::act_dim(self)
-    }
-    fn history_len(&self) -> usize {
-        self.config().params().history_len
-    }
-    fn act_batch(&mut self, obs: &[&[f32]], histories: &[&History]) -> Result<Vec<Vec<f32>>> {
-        Ok(td3::Agent::act_batch(self, obs, histories)?)
-    }
-}
-
-impl BatchPolicy for td3::Policy {
-    fn obs_dim(&self) -> usize {
-        td3::Policy::obs_dim(self)
-    }
-    fn act_dim(&self) -> usize {
-        td3::Policy::act_dim(self)
-    }
-    fn history_len(&self) -> usize {
-        self.config().params().history_len
-    }
-    fn act_batch(&mut self, obs: &[&[f32]], histories: &[&History]) -> Result<Vec<Vec<f32>>> {
-        Ok(td3::Policy::act_batch(self, obs, histories)?)
-    }
-}
-
-/// The do-nothing policy: every duration is 0, so the state never moves (and the
-/// perturbation has no effect).
-#[derive(Clone, Debug)]
-pub struct ZeroPolicy {
-    /// Observation size.
-    pub obs_dim: usize,
-    /// Action size.
-    pub act_dim: usize,
-}
-
-impl BatchPolicy for ZeroPolicy {
-    fn obs_dim(&self) -> usize {
-        self.obs_dim
-    }
-    fn act_dim(&self) -> usize {
-        self.act_dim
-    }
-    fn history_len(&self) -> usize {
-        0
-    }
-    fn act_batch(&mut self, obs: &[&[f32]], _h: &[&History]) -> Result<Vec<Vec<f32>>> {
-        Ok(vec![vec![0.0; self.act_dim]; obs.len()])
-    }
-}
-
-/// Uniformly random durations in the action bounds (seeded).
-#[derive(Clone, Debug)]
-pub struct RandomPolicy {
-    obs_dim: usize,
-    low: Vec<f32>,
-    high: Vec<f32>,
-    rng: ChaCha8Rng,
-}
-
-impl RandomPolicy {
-    /// Random actions in `[low, high]` per component.
-    pub fn new(obs_dim: usize, low: Vec<f32>, high: Vec<f32>, seed: u64) -> Self {
-        Self {
-            obs_dim,
-            low,
-            high,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
-    }
-}
-
-impl BatchPolicy for RandomPolicy {
-    fn obs_dim(&self) -> usize {
-        self.obs_dim
-    }
-    fn act_dim(&self) -> usize {
-        self.low.len()
-    }
-    fn history_len(&self) -> usize {
-        0
-    }
-    fn act_batch(&mut self, obs: &[&[f32]], _h: &[&History]) -> Result<Vec<Vec<f32>>> {
-        Ok(obs
-            .iter()
-            .map(|_| {
-                self.low
-                    .iter()
-                    .zip(&self.high)
-                    .map(|(&l, &h)| l + (h - l) * self.rng.random::<f32>())
-                    .collect()
-            })
-            .collect())
-    }
-}
-
-/// One bin of a metric histogram.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct HistogramBin {
-    /// Lower edge (inclusive).
-    pub low: f64,
-    /// Upper edge (exclusive, except for the last bin).
-    pub high: f64,
-    /// Trajectories whose metric fell in the bin.
-    pub count: usize,
-}
+use crate::error::Result;
+pub use rl_core::{HistogramBin, RandomPolicy, ZeroPolicy};
 
 /// What an evaluation produced.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -180,105 +54,47 @@ pub struct EvalReport {
     pub first_actions: Vec<f64>,
     /// Mean total duration `sum_t |applied duration_t|` (Table 3).
     pub mean_total_duration: f64,
-    /// Measurement shots consumed.
+    /// Measurement shots consumed, first observations included.
     pub shots: u64,
 }
 
 /// Runs `n` evaluation trajectories of `policy` on environments built from `config`.
 ///
-/// Trajectory `i` is reset with a seed derived from `(seed, i)`, so the same `seed` gives
-/// the same perturbations for every policy: comparisons are paired.
-pub fn evaluate(
-    policy: &mut dyn BatchPolicy,
+/// Trajectory `i` is reset with `rl_core::episode_seed(seed, i)`, so the same `seed` gives
+/// the same perturbations for every policy: comparisons are paired. The environments of a
+/// batch of `batch` step in parallel (`rl_core::run_episodes`).
+///
+/// # Errors
+/// [`crate::ExperimentError::InvalidValue`] naming `eval.trajectories` for `n == 0`; the
+/// policy's or the environment's error.
+pub fn evaluate<P: rl_core::Policy>(
+    policy: &mut P,
     config: &qenv::EnvConfig,
     n: usize,
     seed: u64,
     batch: usize,
 ) -> Result<EvalReport> {
     if n == 0 {
-        return Err(ExperimentError::invalid("eval.trajectories", "must be > 0"));
+        return Err(crate::ExperimentError::invalid(
+            "eval.trajectories",
+            "must be > 0",
+        ));
     }
-    let batch = batch.clamp(1, n);
-    let mut metrics = Vec::with_capacity(n);
-    let mut returns = Vec::with_capacity(n);
-    let mut action_sums: Vec<f64> = Vec::new();
-    let mut first_actions = Vec::new();
-    let mut durations = Vec::with_capacity(n);
-    let mut shots = 0u64;
-    let mut env = qenv::BatchEnv::new(config, batch)?;
-    let env_params = config.params();
-    let mut done = 0;
-    while done < n {
-        let k = batch.min(n - done);
-        if env.len() != k {
-            env = qenv::BatchEnv::new(config, k)?;
-        }
-        let seeds: Vec<u64> = (done..done + k)
-            .map(|i| splitmix64(seed ^ splitmix64(i as u64)))
-            .collect();
-        let mut obs = env.reset(&seeds)?;
-        let mut hist: Vec<History> = (0..k)
-            .map(|_| History::new(policy.obs_dim(), policy.act_dim(), policy.history_len()))
-            .collect();
-        let mut rets = vec![0.0; k];
-        let mut acts: Vec<Vec<f64>> = vec![Vec::new(); k];
-        let mut finished = vec![false; k];
-        let mut final_metric = vec![f64::NAN; k];
-        while finished.iter().any(|f| !f) {
-            let obs_refs: Vec<&[f32]> = obs.iter().map(Vec::as_slice).collect();
-            let hist_refs: Vec<&History> = hist.iter().collect();
-            let actions = policy.act_batch(&obs_refs, &hist_refs)?;
-            let actions_f64: Vec<Vec<f64>> = actions
-                .iter()
-                .map(|a| a.iter().map(|&x| f64::from(x)).collect())
-                .collect();
-            let steps = env.step(&actions_f64)?;
-            for (i, step) in steps.into_iter().enumerate() {
-                hist[i].push(&obs[i], &actions[i])?;
-                rets[i] += step.reward;
-                // Record applied durations: the action plus the reference schedule, if any.
-                let t = acts[i].len();
-                acts[i].extend(
-                    actions_f64[i]
-                        .iter()
-                        .map(|&a| env_params.applied_duration(t, a)),
-                );
-                shots += step.info.shots_this_step;
-                if step.terminated || step.truncated {
-                    finished[i] = true;
-                    final_metric[i] = headline_metric(&step.info.privileged);
-                }
-                obs[i] = step.observation;
-            }
-        }
-        for i in 0..k {
-            if action_sums.len() < acts[i].len() {
-                action_sums.resize(acts[i].len(), 0.0);
-            }
-            for (s, a) in action_sums.iter_mut().zip(&acts[i]) {
-                *s += a;
-            }
-            durations.push(acts[i].iter().map(|a| a.abs()).sum::<f64>());
-            if done == 0 && i == 0 {
-                first_actions = acts[0].clone();
-            }
-        }
-        metrics.extend_from_slice(&final_metric);
-        returns.extend_from_slice(&rets);
-        done += k;
-    }
-    Ok(summarise(
-        metrics,
-        returns,
-        action_sums,
-        first_actions,
-        durations,
-        shots,
+    let outcomes = rl_core::run_episodes(
+        policy,
+        || qenv::ControlEnv::new(config.clone()),
+        n,
+        seed,
+        batch,
+    )?;
+    let p = config.params();
+    Ok(EvalReport::new(
+        rl_core::EvalStats::from_outcomes(&outcomes),
         Strength {
-            delta: config.params().delta,
-            delta_low: config.params().delta_low,
+            delta: p.delta,
+            delta_low: p.delta_low,
             // qenv accepts a power other than 1 only with a spread.
-            delta_power: Some(config.params().delta_power).filter(|&k| k != 1.0),
+            delta_power: Some(p.delta_power).filter(|&k| k != 1.0),
         },
     ))
 }
@@ -299,54 +115,31 @@ struct Strength {
     delta_power: Option<f64>,
 }
 
-fn summarise(
-    metrics: Vec<f64>,
-    returns: Vec<f64>,
-    action_sums: Vec<f64>,
-    first_actions: Vec<f64>,
-    durations: Vec<f64>,
-    shots: u64,
-    Strength {
-        delta,
-        delta_low,
-        delta_power,
-    }: Strength,
-) -> EvalReport {
-    let n = metrics.len();
-    let (mean, std) = mean_std(&metrics);
-    let mut sorted = metrics.clone();
-    sorted.sort_by(f64::total_cmp);
-    let bins = 20;
-    let mut histogram: Vec<HistogramBin> = (0..bins)
-        .map(|b| HistogramBin {
-            low: b as f64 / bins as f64,
-            high: (b + 1) as f64 / bins as f64,
-            count: 0,
-        })
-        .collect();
-    for &m in &metrics {
-        if m.is_finite() {
-            let b = ((m * bins as f64).floor() as isize).clamp(0, bins as isize - 1) as usize;
-            histogram[b].count += 1;
+impl EvalReport {
+    fn new(stats: rl_core::EvalStats, strength: Strength) -> Self {
+        let Strength {
+            delta,
+            delta_low,
+            delta_power,
+        } = strength;
+        Self {
+            n: stats.n,
+            delta,
+            delta_low,
+            delta_power,
+            mean: stats.mean,
+            std: stats.std,
+            min: stats.min,
+            max: stats.max,
+            median: stats.median,
+            above_0_95: stats.above_0_95,
+            histogram: stats.histogram,
+            mean_return: stats.mean_return,
+            mean_actions: stats.mean_actions,
+            first_actions: stats.first_actions,
+            mean_total_duration: stats.mean_total_duration,
+            shots: stats.samples,
         }
-    }
-    EvalReport {
-        n,
-        delta,
-        delta_low,
-        delta_power,
-        mean,
-        std,
-        min: sorted.first().copied().unwrap_or(f64::NAN),
-        max: sorted.last().copied().unwrap_or(f64::NAN),
-        median: sorted.get(n / 2).copied().unwrap_or(f64::NAN),
-        above_0_95: metrics.iter().filter(|&&m| m > 0.95).count(),
-        histogram,
-        mean_return: mean_std(&returns).0,
-        mean_actions: action_sums.iter().map(|s| s / n as f64).collect(),
-        first_actions,
-        mean_total_duration: mean_std(&durations).0,
-        shots,
     }
 }
 

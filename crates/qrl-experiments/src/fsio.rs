@@ -78,11 +78,11 @@ impl RunPaths {
     }
     /// The resumable checkpoint: agent, replay buffer and runner counters in one file.
     pub fn checkpoint(&self) -> PathBuf {
-        self.root.join("checkpoint.bin")
+        self.root.join("checkpoint.safetensors")
     }
     /// The exported policy (actor only) for evaluation.
     pub fn policy(&self) -> PathBuf {
-        self.root.join("policy.ckpt")
+        self.root.join("policy.safetensors")
     }
     /// The evaluation report (`eval.json`).
     pub fn eval_json(&self) -> PathBuf {

@@ -4,11 +4,12 @@
 //! environments of [`qenv`] to the memory-based TD3 agent of [`td3`] and is the only crate
 //! that touches the outside world (files, command line, logs, plots).
 //!
-//! * [`runner::Trainer`] owns the training loop of the paper's Algorithm 1 once: act with
-//!   exploration noise `a_t = mu(o_t, h_t) + eps`, `eps ~ N(0, 0.1)`, step the environment
+//! * [`run::Trainer`] is `rl-core`'s training loop (the paper's Algorithm 1, owned once
+//!   there) on the paper's environment and agent: act with exploration noise
+//!   `a_t = mu(o_t, h_t) + eps`, `eps ~ N(0, 0.1)`, step the environment
 //!   `|psi_{t+1}> = exp(-i a_t H_k(d)) |psi_t>`, store `(o_t, a_t, r_t, o_{t+1}, f_t)`, update
 //!   the agent, reset at the end of each trajectory. Logging, progress and checkpoints are
-//!   [`runner::Observer`]s or live in [`run`].
+//!   `rl_core::Observer`s or live in [`run`].
 //! * [`eval::evaluate`] runs a policy without noise over many trajectories with fresh
 //!   perturbations (batched environments) and reports the privileged metric (fidelity
 //!   `|<psi_T|psi_f>|^2` or approximation ratio `R = 1 - (E - E_min)/(E_max - E_min)`) beside
@@ -45,21 +46,21 @@ pub mod envs;
 pub mod error;
 pub mod eval;
 pub mod fsio;
+pub mod legacy;
 pub mod observers;
 pub mod plot;
 pub mod presets;
 pub mod report;
 pub mod run;
-pub mod runner;
 pub mod sweep;
 pub mod threads;
 
 pub use config::{EnvPreset, EnvSection, EvalSection, ExperimentConfig, LrSchedule, TrainSection};
 pub use error::{ExperimentError, Result};
-pub use eval::{BatchPolicy, EvalReport, RandomPolicy, ZeroPolicy};
+pub use eval::{EvalReport, RandomPolicy, ZeroPolicy};
 pub use observers::Verbosity;
-pub use run::{EvalSummary, TrainOptions, TrainOutcome};
-pub use runner::{EpochRecord, Observer, StepEvent, Trainer, TrajectoryRecord};
+pub use rl_core::{EpochRecord, Observer, StepEvent, TrajectoryRecord};
+pub use run::{EvalSummary, TrainOptions, TrainOutcome, Trainer};
 
 /// The README's example, compiled and run as a doctest so it cannot rot.
 #[cfg(doctest)]

@@ -1,7 +1,7 @@
 //! Observers: the JSONL log, the per-epoch CSV, the progress bar and the console printer.
 //!
 //! They are the only place where a training run writes anything, so the loop in
-//! [`crate::runner`] stays free of IO.
+//! (`rl-core`'s `Trainer`) stays free of IO.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
+use rl_core::{BoxError, EpochRecord, Observer, TrajectoryRecord};
+
 use crate::error::{ExperimentError, Result};
-use crate::runner::{EpochRecord, Observer, TrajectoryRecord};
 
 /// One line of `log.jsonl`.
 #[derive(Serialize)]
@@ -74,15 +75,15 @@ impl JsonlLogger {
 }
 
 impl Observer for JsonlLogger {
-    fn on_trajectory(&mut self, record: &TrajectoryRecord) -> Result<()> {
+    fn on_trajectory(&mut self, record: &TrajectoryRecord) -> std::result::Result<(), BoxError> {
         if self.trajectories {
             self.write(&LogLine::Trajectory(record))?;
         }
         Ok(())
     }
-    fn on_epoch(&mut self, record: &EpochRecord) -> Result<()> {
+    fn on_epoch(&mut self, record: &EpochRecord) -> std::result::Result<(), BoxError> {
         self.write(&LogLine::Epoch(record))?;
-        self.flush().map(|_| ())
+        Ok(self.flush().map(|_| ())?)
     }
 }
 
@@ -107,35 +108,80 @@ impl CsvSummary {
         Ok(summary)
     }
 
-    /// The CSV text of the given epochs.
+    /// The CSV text of the given epochs (the `csv` crate; undefined statistics, such as
+    /// the loss of an epoch without updates, are empty cells).
     pub fn render(rows: &[EpochRecord]) -> String {
-        let mut s = String::from(
-            "epoch,trajectories,mean_metric,std_metric,mean_return,running_mean_metric,updates,env_steps,mean_critic_loss,shots,wall_s\n",
-        );
-        for r in rows {
-            s.push_str(&format!(
-                "{},{},{:.6},{:.6},{:.6},{:.6},{},{},{:.6e},{},{:.2}\n",
-                r.epoch,
-                r.trajectories,
-                r.mean_metric,
-                r.std_metric,
-                r.mean_return,
-                r.running_mean_metric,
-                r.updates,
-                r.env_steps,
-                r.mean_critic_loss,
-                r.shots,
-                r.wall_s
-            ));
+        #[derive(Serialize)]
+        struct Row {
+            epoch: usize,
+            trajectories: usize,
+            mean_metric: String,
+            std_metric: String,
+            mean_return: String,
+            running_mean_metric: String,
+            updates: u64,
+            env_steps: u64,
+            mean_critic_loss: String,
+            shots: u64,
+            wall_s: String,
         }
-        s
+        let fixed = |x: f64, digits: usize| {
+            if x.is_nan() {
+                String::new()
+            } else {
+                format!("{x:.digits$}")
+            }
+        };
+        let mut w = csv::Writer::from_writer(Vec::new());
+        let mut header_only = true;
+        for r in rows {
+            header_only = false;
+            let row = Row {
+                epoch: r.epoch,
+                trajectories: r.trajectories,
+                mean_metric: fixed(r.mean_metric, 6),
+                std_metric: fixed(r.std_metric, 6),
+                mean_return: fixed(r.mean_return, 6),
+                running_mean_metric: fixed(r.running_mean_metric, 6),
+                updates: r.updates,
+                env_steps: r.env_steps,
+                mean_critic_loss: if r.mean_critic_loss.is_nan() {
+                    String::new()
+                } else {
+                    format!("{:.6e}", r.mean_critic_loss)
+                },
+                shots: r.shots,
+                wall_s: fixed(r.wall_s, 2),
+            };
+            // Writing into a Vec cannot fail.
+            let _ = w.serialize(row);
+        }
+        if header_only {
+            let _ = w.write_record([
+                "epoch",
+                "trajectories",
+                "mean_metric",
+                "std_metric",
+                "mean_return",
+                "running_mean_metric",
+                "updates",
+                "env_steps",
+                "mean_critic_loss",
+                "shots",
+                "wall_s",
+            ]);
+        }
+        String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
     }
 }
 
 impl Observer for CsvSummary {
-    fn on_epoch(&mut self, record: &EpochRecord) -> Result<()> {
+    fn on_epoch(&mut self, record: &EpochRecord) -> std::result::Result<(), BoxError> {
         self.rows.push(record.clone());
-        crate::fsio::write_atomic(&self.path, Self::render(&self.rows).as_bytes())
+        Ok(crate::fsio::write_atomic(
+            &self.path,
+            Self::render(&self.rows).as_bytes(),
+        )?)
     }
 }
 
@@ -216,7 +262,7 @@ pub fn print_stdout(text: &str) {
 }
 
 impl Observer for ConsoleProgress {
-    fn on_trajectory(&mut self, record: &TrajectoryRecord) -> Result<()> {
+    fn on_trajectory(&mut self, record: &TrajectoryRecord) -> std::result::Result<(), BoxError> {
         self.recent.push_back(record.metric);
         if self.recent.len() > 100 {
             self.recent.pop_front();
@@ -229,7 +275,7 @@ impl Observer for ConsoleProgress {
         Ok(())
     }
 
-    fn on_epoch(&mut self, r: &EpochRecord) -> Result<()> {
+    fn on_epoch(&mut self, r: &EpochRecord) -> std::result::Result<(), BoxError> {
         match self.verbosity {
             Verbosity::Quiet => {}
             Verbosity::Json => {

@@ -2,10 +2,11 @@
 //! policy, and the outputs of a run directory.
 //!
 //! A run directory holds `config.toml` (the resolved configuration), `log.jsonl`
-//! (trajectories and epochs), `epochs.csv`, `checkpoint.bin` (agent, replay buffer and
-//! counters in one atomically written file: everything needed to continue bit for bit),
-//! `policy.ckpt` (actor only), `eval.json`, `summary.json` and the plots
-//! (`training.png`/`.svg`, `eval_hist.png`/`.svg`).
+//! (trajectories and epochs), `epochs.csv`, `checkpoint.safetensors` (agent, replay buffer
+//! and counters in one atomically written safetensors file with a SHA-256 digest:
+//! everything needed to continue bit for bit), `policy.safetensors` (actor only),
+//! `eval.json`, `summary.json` and the plots (`training.png`/`.svg`,
+//! `eval_hist.png`/`.svg`).
 
 use std::path::{Path, PathBuf};
 
@@ -14,11 +15,16 @@ use serde::{Deserialize, Serialize};
 use crate::config::ExperimentConfig;
 use crate::envs;
 use crate::error::{ExperimentError, Result};
+use rl_core::{Observer, Tensors, TrainState, splitmix64};
+
 use crate::eval::{self, EvalReport, RandomPolicy, ZeroPolicy};
 use crate::fsio::{self, RunPaths};
 use crate::observers::{ConsoleProgress, CsvSummary, JsonlLogger, Verbosity};
 use crate::plot::{self, Labels, Point, Series};
-use crate::runner::{Observer, TrainState, Trainer, splitmix64};
+
+/// The training run of the `qrl` application: the paper's environment and agent in
+/// `rl-core`'s loop.
+pub type Trainer = rl_core::Trainer<qenv::ControlEnv, td3::Agent>;
 
 /// How a training run is carried out (not part of the experiment's configuration).
 #[derive(Clone, Debug, PartialEq)]
@@ -87,14 +93,12 @@ pub struct TrainOutcome {
     pub plots: Vec<PathBuf>,
 }
 
-#[derive(Serialize, Deserialize)]
-struct RunnerFile {
-    format: u32,
-    log_bytes: u64,
-    state: TrainState,
-}
-
-const RUNNER_FORMAT: u32 = 1;
+/// Metadata key of the checkpoint's layout version.
+const FORMAT_KEY: &str = "qrl.format";
+/// Metadata key of the length of `log.jsonl` when the checkpoint was written.
+const LOG_BYTES_KEY: &str = "qrl.log_bytes";
+/// The layout version this crate writes and reads.
+const CHECKPOINT_FORMAT: &str = "2";
 
 /// The agent a configuration describes, for an environment of the given sizes. With
 /// `agent.batching = "episodes"` the environment's horizon must not exceed
@@ -121,15 +125,17 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     let env = qenv::ControlEnv::new(env_cfg.clone())?;
     let config_text = config.to_toml_string()?;
 
-    let fresh = |env| {
-        Trainer::new(
+    let loop_config = config.train.trainer_config()?;
+    let fresh = |env| -> Result<Trainer> {
+        Ok(Trainer::new(
             env,
             build_agent(config, &spec)?,
-            config.train.clone(),
+            loop_config.clone(),
             config.seed,
-        )
+        )?)
     };
     let (mut trainer, log_keep) = if opts.resume {
+        refuse_old_layout(&paths)?;
         let saved_text = fsio::read_to_string(&paths.config())?;
         let saved = ExperimentConfig::from_toml_str(
             &paths.config().display().to_string(),
@@ -148,8 +154,11 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         }
         let extended = saved.train.trajectories != config.train.trajectories;
         if paths.checkpoint().exists() {
-            let ck = load_checkpoint(&paths.checkpoint())?;
-            let done = ck.runner.state.trajectories_done;
+            let (ck, log_bytes) = load_checkpoint(&paths.checkpoint())?;
+            let done = ck
+                .json::<TrainState>(rl_core::STATE_KEY)
+                .map_err(|e| malformed(&paths.checkpoint(), e))?
+                .trajectories_done;
             if config.train.trajectories < done {
                 return Err(ExperimentError::invalid(
                     "train.trajectories",
@@ -163,15 +172,8 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
                 fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
             }
             (
-                Trainer::from_parts(
-                    env,
-                    ck.agent,
-                    ck.buffer,
-                    config.train.clone(),
-                    config.seed,
-                    ck.runner.state,
-                )?,
-                Some(ck.runner.log_bytes),
+                Trainer::restore(env, &ck, loop_config.clone(), config.seed)?,
+                Some(log_bytes),
             )
         } else {
             // Killed before its first checkpoint: start over in the same directory.
@@ -228,7 +230,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     let mut eval_summary = None;
     if finished {
         let mut policy_bytes = Vec::new();
-        trainer.agent().export_policy(&mut policy_bytes)?;
+        trainer.agent().write_policy(&mut policy_bytes)?;
         fsio::write_atomic(&paths.policy(), &policy_bytes)?;
         plots.extend(training_plot(
             &paths,
@@ -237,7 +239,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             &config.name,
         )?);
         if opts.evaluate {
-            let mut policy = td3::Policy::load(policy_bytes.as_slice())?;
+            let mut policy = td3::Policy::read(policy_bytes.as_slice())?;
             let summary = evaluate_with_baselines(&mut policy, &env_cfg, config)?;
             fsio::write_atomic(
                 &paths.eval_json(),
@@ -277,85 +279,99 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     Ok(outcome)
 }
 
-fn save_checkpoint<E: qenv::Env>(
-    trainer: &Trainer<E>,
-    paths: &RunPaths,
-    log: &mut JsonlLogger,
-) -> Result<()> {
-    let ck = trainer.checkpoint()?;
-    let log_bytes = log.flush()?;
-    let runner = serde_json::to_vec(&RunnerFile {
-        format: RUNNER_FORMAT,
-        log_bytes,
-        state: ck.state,
-    })?;
+fn save_checkpoint(trainer: &Trainer, paths: &RunPaths, log: &mut JsonlLogger) -> Result<()> {
+    let mut ck = trainer.checkpoint()?;
+    mark_checkpoint(&mut ck, log.flush()?);
     // One file, one atomic write: agent, buffer and counters can never come from
     // different moments, whatever kills the process.
-    let mut blob = Vec::with_capacity(ck.agent.len() + ck.buffer.len() + runner.len() + 32);
-    blob.extend_from_slice(CHECKPOINT_MAGIC);
-    for part in [&ck.agent, &ck.buffer, &runner] {
-        blob.extend_from_slice(&(part.len() as u64).to_le_bytes());
-        blob.extend_from_slice(part);
-    }
-    fsio::write_atomic(&paths.checkpoint(), &blob)
+    fsio::write_atomic(&paths.checkpoint(), &ck.to_bytes()?)
 }
 
-const CHECKPOINT_MAGIC: &[u8; 8] = b"QRLCKPT1";
-
-struct LoadedCheckpoint {
-    agent: td3::Agent,
-    buffer: td3::ReplayBuffer,
-    runner: RunnerFile,
+/// Adds the application's metadata to a trainer checkpoint: the layout version and the
+/// length of `log.jsonl` it goes with.
+pub(crate) fn mark_checkpoint(ck: &mut Tensors, log_bytes: u64) {
+    ck.set_meta(FORMAT_KEY, CHECKPOINT_FORMAT);
+    ck.set_meta(LOG_BYTES_KEY, log_bytes.to_string());
 }
 
-/// The agent (actor, critics, targets, optimiser state) of a run's checkpoint file.
-pub fn load_agent(path: &Path) -> Result<td3::Agent> {
-    Ok(load_checkpoint(path)?.agent)
-}
-
-fn load_checkpoint(path: &Path) -> Result<LoadedCheckpoint> {
-    let bytes = fsio::read(path)?;
-    let malformed = |message: &str| ExperimentError::Malformed {
+fn malformed(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
+    ExperimentError::Malformed {
         path: path.to_owned(),
-        message: message.to_owned(),
-    };
-    let rest = bytes
-        .strip_prefix(CHECKPOINT_MAGIC.as_slice())
-        .ok_or_else(|| malformed("not a qrl checkpoint (bad magic)"))?;
-    let mut parts = Vec::with_capacity(3);
-    let mut cursor = rest;
-    for _ in 0..3 {
-        if cursor.len() < 8 {
-            return Err(malformed("truncated"));
-        }
-        let (len, tail) = cursor.split_at(8);
-        // `split_at(8)` gives exactly 8 bytes.
-        let len = u64::from_le_bytes(len.try_into().expect("8 bytes")) as usize;
-        if tail.len() < len {
-            return Err(malformed("truncated"));
-        }
-        let (part, tail) = tail.split_at(len);
-        parts.push(part);
-        cursor = tail;
+        message: e.to_string(),
     }
-    let runner: RunnerFile =
-        serde_json::from_slice(parts[2]).map_err(|e| malformed(&e.to_string()))?;
-    if runner.format != RUNNER_FORMAT {
-        return Err(malformed(&format!(
-            "format {} (expected {RUNNER_FORMAT})",
-            runner.format
-        )));
+}
+
+/// Refuses a run directory of the earlier layout (`checkpoint.bin`, `policy.ckpt`) with a
+/// message that names the conversion (`qrl upgrade DIR`).
+///
+/// # Errors
+/// [`ExperimentError::Malformed`] naming the old file.
+pub fn check_layout(run_dir: &Path) -> Result<()> {
+    refuse_old_layout(&RunPaths::new(run_dir))
+}
+
+/// The files of run directories written before checkpoints and policies became
+/// safetensors files: refused with a message that says what to do.
+fn refuse_old_layout(paths: &RunPaths) -> Result<()> {
+    for old in ["checkpoint.bin", "policy.ckpt"] {
+        let path = paths.root.join(old);
+        if path.exists() {
+            return Err(malformed(
+                &path,
+                format!(
+                    "an older layout (`{old}` in a custom binary format); this version reads `checkpoint.safetensors` and `policy.safetensors`. Convert the run with `qrl upgrade {}`",
+                    paths.root.display()
+                ),
+            ));
+        }
     }
-    Ok(LoadedCheckpoint {
-        agent: td3::Agent::load_checkpoint(parts[0])?,
-        buffer: td3::ReplayBuffer::from_bytes(parts[1])?,
-        runner,
-    })
+    Ok(())
+}
+
+/// A checkpoint file, checked (digest, layout version), and the log length it recorded.
+fn load_checkpoint(path: &Path) -> Result<(Tensors, u64)> {
+    let ck = Tensors::from_bytes(&fsio::read(path)?).map_err(|e| malformed(path, e))?;
+    let format = ck.meta(FORMAT_KEY).map_err(|e| malformed(path, e))?;
+    if format != CHECKPOINT_FORMAT {
+        return Err(malformed(
+            path,
+            format!("checkpoint layout {format} (this version reads {CHECKPOINT_FORMAT})"),
+        ));
+    }
+    let log_bytes = ck
+        .meta(LOG_BYTES_KEY)
+        .map_err(|e| malformed(path, e))?
+        .parse::<u64>()
+        .map_err(|e| malformed(path, format!("{LOG_BYTES_KEY}: {e}")))?;
+    Ok((ck, log_bytes))
+}
+
+/// The agent (actor, critics, targets, optimiser state, replay buffer) of a run's
+/// checkpoint file.
+///
+/// # Errors
+/// [`ExperimentError::Malformed`] naming the file when it is corrupt or of another layout.
+pub fn load_agent(path: &Path) -> Result<td3::Agent> {
+    let (ck, _) = load_checkpoint(path)?;
+    td3::Agent::from_tensors(&ck.unnest(rl_core::AGENT_PREFIX)).map_err(|e| malformed(path, e))
+}
+
+/// A run's exported policy (`policy.safetensors`), checked.
+///
+/// # Errors
+/// [`ExperimentError::Malformed`] naming the file when it is corrupt; the IO error when it
+/// is missing.
+pub fn load_policy(path: &Path) -> Result<td3::Policy> {
+    let dir = path.parent().map(RunPaths::new);
+    if let Some(dir) = &dir {
+        refuse_old_layout(dir)?;
+    }
+    td3::Policy::read(fsio::read(path)?.as_slice()).map_err(|e| malformed(path, e))
 }
 
 /// Evaluates `policy` and the two sanity baselines on the same perturbation seeds.
-pub fn evaluate_with_baselines(
-    policy: &mut dyn eval::BatchPolicy,
+pub fn evaluate_with_baselines<P: rl_core::Policy>(
+    policy: &mut P,
     env_cfg: &qenv::EnvConfig,
     config: &ExperimentConfig,
 ) -> Result<EvalSummary> {
@@ -389,6 +405,7 @@ pub fn evaluate_run(
     overrides: &[String],
 ) -> Result<EvalSummary> {
     let paths = RunPaths::new(run_dir);
+    refuse_old_layout(&paths)?;
     let text = fsio::read_to_string(&paths.config())?;
     let mut config =
         ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
@@ -396,7 +413,7 @@ pub fn evaluate_run(
         config.set_test_strength(d)?;
     }
     let env_cfg = envs::env_config(&config.env)?;
-    let mut policy = td3::Policy::load(fsio::read(&paths.policy())?.as_slice())?;
+    let mut policy = load_policy(&paths.policy())?;
     evaluate_with_baselines(&mut policy, &env_cfg, &config)
 }
 

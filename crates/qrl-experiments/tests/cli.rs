@@ -365,7 +365,7 @@ fn bad_input_is_reported_clearly() {
     let mut a = train_args(&run, &["--stop-after", "4", "--no-eval"]);
     let o = qrl(&a);
     assert!(o.status.success(), "{}", stderr(&o));
-    let before = std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap();
+    let before = std::fs::read(Path::new(&run).join("checkpoint.safetensors")).unwrap();
     a = vec![
         "train",
         "--resume",
@@ -378,7 +378,7 @@ fn bad_input_is_reported_clearly() {
     let o = qrl(&a);
     assert_fails_naming(&o, "different configuration");
     assert_eq!(
-        std::fs::read(Path::new(&run).join("checkpoint.bin")).unwrap(),
+        std::fs::read(Path::new(&run).join("checkpoint.safetensors")).unwrap(),
         before
     );
 
@@ -387,9 +387,9 @@ fn bad_input_is_reported_clearly() {
     assert_fails_naming(&o, "different configuration");
 
     // A corrupt checkpoint is an error naming it, not a panic.
-    std::fs::write(Path::new(&run).join("checkpoint.bin"), b"garbage").unwrap();
+    std::fs::write(Path::new(&run).join("checkpoint.safetensors"), b"garbage").unwrap();
     let o = qrl(&["train", "--resume", &run, "--quiet"]);
-    assert_fails_naming(&o, "checkpoint.bin");
+    assert_fails_naming(&o, "checkpoint.safetensors");
     assert!(!stderr(&o).contains("panicked"));
 
     // Output directory that cannot be created (a file is in the way).

@@ -38,7 +38,7 @@ fn a_full_disk_is_a_clear_error_and_leaves_no_partial_file() {
     assert!(!out.status.success(), "the write past the limit must fail");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(
-        stderr.contains("checkpoint.bin"),
+        stderr.contains("checkpoint.safetensors"),
         "the error names the file: {stderr}"
     );
     // The config was written whole; no temporary or partial checkpoint is left.
@@ -51,7 +51,7 @@ fn a_full_disk_is_a_clear_error_and_leaves_no_partial_file() {
     assert!(
         !names
             .iter()
-            .any(|n| n.contains(".tmp-") || n == "checkpoint.bin"),
+            .any(|n| n.contains(".tmp-") || n == "checkpoint.safetensors"),
         "{names:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -52,7 +52,7 @@ fn bench_update(c: &mut Criterion) {
         let mut agent =
             Agent::new(params.check().expect("config"), 2, bounds.clone()).expect("agent");
         c.bench_function(&format!("td3_update_{label}_b100_h128"), |b| {
-            b.iter(|| agent.update(&buf).expect("update"))
+            b.iter(|| agent.update_from(&buf).expect("update"))
         });
     }
 }

@@ -44,15 +44,15 @@ fn main() -> td3::Result<()> {
     };
     let mut agent = Agent::new(params.check()?, 2, ActionBounds::uniform(1, -5.0, 5.0)?)?;
     for _ in 0..4 {
-        agent.update(&buf)?;
+        agent.update_from(&buf)?;
     }
     // Pairs of updates (one with and one without the delayed actor step).
     let mut pairs = Vec::with_capacity(n.div_ceil(2));
     let t0 = Instant::now();
     for _ in 0..n.div_ceil(2) {
         let t = Instant::now();
-        agent.update(&buf)?;
-        agent.update(&buf)?;
+        agent.update_from(&buf)?;
+        agent.update_from(&buf)?;
         pairs.push(t.elapsed().as_secs_f64() / 2.0);
     }
     let dt = t0.elapsed().as_secs_f64() / (2 * pairs.len()) as f64;

@@ -10,26 +10,11 @@ use std::collections::VecDeque;
 
 use rand::Rng;
 
-use crate::bytes::{ByteReader, ByteWriter};
 use crate::error::{Result, Td3Error, check_finite, check_len, corrupt};
+use rl_core::{TensorData, Tensors};
 
-/// One environment step, borrowed from the caller.
-#[derive(Clone, Debug)]
-pub struct Transition<'a> {
-    /// Observation `o_t` the action was chosen on.
-    pub obs: &'a [f32],
-    /// Action `a_t` actually applied (after noise and clipping).
-    pub action: &'a [f32],
-    /// Reward `r_t`.
-    pub reward: f32,
-    /// Observation `o_{t+1}` after the step.
-    pub next_obs: &'a [f32],
-    /// The episode reached a terminal state: no bootstrapping from `o_{t+1}`.
-    pub terminated: bool,
-    /// The episode was cut (for example by a time limit) at a non-terminal state: the
-    /// episode ends, but the backup still bootstraps from `o_{t+1}`.
-    pub truncated: bool,
-}
+/// One environment step, borrowed from the caller (`rl-core`'s).
+pub use rl_core::Transition;
 
 /// The rolling window of the current episode's last `max_len` (observation, action) pairs,
 /// used when acting: push `(o_t, a_t)` after choosing `a_t`, [`History::clear`] at each reset.
@@ -190,7 +175,16 @@ pub struct ReplayBuffer {
     final_obs: VecDeque<f32>,
 }
 
-const BUFFER_MAGIC: &[u8; 8] = b"TD3RBUF1";
+/// Sizes and FIFO position of a stored buffer ([`ReplayBuffer::to_tensors`]).
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BufferMeta {
+    obs_dim: usize,
+    act_dim: usize,
+    capacity: usize,
+    head: u64,
+    len: usize,
+}
 
 /// An empty vector with exactly `n` reserved floats, or a typed error if that is impossible.
 fn reserve(n: Option<usize>) -> Result<Vec<f32>> {
@@ -235,6 +229,23 @@ impl ReplayBuffer {
             episodes: VecDeque::new(),
             final_obs: VecDeque::new(),
         })
+    }
+
+    /// An empty buffer of the same sizes that reserves nothing: a stand-in while the real
+    /// one is lent out.
+    pub(crate) fn empty_like(other: &Self) -> Self {
+        Self {
+            obs_dim: other.obs_dim,
+            act_dim: other.act_dim,
+            capacity: other.capacity,
+            head: 0,
+            len: 0,
+            obs: Vec::new(),
+            act: Vec::new(),
+            rew: Vec::new(),
+            episodes: VecDeque::new(),
+            final_obs: VecDeque::new(),
+        }
     }
 
     /// Stored transitions.
@@ -506,81 +517,109 @@ impl ReplayBuffer {
         batch
     }
 
-    /// Serialises the whole buffer (contents, episode records, FIFO position).
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let mut w = ByteWriter::default();
-        w.buf.extend_from_slice(BUFFER_MAGIC);
-        for v in [self.obs_dim, self.act_dim, self.capacity] {
-            w.u64(v as u64);
+    /// The whole buffer (contents, episode records, FIFO position) as named tensors:
+    /// `obs` `[len, obs_dim]`, `action` `[len, act_dim]`, `reward` `[len]` in age order,
+    /// and per episode `episode_start`, `episode_len` (U64), `episode_flags` (U8: bit 0
+    /// terminal, bit 1 open) and `final_obs` `[episodes, obs_dim]`; sizes and position in
+    /// the metadata `buffer` (JSON).
+    ///
+    /// # Errors
+    /// Only if the tensor container refuses the shapes (it does not for a valid buffer).
+    pub fn to_tensors(&self) -> Result<Tensors> {
+        let mut t = Tensors::new();
+        let (od, ad, n) = (self.obs_dim, self.act_dim, self.len);
+        let mut obs = Vec::with_capacity(n * od);
+        let mut act = Vec::with_capacity(n * ad);
+        let mut rew = Vec::with_capacity(n);
+        for g in self.head..self.head + n as u64 {
+            obs.extend_from_slice(self.obs_at(g));
+            act.extend_from_slice(self.act_at(g));
+            rew.push(self.rew[self.slot(g)]);
         }
-        w.u64(self.head);
-        w.u64(self.len as u64);
-        for g in self.head..self.head + self.len as u64 {
-            w.f32s(self.obs_at(g));
-            w.f32s(self.act_at(g));
-            w.f32s(&[self.rew[self.slot(g)]]);
-        }
-        w.u64(self.episodes.len() as u64);
-        for (i, e) in self.episodes.iter().enumerate() {
-            w.u64(e.start);
-            w.u32(e.len);
-            w.u8(u8::from(e.terminal) | (u8::from(e.open) << 1));
-            let f: Vec<f32> = self
-                .final_obs
-                .range(i * self.obs_dim..(i + 1) * self.obs_dim)
-                .copied()
-                .collect();
-            w.f32s(&f);
-        }
-        w.buf
+        let ne = self.episodes.len();
+        let tensor_err = |e: rl_core::RlError| corrupt(e.to_string());
+        t.insert_f32("obs", &[n, od], obs).map_err(tensor_err)?;
+        t.insert_f32("action", &[n, ad], act).map_err(tensor_err)?;
+        t.insert_f32("reward", &[n], rew).map_err(tensor_err)?;
+        let col = |f: fn(&Episode) -> u64| self.episodes.iter().map(f).collect::<Vec<u64>>();
+        t.insert("episode_start", &[ne], TensorData::U64(col(|e| e.start)))
+            .map_err(tensor_err)?;
+        t.insert(
+            "episode_len",
+            &[ne],
+            TensorData::U64(col(|e| u64::from(e.len))),
+        )
+        .map_err(tensor_err)?;
+        let flags = self
+            .episodes
+            .iter()
+            .map(|e| u8::from(e.terminal) | (u8::from(e.open) << 1))
+            .collect();
+        t.insert("episode_flags", &[ne], TensorData::U8(flags))
+            .map_err(tensor_err)?;
+        t.insert_f32(
+            "final_obs",
+            &[ne, od],
+            self.final_obs.iter().copied().collect(),
+        )
+        .map_err(tensor_err)?;
+        t.set_json(
+            "buffer",
+            &BufferMeta {
+                obs_dim: od,
+                act_dim: ad,
+                capacity: self.capacity,
+                head: self.head,
+                len: n,
+            },
+        )
+        .map_err(tensor_err)?;
+        Ok(t)
     }
 
-    /// Restores a buffer written by [`ReplayBuffer::to_bytes`], validating its structure.
-    pub fn from_bytes(b: &[u8]) -> Result<Self> {
-        let mut r = ByteReader::new(b);
-        if r.take(8)? != BUFFER_MAGIC {
-            return Err(corrupt("not a replay buffer (bad magic)"));
-        }
-        let obs_dim = r.u64()? as usize;
-        let act_dim = r.u64()? as usize;
-        let capacity = r.u64()? as usize;
-        let head = r.u64()?;
-        let per = obs_dim
-            .saturating_add(act_dim)
-            .saturating_add(1)
-            .saturating_mul(4);
-        let len = r.len(per)?;
+    /// Restores a buffer written by [`ReplayBuffer::to_tensors`], validating its structure.
+    ///
+    /// # Errors
+    /// [`Td3Error::Corrupt`] when parts are missing, of the wrong shape, or inconsistent.
+    pub fn from_tensors(t: &Tensors) -> Result<Self> {
+        let tensor_err = |e: rl_core::RlError| corrupt(format!("replay buffer: {e}"));
+        let m: BufferMeta = t.json("buffer").map_err(tensor_err)?;
+        let BufferMeta {
+            obs_dim,
+            act_dim,
+            capacity,
+            head,
+            len,
+        } = m;
         // Global indices stay far from overflow: `push` adds to `head` forever.
         if obs_dim == 0 || act_dim == 0 || capacity == 0 || len > capacity || head > 1 << 62 {
             return Err(corrupt("inconsistent buffer header"));
         }
+        let obs = t
+            .f32s("obs", Some(&[len, obs_dim]))
+            .map_err(tensor_err)?
+            .to_vec();
+        let act = t
+            .f32s("action", Some(&[len, act_dim]))
+            .map_err(tensor_err)?
+            .to_vec();
+        let rew = t.f32s("reward", Some(&[len])).map_err(tensor_err)?.to_vec();
+        let starts = t.u64s("episode_start", None).map_err(tensor_err)?;
+        let n_ep = starts.len();
+        let lens = t.u64s("episode_len", Some(&[n_ep])).map_err(tensor_err)?;
+        let flags = t.u8s("episode_flags", Some(&[n_ep])).map_err(tensor_err)?;
+        let finals = t
+            .f32s("final_obs", Some(&[n_ep, obs_dim]))
+            .map_err(tensor_err)?;
         let mut buf = Self::new(obs_dim, act_dim, capacity.min(len.max(1)))?;
-        // Re-reserve the real capacity lazily: reserving here could be huge for a corrupt file,
-        // so the capacity is checked against the data that follows first.
+        // The real capacity is reserved below, once the data it must hold is checked.
         buf.capacity = capacity;
         buf.head = head;
         buf.len = len;
-        let mut obs = vec![0.0; len * obs_dim];
-        let mut act = vec![0.0; len * act_dim];
-        let mut rew = vec![0.0; len];
-        let mut tmp = Vec::with_capacity(obs_dim.max(act_dim));
-        for k in 0..len {
-            tmp.clear();
-            r.f32s_into(obs_dim, &mut tmp)?;
-            obs[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&tmp);
-            tmp.clear();
-            r.f32s_into(act_dim, &mut tmp)?;
-            act[k * act_dim..(k + 1) * act_dim].copy_from_slice(&tmp);
-            tmp.clear();
-            r.f32s_into(1, &mut tmp)?;
-            rew[k] = tmp[0];
-        }
-        let n_ep = r.len(obs_dim.saturating_mul(4).saturating_add(13))?;
         let mut expect_start = head;
         for i in 0..n_ep {
-            let start = r.u64()?;
-            let elen = r.u32()?;
-            let flags = r.u8()?;
+            let (start, flags) = (starts[i], flags[i]);
+            let elen = u32::try_from(lens[i]).map_err(|_| corrupt("episode too long"))?;
             let e = Episode {
                 start,
                 len: elen,
@@ -600,11 +639,10 @@ impl ReplayBuffer {
                 .checked_add(elen as u64)
                 .ok_or_else(|| corrupt("episode lengths overflow"))?;
             buf.episodes.push_back(e);
-            let mut f = Vec::with_capacity(obs_dim);
-            r.f32s_into(obs_dim, &mut f)?;
-            buf.final_obs.extend(f);
+            buf.final_obs
+                .extend(&finals[i * obs_dim..(i + 1) * obs_dim]);
         }
-        if expect_start != head + len as u64 || !r.is_at_end() {
+        if expect_start != head + len as u64 {
             return Err(corrupt(
                 "episode records do not cover the stored transitions",
             ));
@@ -725,7 +763,7 @@ mod tests {
                     let log = fill(&mut buf, eps);
                     assert_eq!(buf.len(), total.min(cap));
                     check_all(&buf, &log, eps, l);
-                    let back = ReplayBuffer::from_bytes(&buf.to_bytes()).unwrap();
+                    let back = ReplayBuffer::from_tensors(&buf.to_tensors().unwrap()).unwrap();
                     assert_eq!(back.gather(&[buf.head], l), buf.gather(&[buf.head], l));
                 }
             }
@@ -841,41 +879,44 @@ mod tests {
     }
 
     #[test]
-    fn bytes_roundtrip_and_corruption() {
+    fn tensors_roundtrip_and_inconsistent_parts_are_refused() {
         let mut buf = ReplayBuffer::new(1, 1, 7).unwrap();
         fill(&mut buf, &[(4, true), (5, false), (3, false)]);
-        let bytes = buf.to_bytes();
-        let back = ReplayBuffer::from_bytes(&bytes).unwrap();
+        let t = buf.to_tensors().unwrap();
+        let back = ReplayBuffer::from_tensors(&t).unwrap();
         assert_eq!(back, buf);
+        // Through a file too (the digest guards the bytes; see rl-core).
+        let file = Tensors::from_bytes(&t.to_bytes().unwrap()).unwrap();
+        assert_eq!(ReplayBuffer::from_tensors(&file).unwrap(), buf);
         let mut r1 = ChaCha8Rng::seed_from_u64(3);
         let mut r2 = ChaCha8Rng::seed_from_u64(3);
         assert_eq!(
             buf.sample_batch(16, 3, &mut r1).unwrap(),
             back.sample_batch(16, 3, &mut r2).unwrap()
         );
-        for cut in [0, 5, 8, 30, bytes.len() - 1] {
-            assert!(
-                ReplayBuffer::from_bytes(&bytes[..cut]).is_err(),
-                "cut {cut}"
-            );
-        }
-        let mut flipped = bytes.clone();
-        flipped[8 + 8 * 4] ^= 0x01; // head
-        assert!(ReplayBuffer::from_bytes(&flipped).is_err());
-        let mut extra = bytes.clone();
-        extra.push(0);
-        assert!(ReplayBuffer::from_bytes(&extra).is_err());
-        // Any single corrupted byte gives an error or a valid buffer, never a panic.
-        for pos in 0..bytes.len() {
-            for mask in [0x01u8, 0x80, 0xff] {
-                let mut b = bytes.clone();
-                b[pos] ^= mask;
-                if let Ok(back) = ReplayBuffer::from_bytes(&b) {
-                    let mut rng = ChaCha8Rng::seed_from_u64(1);
-                    back.sample_batch(4, 3, &mut rng).unwrap();
-                }
-            }
-        }
+        let meta = t.meta("buffer").unwrap().to_owned();
+        let with_meta = |m: &str| {
+            let mut bad = t.clone();
+            bad.set_meta("buffer", m);
+            ReplayBuffer::from_tensors(&bad)
+        };
+        assert!(with_meta(&meta.replace("\"head\":5", "\"head\":6")).is_err());
+        assert!(with_meta(&meta.replace("\"capacity\":7", "\"capacity\":3")).is_err());
+        assert!(with_meta("{}").is_err());
+        let mut bad = t.clone();
+        bad.insert("episode_start", &[3], TensorData::U64(vec![5, 9, 13]))
+            .unwrap();
+        assert!(ReplayBuffer::from_tensors(&bad).is_err());
+        let mut bad = t.clone();
+        bad.insert("episode_flags", &[3], TensorData::U8(vec![1, 2, 2]))
+            .unwrap();
+        assert!(
+            ReplayBuffer::from_tensors(&bad).is_err(),
+            "an open episode that is not the last"
+        );
+        let mut bad = t.clone();
+        bad.insert_f32("obs", &[6, 1], vec![0.0; 6]).unwrap();
+        assert!(ReplayBuffer::from_tensors(&bad).is_err());
     }
 
     #[test]

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, Td3Error};
 
-/// Which [`crate::HistoryEncoder`] summarises the history window.
+/// Which history encoder summarises the history window.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq, Default)]
 pub enum EncoderKind {
     /// A single-layer LSTM read at the last valid step (LSTM-TD3's memory). Default.
@@ -91,7 +91,7 @@ pub struct Td3Params {
     pub critic_weight_decay: f64,
     /// Mini-batch size.
     pub batch_size: usize,
-    /// Replay capacity in transitions (FIFO eviction).
+    /// Capacity of the agent's replay buffer in transitions (FIFO eviction).
     pub buffer_capacity: usize,
     /// Standard deviation of the Gaussian exploration noise, in action units (absolute).
     pub act_noise: f64,
@@ -117,13 +117,6 @@ pub struct Td3Params {
     /// (DDPG's final-layer initialisation, `x = 3e-3`), so that the initial policy acts at
     /// the centre of the box; 0 (the default) keeps PyTorch's `U(-1/sqrt(fan_in), ..)`.
     pub actor_out_init: f64,
-    /// Runner knob: environment steps with uniformly random actions before using the policy.
-    pub start_steps: usize,
-    /// Runner knob: environment steps before the first update.
-    pub update_after: usize,
-    /// Runner knob: update in blocks every `update_every` environment steps, one update per
-    /// step on average (LSTM-TD3's schedule; a runner may scale the number per block).
-    pub update_every: usize,
     /// Seed of the agent's random number generator (weights, noise, sampling).
     pub seed: u64,
 }
@@ -158,9 +151,6 @@ impl Default for Td3Params {
             action_penalty: 0.0,
             action_penalty_deadzone: 0.0,
             actor_out_init: 0.0,
-            start_steps: 10_000,
-            update_after: 1_000,
-            update_every: 50,
             seed: 0,
         }
     }
@@ -256,7 +246,6 @@ impl Td3Params {
             false,
         )?;
         non_negative("actor_out_init", self.actor_out_init)?;
-        positive("update_every", self.update_every)?;
         positive("n_step", self.n_step)?;
         bounded("n_step", self.n_step)?;
         if self.n_step > 1 && self.batching != Batching::Episodes {
@@ -303,18 +292,6 @@ impl Td3Config {
     /// Replay capacity in transitions.
     pub fn buffer_capacity(&self) -> usize {
         self.params.buffer_capacity
-    }
-    /// Uniform-random warm-up steps (runner knob).
-    pub fn start_steps(&self) -> usize {
-        self.params.start_steps
-    }
-    /// Steps before the first update (runner knob).
-    pub fn update_after(&self) -> usize {
-        self.params.update_after
-    }
-    /// Update period in environment steps (runner knob).
-    pub fn update_every(&self) -> usize {
-        self.params.update_every
     }
     /// Seed of the agent's RNG.
     pub fn seed(&self) -> u64 {
@@ -502,13 +479,6 @@ mod tests {
                 ..d()
             }),
             "policy_delay"
-        );
-        assert_eq!(
-            field_of(&Td3Params {
-                update_every: 0,
-                ..d()
-            }),
-            "update_every"
         );
         assert_eq!(
             field_of(&Td3Params {

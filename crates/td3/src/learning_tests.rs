@@ -1,120 +1,135 @@
-//! Learning tests with fixed seeds and CI-sized budgets: a small continuous-control task, and
-//! a memory task that only an agent with a history can solve.
+//! Learning tests with fixed seeds and CI-sized budgets, through `rl-core`'s training loop
+//! and evaluation: a small continuous-control task, and a memory task that only an agent
+//! with a history can solve.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rl_core::{Env, EnvSpec, RlError, Step, Trainer, TrainerParams};
 
-use crate::{ActionBounds, Agent, Batching, EncoderKind, ReplayBuffer, Td3Params, Transition};
+use crate::{ActionBounds, Agent, Batching, EncoderKind, Td3Params};
 
-/// A tiny episodic environment.
-trait ToyEnv {
-    fn obs_dim(&self) -> usize;
-    fn reset(&mut self, rng: &mut ChaCha8Rng) -> Vec<f32>;
-    /// `(next_obs, reward, terminated, truncated)`.
-    fn step(&mut self, a: f32) -> (Vec<f32>, f32, bool, bool);
+fn spec(obs_dim: usize, horizon: usize) -> EnvSpec {
+    EnvSpec {
+        obs_dim,
+        act_dim: 1,
+        action_low: vec![-1.0],
+        action_high: vec![1.0],
+        horizon,
+    }
 }
 
-/// Reach the origin on a line: `x' = clip(x + 0.5 a)`, reward `-|x'|`, 8 steps.
+/// Reach the origin on a line: `x' = clip(x + 0.5 a)`, reward `-|x'|`, cut after 8 steps
+/// (a time limit: truncated, not terminal).
 struct Reach {
+    spec: EnvSpec,
     x: f32,
     t: usize,
 }
 
-impl ToyEnv for Reach {
-    fn obs_dim(&self) -> usize {
-        1
+impl Reach {
+    fn new() -> Self {
+        Self {
+            spec: spec(1, 8),
+            x: 0.0,
+            t: 0,
+        }
     }
-    fn reset(&mut self, rng: &mut ChaCha8Rng) -> Vec<f32> {
-        self.x = rng.random_range(-1.0..1.0);
+}
+
+impl Env for Reach {
+    type Info = ();
+    type Error = RlError;
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, RlError> {
+        self.x = ChaCha8Rng::seed_from_u64(seed).random_range(-1.0..1.0);
         self.t = 0;
-        vec![self.x]
+        Ok(vec![self.x])
     }
-    fn step(&mut self, a: f32) -> (Vec<f32>, f32, bool, bool) {
-        self.x = (self.x + 0.5 * a).clamp(-2.0, 2.0);
+    fn step(&mut self, a: &[f64]) -> Result<Step, RlError> {
+        self.x = (self.x + 0.5 * a[0] as f32).clamp(-2.0, 2.0);
         self.t += 1;
-        (vec![self.x], -self.x.abs(), false, self.t == 8)
+        Ok(Step {
+            observation: vec![self.x],
+            reward: -f64::from(self.x.abs()),
+            terminated: false,
+            truncated: self.t == 8,
+            info: (),
+        })
     }
 }
 
 /// A cue `c = +-1` is shown at step 0 only (obs `[c, 1]`, later `[0, 0]`); every step pays
 /// `-(a - c)^2` over 4 steps. Without memory the best return is `-3` (a = 0 after step 0).
 struct Cue {
+    spec: EnvSpec,
     c: f32,
     t: usize,
 }
 
-impl ToyEnv for Cue {
-    fn obs_dim(&self) -> usize {
-        2
+impl Cue {
+    fn new() -> Self {
+        Self {
+            spec: spec(2, 4),
+            c: 0.0,
+            t: 0,
+        }
     }
-    fn reset(&mut self, rng: &mut ChaCha8Rng) -> Vec<f32> {
-        self.c = if rng.random::<bool>() { 1.0 } else { -1.0 };
+}
+
+impl Env for Cue {
+    type Info = ();
+    type Error = RlError;
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, RlError> {
+        self.c = if ChaCha8Rng::seed_from_u64(seed).random::<bool>() {
+            1.0
+        } else {
+            -1.0
+        };
         self.t = 0;
-        vec![self.c, 1.0]
+        Ok(vec![self.c, 1.0])
     }
-    fn step(&mut self, a: f32) -> (Vec<f32>, f32, bool, bool) {
+    fn step(&mut self, a: &[f64]) -> Result<Step, RlError> {
+        let a = a[0] as f32;
         let r = -(a - self.c) * (a - self.c);
         self.t += 1;
-        (vec![0.0, 0.0], r, self.t == 4, false)
-    }
-}
-
-fn train(env: &mut dyn ToyEnv, p: &Td3Params, steps: usize) -> Agent {
-    let bounds = ActionBounds::uniform(1, -1.0, 1.0).unwrap();
-    let mut agent = Agent::new(p.check().unwrap(), env.obs_dim(), bounds).unwrap();
-    let mut buf = ReplayBuffer::new(env.obs_dim(), 1, p.buffer_capacity).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(p.seed + 1000);
-    let mut hist = agent.new_history();
-    let mut obs = env.reset(&mut rng);
-    for step in 0..steps {
-        let a = if step < p.start_steps {
-            agent.random_action()
-        } else {
-            agent.act(&obs, &hist, true).unwrap()
-        };
-        let (next, r, term, trunc) = env.step(a[0]);
-        buf.push(&Transition {
-            obs: &obs,
-            action: &a,
-            reward: r,
-            next_obs: &next,
-            terminated: term,
-            truncated: trunc,
+        Ok(Step {
+            observation: vec![0.0, 0.0],
+            reward: f64::from(r),
+            terminated: self.t == 4,
+            truncated: false,
+            info: (),
         })
-        .unwrap();
-        hist.push(&obs, &a).unwrap();
-        obs = next;
-        if term || trunc {
-            obs = env.reset(&mut rng);
-            hist.clear();
-        }
-        if step >= p.update_after && step % p.update_every == 0 {
-            for _ in 0..p.update_every {
-                agent.update(&buf).unwrap();
-            }
-        }
     }
-    agent
 }
 
-fn evaluate(env: &mut dyn ToyEnv, agent: &mut Agent, episodes: usize) -> f32 {
-    let mut rng = ChaCha8Rng::seed_from_u64(4242);
-    let mut total = 0.0;
-    for _ in 0..episodes {
-        let mut hist = agent.new_history();
-        let mut obs = env.reset(&mut rng);
-        loop {
-            let a = agent.act(&obs, &hist, false).unwrap();
-            let (next, r, term, trunc) = env.step(a[0]);
-            total += r;
-            hist.push(&obs, &a).unwrap();
-            obs = next;
-            if term || trunc {
-                break;
-            }
-        }
+/// Trains through `rl-core`'s loop for about `steps` environment steps: 300 random steps,
+/// then one update per step.
+fn train<E: Env>(env: E, p: &Td3Params, steps: usize) -> Agent {
+    let bounds = ActionBounds::uniform(1, -1.0, 1.0).unwrap();
+    let horizon = env.spec().horizon;
+    let agent = Agent::new(p.check().unwrap(), env.spec().obs_dim, bounds).unwrap();
+    let config = TrainerParams {
+        trajectories: steps / horizon,
+        epoch_trajectories: 50,
+        ..TrainerParams::default()
     }
-    total / episodes as f32
+    .check()
+    .unwrap();
+    let mut trainer = Trainer::new(env, agent, config, p.seed + 1000).unwrap();
+    trainer.run(usize::MAX, &mut []).unwrap();
+    trainer.into_parts().1
+}
+
+/// The mean return of the greedy policy over 20 episodes, through `rl-core`'s evaluation.
+fn evaluate<E: Env + Send>(make: impl Fn() -> E, agent: &Agent) -> f32 {
+    let mut policy = agent.export().unwrap();
+    let out = rl_core::run_episodes(&mut policy, || Ok(make()), 20, 4242, 20).unwrap();
+    (out.iter().map(|o| o.return_).sum::<f64>() / 20.0) as f32
 }
 
 fn small(l: usize, seed: u64) -> Td3Params {
@@ -129,9 +144,6 @@ fn small(l: usize, seed: u64) -> Td3Params {
         critic_lr: 1e-3,
         batch_size: 32,
         buffer_capacity: 20_000,
-        start_steps: 300,
-        update_after: 300,
-        update_every: 1,
         seed,
         ..Td3Params::default()
     }
@@ -139,13 +151,12 @@ fn small(l: usize, seed: u64) -> Td3Params {
 
 #[test]
 fn plain_td3_solves_reach() {
-    let mut env = Reach { x: 0.0, t: 0 };
     let p = Td3Params {
         gamma: 0.8,
         ..small(0, 1)
     };
-    let mut agent = train(&mut env, &p, 2500);
-    let ret = evaluate(&mut env, &mut agent, 20);
+    let agent = train(Reach::new(), &p, 2500);
+    let ret = evaluate(Reach::new, &agent);
     eprintln!("return {ret}");
     // Doing nothing scores about -4 (8 * E|x0|); the optimum is about -0.3.
     assert!(ret > -1.0, "return {ret}");
@@ -153,11 +164,10 @@ fn plain_td3_solves_reach() {
 
 #[test]
 fn lstm_memory_solves_the_cue_task_and_l0_cannot() {
-    let mut env = Cue { c: 0.0, t: 0 };
-    let mut agent = train(&mut env, &small(4, 2), 2500);
-    let with_memory = evaluate(&mut env, &mut agent, 20);
-    let mut plain = train(&mut env, &small(0, 2), 2500);
-    let without = evaluate(&mut env, &mut plain, 20);
+    let agent = train(Cue::new(), &small(4, 2), 2500);
+    let with_memory = evaluate(Cue::new, &agent);
+    let plain = train(Cue::new(), &small(0, 2), 2500);
+    let without = evaluate(Cue::new, &plain);
     eprintln!("with memory {with_memory}, without {without}");
     assert!(with_memory > -0.6, "with memory {with_memory}");
     assert!(without < -2.5, "without memory {without}");
@@ -165,13 +175,12 @@ fn lstm_memory_solves_the_cue_task_and_l0_cannot() {
 
 #[test]
 fn mlp_encoder_solves_the_cue_task() {
-    let mut env = Cue { c: 0.0, t: 0 };
     let p = Td3Params {
         encoder: EncoderKind::Mlp,
         ..small(4, 3)
     };
-    let mut agent = train(&mut env, &p, 2500);
-    let ret = evaluate(&mut env, &mut agent, 20);
+    let agent = train(Cue::new(), &p, 2500);
+    let ret = evaluate(Cue::new, &agent);
     eprintln!("return {ret}");
     assert!(ret > -0.6, "return {ret}");
 }
@@ -181,14 +190,13 @@ fn mlp_encoder_solves_the_cue_task() {
 /// 32 transitions is 8 whole episodes. 1500 environment steps (1200 updates) suffice.
 #[test]
 fn episode_batching_solves_the_cue_task() {
-    let mut env = Cue { c: 0.0, t: 0 };
     let p = Td3Params {
         batching: Batching::Episodes,
         ..small(4, 2)
     };
     p.check().unwrap().check_episode_len(4).unwrap();
-    let mut agent = train(&mut env, &p, 1500);
-    let ret = evaluate(&mut env, &mut agent, 20);
+    let agent = train(Cue::new(), &p, 1500);
+    let ret = evaluate(Cue::new, &agent);
     eprintln!("return {ret}");
     assert!(ret > -0.6, "return {ret}");
 }

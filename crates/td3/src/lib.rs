@@ -10,8 +10,8 @@
 //! (Meng, Gorbet & Kulic 2021), the actor `mu(o_t, h_t)` and the twin critics
 //! `Q_j(o_t, a_t, h_t)` each have
 //!
-//! * a **memory branch**: `Linear + ReLU` on every pair, a [`HistoryEncoder`] (an LSTM read
-//!   at the last valid step by default, or the cheaper [`MlpEncoder`]), optional layers after;
+//! * a **memory branch**: `Linear + ReLU` on every pair, a history encoder (an LSTM read
+//!   at the last valid step by default, or the cheaper one-layer MLP, [`EncoderKind`]), optional layers after;
 //! * a **current-feature branch** on `o_t` (actor) or `(o_t, a_t)` (critics);
 //! * **combination layers** on the concatenation, ending in `Linear(-> 1)` for a critic and in
 //!   `mid + half * tanh(.)` for the actor (`mid`, `half`: centre and half-width of the
@@ -34,12 +34,12 @@
 //!    branch is evaluated without autograd), then Polyak averaging of all three targets,
 //!    `theta' <- rho theta' + (1 - rho) theta`.
 //!
-//! Acting uses `a_t = clip(mu(o_t, h_t) + N(0, sigma_act), low, high)`; the runner (not this
-//! crate) owns the loop: uniform random actions for `start_steps`, updates after
-//! `update_after` steps, then blocks of updates every `update_every` steps, one update per
-//! step on average ([`Td3Params`] carries these knobs; a runner may scale the block size).
-//! A runner that knows the training length can also schedule the Adam step sizes with
-//! [`Agent::set_learning_rates`] (checkpoints keep the rates in use).
+//! Acting uses `a_t = clip(mu(o_t, h_t) + N(0, sigma_act), low, high)`. The agent keeps its
+//! own replay buffer ([`Agent::record`], [`Agent::update`]); the loop that drives it is
+//! `rl-core`'s `Trainer` (random warm-up, update blocks, learning-rate schedules through
+//! [`Agent::set_learning_rates`]; checkpoints keep the rates in use): [`Agent`] implements
+//! `rl_core::Agent` and `rl_core::Persist`, [`Policy`] `rl_core::Policy`, with the
+//! [`History`] as the memory of an episode.
 //!
 //! # Episode batching
 //!
@@ -93,7 +93,7 @@
 //! # Implementation notes
 //!
 //! * The LSTM recurrence is a fused candle custom op with a hand-written backward pass
-//!   through time. Histories are packed without padding ([`Packing`]), so the pre-encoder
+//!   through time. Histories are packed without padding (packed rows), so the pre-encoder
 //!   layers and the LSTM input projection are single matmuls over the valid steps only, and
 //!   recurrence step `s` touches only the samples whose history is still running. An empty history
 //!   (`len = 0`) reads the LSTM output of the first step on the zero-padded pair, as in
@@ -122,12 +122,14 @@
 //!
 //! # Checkpoints and variable names
 //!
-//! [`Agent::save_checkpoint`] writes `b"TD3CKPT1"`, a length-prefixed JSON header
-//! (parameters, bounds, counters, RNG state) and a length-prefixed safetensors blob holding
-//! every weight (targets prefixed `target.`) and the Adam moments (`adam.actor.m.<name>`,
-//! `adam.critic.v.<name>`, ...). [`Agent::export_policy`] writes the actor only (`TD3POLI1`),
-//! loaded by [`Policy::load`]. The replay buffer serialises separately with
-//! [`ReplayBuffer::to_bytes`]. Weight names follow PyTorch (`weight` is `[out, in]`; LSTM gate
+//! Checkpoints and policies are plain safetensors files (any safetensors reader opens them)
+//! written through `rl-core`'s `Tensors`, with a SHA-256 digest of the contents in the
+//! metadata that reading checks. [`Agent::save_checkpoint`] ([`Agent::to_tensors`]) holds
+//! every weight (targets prefixed `target.`), the Adam moments (`adam.actor.m.<name>`,
+//! `adam.critic.v.<name>`, ...), the replay buffer (`buffer.*`) and, as JSON under
+//! [`CHECKPOINT_KEY`], the parameters, bounds, counters and RNG state.
+//! [`Agent::write_policy`] writes the actor only (JSON under [`POLICY_KEY`]), read by
+//! [`Policy::read`]. Weight names follow PyTorch (`weight` is `[out, in]`; LSTM gate
 //! order i, f, g, o), with `<net>` one of `actor`, `critic1`, `critic2`:
 //!
 //! | name | layer |
@@ -140,11 +142,27 @@
 //!
 //! # Example
 //!
-//! A one-step task whose best action is `a = -o`:
+//! A one-step task whose best action is `a = -o`, trained by `rl-core`'s loop:
 //!
 //! ```
 //! use rand::{Rng, SeedableRng};
-//! use td3::{ActionBounds, Agent, History, ReplayBuffer, Td3Params, Transition};
+//! use rl_core::{Env, EnvSpec, RlError, Step, Trainer, TrainerParams};
+//! use td3::{ActionBounds, Agent, History, Td3Params};
+//!
+//! struct Mirror { spec: EnvSpec, o: f32 }
+//! impl Env for Mirror {
+//!     type Info = ();
+//!     type Error = RlError;
+//!     fn spec(&self) -> &EnvSpec { &self.spec }
+//!     fn reset(&mut self, seed: u64) -> Result<Vec<f32>, RlError> {
+//!         self.o = rand_chacha::ChaCha8Rng::seed_from_u64(seed).random_range(-1.0..1.0);
+//!         Ok(vec![self.o])
+//!     }
+//!     fn step(&mut self, a: &[f64]) -> Result<Step, RlError> {
+//!         let reward = -(a[0] + f64::from(self.o)).powi(2);
+//!         Ok(Step { observation: vec![0.0], reward, terminated: true, truncated: false, info: () })
+//!     }
+//! }
 //!
 //! let params = Td3Params {
 //!     history_len: 0, // plain TD3: the task is fully observed
@@ -154,52 +172,46 @@
 //!     actor_lr: 3e-3,
 //!     critic_lr: 3e-3,
 //!     batch_size: 32,
+//!     buffer_capacity: 10_000,
 //!     seed: 7,
 //!     ..Td3Params::default()
 //! };
-//! let config = params.check()?;
-//! let mut agent = Agent::new(config, 1, ActionBounds::uniform(1, -1.0, 1.0)?)?;
-//! let mut buffer = ReplayBuffer::new(1, 1, 10_000)?;
-//! let mut env_rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-//! let history = History::new(1, 1, 0);
-//! for step in 0..600 {
-//!     let obs = [env_rng.random_range(-1.0f32..1.0)];
-//!     let action = if step < 100 { agent.random_action() } else { agent.act(&obs, &history, true)? };
-//!     let reward = -(action[0] + obs[0]).powi(2);
-//!     let next_obs = [0.0];
-//!     buffer.push(&Transition {
-//!         obs: &obs, action: &action, reward, next_obs: &next_obs,
-//!         terminated: true, truncated: false,
-//!     })?;
-//!     if step >= 100 {
-//!         agent.update(&buffer)?;
-//!     }
-//! }
-//! let a = agent.act(&[0.5], &history, false)?;
+//! let spec = EnvSpec { obs_dim: 1, act_dim: 1, action_low: vec![-1.0], action_high: vec![1.0], horizon: 1 };
+//! let agent = Agent::new(params.check()?, 1, ActionBounds::uniform(1, -1.0, 1.0)?)?;
+//! let schedule = TrainerParams {
+//!     trajectories: 600, epoch_trajectories: 100, start_steps: 100, update_after: 100, update_every: 1,
+//!     ..TrainerParams::default()
+//! };
+//! let mut trainer = Trainer::new(Mirror { spec, o: 0.0 }, agent, schedule.check()?, 0)?;
+//! trainer.run(usize::MAX, &mut [])?;
+//! let a = trainer.agent().export()?.act(&[0.5], &History::new(1, 1, 0))?;
 //! assert!((a[0] + 0.5).abs() < 0.3, "{a:?}");
-//! # Ok::<(), td3::Td3Error>(())
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 mod adam;
 mod agent;
+mod batching;
 mod buffer;
-mod bytes;
+mod checkpoint;
 mod config;
 mod error;
 mod kernels;
 mod linear;
 mod lstm;
 mod nets;
+mod policy;
+mod seams;
+mod update;
 
 #[cfg(test)]
 mod learning_tests;
 
-pub use agent::{Agent, LearningRates, Policy, QValues, UpdateStats};
+pub use agent::{Agent, LearningRates, QValues, UpdateStats};
 pub use buffer::{Batch, EpisodeBatch, History, ReplayBuffer, Transition};
+pub use checkpoint::{CHECKPOINT_KEY, POLICY_KEY};
 pub use config::{ActionBounds, Batching, EncoderKind, Td3Config, Td3Params};
 pub use error::{Result, Td3Error};
-pub use nets::{
-    GradMode, HistoryEncoder, Linear, LstmEncoder, MlpEncoder, Packing, build_encoder, uniform_var,
-};
+pub use policy::Policy;
 
 /// The README's example, compiled and run as a doctest so it cannot rot.
 #[cfg(doctest)]

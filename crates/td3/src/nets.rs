@@ -6,7 +6,6 @@
 
 use candle_core::{D, DType, Device, Tensor, Var};
 use candle_nn::VarMap;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{ActionBounds, EncoderKind, Td3Params};
@@ -16,7 +15,7 @@ use crate::lstm::LstmSeqOp;
 
 /// Whether a forward pass records the autograd graph through the parameters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum GradMode {
+pub(crate) enum GradMode {
     /// Parameters take part in autograd (training pass).
     Track,
     /// Parameters are constants: no graph through them (targets, acting, frozen branches).
@@ -35,7 +34,7 @@ fn param(v: &Var, mode: GradMode) -> Tensor {
 /// # Errors
 /// [`Td3Error::InvalidParameter`](crate::Td3Error::InvalidParameter) unless `bound` is
 /// finite and `>= 0`, or when the shape has more than `2^28` entries.
-pub fn uniform_var(
+pub(crate) fn uniform_var(
     vm: &VarMap,
     name: &str,
     shape: &[usize],
@@ -58,7 +57,7 @@ pub fn uniform_var(
             value: format!("{shape:?}"),
             expected: "at most 2^28 entries",
         })?;
-    let data: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..=bound)).collect();
+    let data = rl_core::uniform_init(n, bound, rng);
     let var = Var::from_tensor(&Tensor::from_vec(data, shape, &Device::Cpu)?)?;
     vm.data()
         .lock()
@@ -70,7 +69,7 @@ pub fn uniform_var(
 
 /// A fully connected layer `y = x W^T + b` (`W`: `[out, in]`, PyTorch layout).
 #[derive(Clone, Debug)]
-pub struct Linear {
+pub(crate) struct Linear {
     w: Var,
     b: Var,
 }
@@ -89,7 +88,7 @@ impl Linear {
             name,
             fan_in,
             fan_out,
-            1.0 / (fan_in.max(1) as f32).sqrt(),
+            rl_core::fan_in_bound(fan_in),
             rng,
         )
     }
@@ -153,7 +152,7 @@ fn mlp(x: &Tensor, layers: &[Linear], mode: GradMode) -> Result<Tensor> {
 /// LSTM reads its output on the zero pair as LSTM-TD3 does; encoders that do not want it use
 /// [`Packing::lengths`].
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Packing {
+pub(crate) struct Packing {
     lengths: Vec<usize>,
     offsets: Vec<usize>,
     rows: Vec<usize>,
@@ -265,7 +264,7 @@ impl EpisodeLayout {
 /// `x` is the packed matrix `[packing.total_rows(), in]` of the pairs after the pre-encoder
 /// layers. Implementations register their parameters in a [`VarMap`] at construction and
 /// must be deterministic.
-pub trait HistoryEncoder: Send + Sync + std::fmt::Debug {
+pub(crate) trait HistoryEncoder: Send + Sync + std::fmt::Debug {
     /// Width of the encoding.
     fn output_dim(&self) -> usize;
     /// Encodes `x` into `[packing.batch_size(), output_dim]`.
@@ -291,7 +290,7 @@ pub trait HistoryEncoder: Send + Sync + std::fmt::Debug {
 /// gate order i, f, g, o) read at step `max(len, 1) - 1`: an empty history reads the output of
 /// the first step on the padded input, as in LSTM-TD3.
 #[derive(Clone, Debug)]
-pub struct LstmEncoder {
+pub(crate) struct LstmEncoder {
     hidden: usize,
     w_ih: Var,
     w_hh: Var,
@@ -360,7 +359,7 @@ impl HistoryEncoder for LstmEncoder {
 /// `Linear + ReLU` over the whole window, right-aligned (most recent pair in the last slot,
 /// exact zeros for missing pairs). No recurrence: cheaper than the LSTM, fixed window.
 #[derive(Clone, Debug)]
-pub struct MlpEncoder {
+pub(crate) struct MlpEncoder {
     window: usize,
     layer: Linear,
     hidden: usize,
@@ -421,7 +420,7 @@ impl HistoryEncoder for MlpEncoder {
 }
 
 /// Builds the encoder selected by `kind` under `name`.
-pub fn build_encoder(
+pub(crate) fn build_encoder(
     kind: EncoderKind,
     vm: &VarMap,
     name: &str,

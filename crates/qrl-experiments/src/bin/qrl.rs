@@ -55,6 +55,16 @@ enum Command {
     Presets,
     /// Print the resolved configuration of a preset or file (with overrides) as TOML.
     ShowConfig(ConfigArgs),
+    /// Convert run directories of the earlier layout (`checkpoint.bin`, `policy.ckpt`, loop
+    /// settings under `[agent]`) to the current one; the old files are kept as `*.old`.
+    Upgrade(UpgradeArgs),
+}
+
+#[derive(Args)]
+struct UpgradeArgs {
+    /// Run directories to convert in place.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
 }
 
 #[derive(Args)]
@@ -316,6 +326,7 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
 fn train(args: TrainArgs) -> Result<(), ExperimentError> {
     let verbosity = args.output.verbosity();
     let (config, opts) = if let Some(dir) = &args.resume {
+        run::check_layout(dir)?;
         let config = if args.config.preset.is_some() || args.config.config.is_some() {
             load_config(&args.config)?
         } else {
@@ -528,6 +539,16 @@ fn main() -> ExitCode {
         }
         Command::ShowConfig(a) => load_config(&a).and_then(|c| {
             out!("{}", c.to_toml_string()?);
+            Ok(())
+        }),
+        Command::Upgrade(a) => a.dirs.iter().try_for_each(|dir| {
+            let done = qrl_experiments::legacy::upgrade(dir)?;
+            if done.written.is_empty() {
+                outln!("{}: already in the current layout", dir.display());
+            }
+            for w in &done.written {
+                outln!("{}: wrote {}", dir.display(), w.display());
+            }
             Ok(())
         }),
     };
