@@ -85,4 +85,59 @@ pub enum QsimError {
     /// The eigensolver did not converge (never observed for finite Hermitian input).
     #[error("eigendecomposition did not converge")]
     EigenFailed,
+    /// A coherence time `T1` or `T2` of one qubit is zero, negative, NaN, infinite, or so
+    /// small that its rate `1/T` overflows.
+    #[error(
+        "invalid {name} = {value} for qubit {qubit} (0-based): must be finite and > 0 \
+         (leave it out for no decay)"
+    )]
+    InvalidCoherenceTime {
+        /// The 0-based qubit.
+        qubit: usize,
+        /// `"T1"` or `"T2"`.
+        name: &'static str,
+        /// The offending value.
+        value: f64,
+    },
+    /// `T2 > 2 T1` on one qubit: the pure-dephasing rate `1/T2 - 1/(2 T1)` would be
+    /// negative.
+    #[error(
+        "T2 = {t2} exceeds 2 T1 = {} for qubit {qubit} (0-based): T2 <= 2 T1 is required",
+        2.0 * t1
+    )]
+    T2ExceedsTwiceT1 {
+        /// The 0-based qubit.
+        qubit: usize,
+        /// Its `T1`.
+        t1: f64,
+        /// Its `T2`.
+        t2: f64,
+    },
+    /// The number of per-qubit coherence-time entries differs from the qubit count.
+    #[error("{found} per-qubit coherence-time entries given for {expected} qubits")]
+    CoherenceTimesCount {
+        /// The qubit count.
+        expected: usize,
+        /// The number of entries supplied.
+        found: usize,
+    },
+    /// A flat density-matrix buffer whose length is not `4^N` (a `2^N x 2^N` matrix) with
+    /// `N >= 1`.
+    #[error("length {len} is not 4^N (a 2^N x 2^N density matrix) with N >= 1")]
+    NotDensityMatrixLength {
+        /// The offending length.
+        len: usize,
+    },
+    /// A density matrix whose trace is not 1 within the tolerance.
+    #[error("density matrix has trace {trace}, not 1")]
+    NotUnitTrace {
+        /// The real part of the trace found.
+        trace: f64,
+    },
+    /// A density matrix with a negative eigenvalue beyond the tolerance.
+    #[error("density matrix is not positive semidefinite: smallest eigenvalue {min_eigenvalue:e}")]
+    NotPositiveSemidefinite {
+        /// The smallest eigenvalue found.
+        min_eigenvalue: f64,
+    },
 }

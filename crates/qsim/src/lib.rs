@@ -49,9 +49,12 @@
 //! ```
 
 mod chebyshev;
+mod decoherence;
+mod density;
 mod eigen;
 mod error;
 mod hamiltonian;
+mod lindblad;
 mod matrix;
 pub mod models;
 mod pauli;
@@ -59,8 +62,13 @@ mod propagator;
 mod state;
 
 pub use chebyshev::{ChebyshevPropagator, MAX_CHEBYSHEV_TAU};
+pub use decoherence::{CoherenceTimes, Decoherence, QubitRates};
+pub use density::{DensityMatrix, PSD_TOLERANCE, TRACE_TOLERANCE};
 pub use error::QsimError;
 pub use hamiltonian::{GroundState, Hamiltonian, SpectrumBounds, approximation_ratio};
+pub use lindblad::{
+    LindbladKind, LindbladPropagator, MAX_EIGEN_CONDITION, MAX_LINDBLAD_QUBITS, MAX_TAYLOR_NORM,
+};
 pub use matrix::{DenseMatrix, HERMITIAN_TOLERANCE, HermitianMatrix};
 pub use num_complex::Complex64 as C64;
 pub use pauli::{
