@@ -16,8 +16,8 @@
 //! times (some absent) and `d = 0.05`, and with uniform `(20, 10)` unperturbed.
 
 use qsim::{
-    C64, CoherenceTimes, Decoherence, DensityMatrix, Hamiltonian, HermitianMatrix,
-    LindbladPropagator, PauliString, StateVector, models,
+    C64, CoherenceTimes, Decoherence, DensityMatrix, HermitianMatrix, LindbladPropagator,
+    PauliString, StateVector, models,
 };
 use serde_json::Value;
 
