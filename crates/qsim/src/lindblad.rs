@@ -414,7 +414,7 @@ impl Modes {
             }
             j += width;
         }
-        let u_inv = u.partial_piv_lu().inverse();
+        let u_inv = inverse_real(&u)?;
         let condition = mat_norm1(u.as_ref()) * mat_norm1(u_inv.as_ref());
         if condition > MAX_EIGEN_CONDITION || condition.is_nan() {
             return None;
@@ -494,7 +494,7 @@ impl Modes {
             let inv = 1.0 / ss.sqrt();
             u.col_mut(j).iter_mut().for_each(|z| *z *= inv);
         }
-        let u_inv = u.partial_piv_lu().inverse();
+        let u_inv = inverse_complex(&u)?;
         let condition = mat_norm1_c(u.as_ref()) * mat_norm1_c(u_inv.as_ref());
         if condition > MAX_EIGEN_CONDITION || condition.is_nan() {
             return None;
@@ -621,10 +621,13 @@ impl Modes {
             .zip(&self.cl)
         {
             let e = if l.re == 0.0 { 1.0 } else { (t * l.re).exp() };
-            let (s, c) = if l.im == 0.0 {
-                (0.0, 1.0)
+            let x = t * l.im;
+            // Nearly real eigenvalues of the complex solver: sin x = x and
+            // cos x = 1 - x^2/2 to double precision for |x| < 1e-8, without the call.
+            let (s, c) = if x.abs() < 1e-8 {
+                (x, 1.0 - 0.5 * x * x)
             } else {
-                (t * l.im).sin_cos()
+                x.sin_cos()
             };
             let (er, ei) = (e * c, e * s);
             let (a, b) = (*yre, *yim);
@@ -685,6 +688,78 @@ fn unitary_step(eig: &Eigen, a: f64, d: usize, rho: &mut [C64], w: &mut Work) {
         }
     }
 }
+
+/// Below this dimension matrices are inverted here, sequentially: faer's solvers use the
+/// global (rayon) parallelism, whose overhead is about 40 us even for `4 x 4`.
+const SMALL_INVERSE: usize = 256;
+
+macro_rules! gauss_jordan {
+    ($name:ident, $t:ty, $zero:expr, $one:expr, $abs:expr) => {
+        /// `A^-1` by Gauss-Jordan elimination with partial pivoting (small `A`), or
+        /// faer's LU (large `A`); `None` if a pivot is zero or not finite.
+        fn $name(a: &Mat<$t>) -> Option<Mat<$t>> {
+            let n = a.nrows();
+            if n >= SMALL_INVERSE {
+                let inv = a.partial_piv_lu().inverse();
+                let finite = (0..n).all(|j| inv.col(j).iter().all(|z| $abs(*z).is_finite()));
+                return finite.then_some(inv);
+            }
+            let mut m = a.clone();
+            let mut inv = Mat::<$t>::identity(n, n);
+            for k in 0..n {
+                let (mut p, mut best) = (k, 0.0f64);
+                for r in k..n {
+                    let v = $abs(m[(r, k)]);
+                    if v > best {
+                        (p, best) = (r, v);
+                    }
+                }
+                if !(best > 0.0 && best.is_finite()) {
+                    return None;
+                }
+                if p != k {
+                    for c in 0..n {
+                        let (x, y) = (m[(k, c)], m[(p, c)]);
+                        m[(k, c)] = y;
+                        m[(p, c)] = x;
+                        let (x, y) = (inv[(k, c)], inv[(p, c)]);
+                        inv[(k, c)] = y;
+                        inv[(p, c)] = x;
+                    }
+                }
+                let piv: $t = $one / m[(k, k)];
+                for c in 0..n {
+                    m[(k, c)] *= piv;
+                    inv[(k, c)] *= piv;
+                }
+                for r in 0..n {
+                    if r == k {
+                        continue;
+                    }
+                    let f = m[(r, k)];
+                    if f == $zero {
+                        continue;
+                    }
+                    for c in 0..n {
+                        let (mk, ik) = (m[(k, c)], inv[(k, c)]);
+                        m[(r, c)] -= f * mk;
+                        inv[(r, c)] -= f * ik;
+                    }
+                }
+            }
+            Some(inv)
+        }
+    };
+}
+
+gauss_jordan!(inverse_real, f64, 0.0, 1.0, |z: f64| z.abs());
+gauss_jordan!(
+    inverse_complex,
+    faer::c64,
+    faer::c64::new(0.0, 0.0),
+    faer::c64::new(1.0, 0.0),
+    |z: faer::c64| z.norm()
+);
 
 fn mat_norm1(a: MatRef<'_, f64>) -> f64 {
     (0..a.ncols())
