@@ -1,4 +1,5 @@
-//! Fast pure-state simulation for robust quantum control (Jiang et al., arXiv 2206.14420).
+//! Fast pure- and mixed-state simulation for robust quantum control (Jiang et al., arXiv
+//! 2206.14420).
 //!
 //! # The physics
 //!
@@ -26,6 +27,56 @@
 //! [`ChebyshevPropagator`] is the diagonalisation-free alternative for large dense `H`:
 //! `exp(-i tau x) = J_0(tau) + 2 sum_k (-i)^k J_k(tau) T_k(x)` on the spectrum mapped to
 //! `[-1, 1]`, about `|t| ||H||` matrix-vector products per application.
+//!
+//! # Open systems (T1/T2 decoherence)
+//!
+//! A mixed state is a [`DensityMatrix`] `rho` (`2^N x 2^N`, same ordering), with
+//! `Tr(P rho)` for Pauli strings (one pass over `rho_{c, c^x}` using the masks of
+//! [`PauliString`]), fidelity `<psi|rho|psi>`, purity `Tr rho^2` and the diagonal
+//! (measurement probabilities). [`Decoherence`] holds per-qubit coherence times
+//! ([`CoherenceTimes`], either may be absent) and the rates of two Lindblad operators per
+//! qubit `j`:
+//! * amplitude damping `L = sqrt(gamma_1) |0><1|_j`, `gamma_1 = 1/T1` (relaxation to
+//!   `|0>`, the +1 eigenstate of `Z`);
+//! * pure dephasing `L = sqrt(gamma_phi / 2) Z_j`, `gamma_phi = 1/T2 - 1/(2 T1)`, so
+//!   coherences decay at `gamma_1 / 2 + gamma_phi = 1/T2`; `T2 <= 2 T1` is required.
+//!
+//! T1 absent means no damping (`gamma_phi = 1/T2`), T2 absent means `T2 = 2 T1` (no pure
+//! dephasing), both absent a closed qubit. The state obeys the Lindblad equation
+//!
+//! `d rho/dt = -i [s H, rho] + sum_L (L rho L^+ - {L^+ L, rho} / 2)`,
+//!
+//! and a control step of duration `a` evolves under `s H` with `s = sign(a)` for the time
+//! `|a|` (the sign flips the control, decoherence acts for `|a|`, `a = 0` is the
+//! identity). With `H = 0`, `|1>` decays as `P_1(t) = exp(-t/T1)` and `|+>` as
+//! `<X>(t) = exp(-t/T2)`.
+//!
+//! [`LindbladPropagator`] is exact for each piecewise-constant step: `rho`'s `4^N` real
+//! coordinates evolve as `x <- exp(|a| M) x` with a real generator `M`, diagonalised once
+//! per Hamiltonian and sign, `M = V Lambda V^-1`, so a step costs `O(16^N)` with no
+//! allocation. The decomposition is guarded (condition number of `V`, two probes of
+//! `V V^-1` and `V Lambda V^-1`); a closed system whose Liouvillian eigenvectors are
+//! unusable falls back to `U rho U^dagger`, an open one near an exceptional point to a
+//! Taylor series with a truncation bound. Memory `~2 * 16^N` f64 per sign and an
+//! `O(64^N)` preparation limit it to [`MAX_LINDBLAD_QUBITS`] = 6.
+//!
+//! ```
+//! use qsim::{CoherenceTimes, Decoherence, DensityMatrix, LindbladPropagator, PauliString,
+//!            StateVector, models};
+//!
+//! # fn main() -> qsim::Result<()> {
+//! // The paper's one-qubit H0 = -Z/2 + 2X with T1 = 100, T2 = 50, three steps from |0>.
+//! let dec = Decoherence::uniform(1, CoherenceTimes::new(100.0, 50.0))?;
+//! let mut prop = LindbladPropagator::new(&models::single_qubit_h0(), &dec)?;
+//! let mut rho = DensityMatrix::from_pure(&StateVector::zero(1)?)?;
+//! for a in [0.7, -1.2, 2.5] {
+//!     prop.apply(a, &mut rho)?;
+//! }
+//! let z = rho.expectation(&PauliString::parse_dense("Z")?)?;
+//! assert!(rho.purity() < 1.0 && (rho.trace() - 1.0).abs() < 1e-12 && z.abs() <= 1.0);
+//! # Ok(())
+//! # }
+//! ```
 //!
 //! Model Hamiltonians ([`models`]): eq. 9 (single qubit), eq. 12-13 (Ising chain and
 //! transverse field), eq. 6-1 (weighted all-to-all `Z_j Z_k`). The QAOA figure of merit is

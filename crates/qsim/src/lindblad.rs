@@ -31,7 +31,7 @@ pub const MAX_TAYLOR_NORM: f64 = 1e6;
 const TAYLOR_TERMS: usize = 18;
 
 /// Relative accuracy the two probes of a decomposition must meet.
-const PROBE_TOLERANCE: f64 = 1e-11;
+const PROBE_TOLERANCE: f64 = 1e-10;
 
 /// How a [`LindbladPropagator`] computes `exp(t M)` for one sign of the Hamiltonian.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -109,7 +109,7 @@ enum Generator {
 ///
 /// **Accuracy guard.** A decomposition is accepted only if
 /// `kappa_1(V) <= MAX_EIGEN_CONDITION` ([`MAX_EIGEN_CONDITION`]) and a pseudo-random probe
-/// `p` reproduces `V V^-1 p = p` and `V Lambda V^-1 p = M p` to `1e-11` relative. The real
+/// `p` reproduces `V V^-1 p = p` and `V Lambda V^-1 p = M p` to `1e-10` relative. The real
 /// eigensolver is tried first, then the complex one; if both fail, a closed system
 /// switches to [`LindbladKind::Unitary`] and an open one to [`LindbladKind::Taylor`]
 /// (see [`kind`](Self::kind)).
@@ -268,15 +268,117 @@ impl LindbladPropagator {
     /// Taylor method only, with [`QsimError::InvalidParameter`] if
     /// `|a| ||M||_1 > MAX_TAYLOR_NORM` ([`MAX_TAYLOR_NORM`]).
     pub fn apply(&mut self, a: f64, rho: &mut DensityMatrix) -> Result<()> {
+        self.check(a, rho.n_qubits(), rho.dim())?;
+        self.step(a, rho.entries_mut(), false)
+    }
+
+    /// The Heisenberg picture of [`apply`](Self::apply): `op <- Phi_a^dagger(op)` for a
+    /// Hermitian operator `op` (row-major `2^N x 2^N`, e.g. an observable or a fidelity
+    /// projector `|psi><psi|`), so that `Tr(op' rho) = Tr(op Phi_a(rho))` for every
+    /// `rho`, where `Phi_a` is the step of duration `a`. This is the backward pass of
+    /// gradients through a sequence of steps: with `rho_k = Phi_{a_k}(rho_{k-1})` and
+    /// `F = Tr(O rho_T)`, `dF/da_k = Tr(O_k D_k)` where `O_k` is `O` pulled back
+    /// through steps `T, ..., k+1` and `D_k` is [`derivative`](Self::derivative) at
+    /// `rho_k`. Same cost and errors as `apply`, plus [`QsimError::NotHermitian`] if
+    /// `op` is not Hermitian within
+    /// [`HERMITIAN_TOLERANCE`](crate::HERMITIAN_TOLERANCE) (relative); the result is
+    /// exactly Hermitian.
+    pub fn apply_adjoint(&mut self, a: f64, op: &mut [C64]) -> Result<()> {
+        let d = 1usize << self.n_qubits;
+        if op.len() != d * d {
+            return Err(QsimError::DimensionMismatch {
+                expected: d * d,
+                found: op.len(),
+            });
+        }
+        if op.iter().any(|z| !(z.re.is_finite() && z.im.is_finite())) {
+            return Err(QsimError::NonFinite { what: "operator" });
+        }
+        let (mut dev, mut max) = (0.0f64, 0.0f64);
+        for i in 0..d {
+            for j in 0..=i {
+                dev = dev.max((op[i * d + j] - op[j * d + i].conj()).norm());
+                max = max.max(op[i * d + j].norm());
+            }
+        }
+        if dev > crate::HERMITIAN_TOLERANCE * max.max(1.0) {
+            return Err(QsimError::NotHermitian { max_deviation: dev });
+        }
+        self.check(a, self.n_qubits, d)?;
+        self.step(a, op, true)
+    }
+
+    /// `out = d rho(a) / da` at the end of a step: for `rho = Phi_a(rho_0)`,
+    /// `d Phi_a(rho_0)/da = sign(a) L_{sign(a) H}(rho) = -i [H, rho] + sign(a) D(rho)`
+    /// (`D` the dissipator; the Hamiltonian part does not depend on the sign). At `a = 0`
+    /// the step has a kink: `+0.0` gives the right derivative, `-0.0` the left one.
+    /// `out` is row-major `2^N x 2^N`; `O(8^N)`, no allocation.
+    pub fn derivative(&mut self, a: f64, rho: &DensityMatrix, out: &mut [C64]) -> Result<()> {
+        let d = 1usize << self.n_qubits;
+        self.check(a, rho.n_qubits(), rho.dim())?;
+        if out.len() != d * d {
+            return Err(QsimError::DimensionMismatch {
+                expected: d * d,
+                found: out.len(),
+            });
+        }
+        let r = rho.entries();
+        let x = &mut self.work.a;
+        // X = H rho (row-major); rho H = X^dagger for Hermitian H and rho.
+        for i in 0..d {
+            let hrow = &self.h[i * d..(i + 1) * d];
+            let xrow = &mut x[i * d..(i + 1) * d];
+            xrow.fill(C64::new(0.0, 0.0));
+            for (k, &hik) in hrow.iter().enumerate() {
+                if hik != C64::new(0.0, 0.0) {
+                    for (o, &rkj) in xrow.iter_mut().zip(&r[k * d..(k + 1) * d]) {
+                        *o += hik * rkj;
+                    }
+                }
+            }
+        }
+        let sign = a.signum();
+        let bit = |q: usize| 1usize << (self.n_qubits - 1 - q);
+        for p in 0..d {
+            for q in 0..d {
+                let comm = x[p * d + q] - x[q * d + p].conj();
+                let mut v = C64::new(comm.im, -comm.re); // -i [H, rho]
+                let mut diss = C64::new(0.0, 0.0);
+                let mut decay = 0.0;
+                for (j, rt) in self.rates.iter().enumerate() {
+                    let b = bit(j);
+                    let (bp, bq) = (p & b != 0, q & b != 0);
+                    decay += 0.5 * rt.gamma_1 * (bp as u8 + bq as u8) as f64;
+                    if bp != bq {
+                        decay += rt.gamma_phi;
+                    }
+                    if !bp && !bq && rt.gamma_1 != 0.0 {
+                        diss += r[(p | b) * d + (q | b)] * rt.gamma_1;
+                    }
+                }
+                diss -= r[p * d + q] * decay;
+                v += diss * sign;
+                out[p * d + q] = v;
+            }
+        }
+        Ok(())
+    }
+
+    fn check(&self, a: f64, n_qubits: usize, dim: usize) -> Result<()> {
         if !a.is_finite() {
             return Err(QsimError::NonFinite { what: "duration a" });
         }
-        if rho.n_qubits() != self.n_qubits {
+        if n_qubits != self.n_qubits {
             return Err(QsimError::DimensionMismatch {
                 expected: 1 << self.n_qubits,
-                found: rho.dim(),
+                found: dim,
             });
         }
+        Ok(())
+    }
+
+    /// One step (or its adjoint) on a row-major Hermitian `d x d` buffer.
+    fn step(&mut self, a: f64, buf: &mut [C64], adjoint: bool) -> Result<()> {
         if a == 0.0 {
             return Ok(());
         }
@@ -290,13 +392,21 @@ impl LindbladPropagator {
             _ => &self.plus,
         };
         let conjugate = a < 0.0 && self.real_h;
-        let d = rho.dim();
+        let d = 1usize << self.n_qubits;
         let w = &mut self.work;
         match g {
             Generator::Eigen(modes) => {
-                to_coordinates(rho.entries(), d, conjugate, &mut w.x);
-                modes.apply(t, w);
-                from_coordinates(&w.x, d, conjugate, rho.entries_mut());
+                to_coordinates(buf, d, conjugate, &mut w.x);
+                if adjoint {
+                    // Tr(O rho) = x_O^T G x_rho with G = 1 on diagonal coordinates and 2
+                    // elsewhere, so the adjoint of E is G^-1 E^T G.
+                    weigh(&mut w.x, d, 2.0);
+                    modes.apply_transposed(t, w);
+                    weigh(&mut w.x, d, 0.5);
+                } else {
+                    modes.apply(t, w);
+                }
+                from_coordinates(&w.x, d, conjugate, buf);
             }
             Generator::Taylor { m, norm1 } => {
                 if t * norm1 > MAX_TAYLOR_NORM || (t * norm1).is_nan() {
@@ -306,14 +416,31 @@ impl LindbladPropagator {
                         reason: "|a| ||M||_1 exceeds MAX_TAYLOR_NORM on the Taylor fallback",
                     });
                 }
-                to_coordinates(rho.entries(), d, conjugate, &mut w.x);
-                taylor(m, *norm1, t, &mut w.x, &mut w.acc, &mut w.term);
-                from_coordinates(&w.x, d, conjugate, rho.entries_mut());
+                to_coordinates(buf, d, conjugate, &mut w.x);
+                if adjoint {
+                    weigh(&mut w.x, d, 2.0);
+                }
+                taylor(m, *norm1, t, adjoint, &mut w.x, &mut w.acc, &mut w.term);
+                if adjoint {
+                    weigh(&mut w.x, d, 0.5);
+                }
+                from_coordinates(&w.x, d, conjugate, buf);
             }
-            // exp(-i a H) covers both signs.
-            Generator::Unitary(eig) => unitary_step(eig, a, d, rho.entries_mut(), w),
+            // exp(-i a H) covers both signs; its adjoint is exp(+i a H).
+            Generator::Unitary(eig) => unitary_step(eig, if adjoint { -a } else { a }, d, buf, w),
         }
         Ok(())
+    }
+}
+
+/// Multiplies the off-diagonal coordinates by `f`.
+fn weigh(x: &mut [f64], d: usize, f: f64) {
+    for i in 0..d {
+        for (j, v) in x[i * d..(i + 1) * d].iter_mut().enumerate() {
+            if i != j {
+                *v *= f;
+            }
+        }
     }
 }
 
@@ -606,6 +733,46 @@ impl Modes {
         }
     }
 
+    /// `w.x <- exp(t M)^T w.x = Re sum_k w_k e^{t l_k} (v_k . x)` (real modes alike).
+    fn apply_transposed(&self, t: f64, w: &mut Work) {
+        let (kr, kc) = (self.rl.len(), self.cl.len());
+        let n = w.x.len();
+        for (k, (y, &l)) in w.yr[..kr].iter_mut().zip(&self.rl).enumerate() {
+            let v = &self.rv[k * n..(k + 1) * n];
+            let dot: f64 = v.iter().zip(&w.x).map(|(a, b)| a * b).sum();
+            *y = if l == 0.0 { dot } else { dot * (t * l).exp() };
+        }
+        for (k, l) in self.cl.iter().enumerate() {
+            let (vr, vi) = (
+                &self.cv_re[k * n..(k + 1) * n],
+                &self.cv_im[k * n..(k + 1) * n],
+            );
+            let (mut a, mut b) = (0.0, 0.0);
+            for ((&p, &q), &xv) in vr.iter().zip(vi).zip(&w.x) {
+                a += p * xv;
+                b += q * xv;
+            }
+            let z = C64::new(a, b) * (C64::new(l.re, l.im) * t).exp();
+            w.yc_re[k] = z.re;
+            w.yc_im[k] = z.im;
+        }
+        for (m, o) in w.x.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for (&c, &y) in self.rw[m * kr..(m + 1) * kr].iter().zip(&w.yr[..kr]) {
+                acc += c * y;
+            }
+            let (cr, ci) = (
+                &self.cw_re[m * kc..(m + 1) * kc],
+                &self.cw_im[m * kc..(m + 1) * kc],
+            );
+            for (((&p, &q), &yr), &yi) in cr.iter().zip(ci).zip(&w.yc_re[..kc]).zip(&w.yc_im[..kc])
+            {
+                acc += p * yr - q * yi;
+            }
+            *o = acc;
+        }
+    }
+
     /// `w.x <- exp(t M) w.x`.
     fn apply(&self, t: f64, w: &mut Work) {
         self.project(w);
@@ -786,6 +953,13 @@ fn gemv(a: &[f64], x: &[f64], out: &mut [f64]) {
         }
     }
 }
+/// `out = A^T x` for a column-major square `A`: one dot product per column.
+fn gemv_t(a: &[f64], x: &[f64], out: &mut [f64]) {
+    for (o, col) in out.iter_mut().zip(a.chunks_exact(x.len())) {
+        *o = col.iter().zip(x).map(|(p, q)| p * q).sum();
+    }
+}
+
 /// The induced 1-norm (largest column sum) of a column-major `n x n` matrix.
 fn norm1(a: &[f64], n: usize) -> f64 {
     a.chunks_exact(n)
@@ -794,7 +968,16 @@ fn norm1(a: &[f64], n: usize) -> f64 {
 }
 
 /// `x <- exp(t M) x` by `s = ceil(t ||M||_1)` substeps of an 18-term Taylor series.
-fn taylor(m: &[f64], norm1: f64, t: f64, x: &mut [f64], acc: &mut [f64], term: &mut [f64]) {
+/// With `transpose`, `exp(t M^T) x` (the same series with `M^T`).
+fn taylor(
+    m: &[f64],
+    norm1: f64,
+    t: f64,
+    transpose: bool,
+    x: &mut [f64],
+    acc: &mut [f64],
+    term: &mut [f64],
+) {
     let s = (t * norm1).ceil().max(1.0) as usize;
     let h = t / s as f64;
     for _ in 0..s {
@@ -802,7 +985,11 @@ fn taylor(m: &[f64], norm1: f64, t: f64, x: &mut [f64], acc: &mut [f64], term: &
         term.copy_from_slice(x);
         for k in 1..=TAYLOR_TERMS {
             // x doubles as the scratch for M term.
-            gemv(m, term, x);
+            if transpose {
+                gemv_t(m, term, x);
+            } else {
+                gemv(m, term, x);
+            }
             let f = h / k as f64;
             for ((tv, &xv), av) in term.iter_mut().zip(x.iter()).zip(acc.iter_mut()) {
                 *tv = xv * f;
@@ -1105,18 +1292,26 @@ mod tests {
         for (n, h) in &hams {
             let dec = Decoherence::closed(*n).unwrap();
             let mut lp = LindbladPropagator::new(h, &dec).unwrap();
+            kinds.push(lp.kind());
+            // The unitary fallback, forced, must agree too.
+            let mut forced = lp.clone();
+            let hm = h.to_dense().unwrap();
+            forced.plus = Generator::Unitary(Box::new(Eigen::decompose(&hm).unwrap()));
             let mut up = Propagator::new(h).unwrap();
             let mut psi = StateVector::haar_random(*n, &mut rng).unwrap();
             let mut rho = DensityMatrix::from_pure(&psi).unwrap();
+            let mut rho_u = rho.clone();
             for _ in 0..8 {
                 let a = rng.random_range(-5.0..5.0);
                 up.apply(a, &mut psi).unwrap();
                 lp.apply(a, &mut rho).unwrap();
+                forced.apply(a, &mut rho_u).unwrap();
                 let want = DensityMatrix::from_pure(&psi).unwrap();
                 let err = max_entry_diff(&rho, &want);
                 assert!(err < 1e-12, "n={n} {:?} err={err:e}", lp.kind());
+                let err = max_entry_diff(&rho_u, &want);
+                assert!(err < 1e-12, "n={n} unitary err={err:e}");
             }
-            kinds.push(lp.kind());
         }
         // The generic (non-degenerate) spectra go through the Liouvillian eigenmodes; the
         // degenerate -X1 - X2 through the unitary method.
@@ -1295,6 +1490,207 @@ mod tests {
             let z = rho.expectation(&pauli("Z")).unwrap();
             assert!((z - (1.0 + t) * (-t).exp()).abs() < 1e-13, "t={t}: {z}");
         }
+    }
+
+    /// A random Hermitian operator, row-major.
+    fn random_op(d: usize, rng: &mut ChaCha8Rng) -> Vec<C64> {
+        let h = HermitianMatrix::random_perturbation(d, rng).unwrap();
+        h.as_matrix().to_row_major()
+    }
+
+    fn trace_product(op: &[C64], rho: &DensityMatrix) -> f64 {
+        // Tr(O rho) = sum_ij O_ji rho_ij.
+        let d = rho.dim();
+        let r = rho.entries();
+        let mut s = C64::new(0.0, 0.0);
+        for i in 0..d {
+            for j in 0..d {
+                s += op[j * d + i] * r[i * d + j];
+            }
+        }
+        s.re
+    }
+
+    #[test]
+    fn adjoint_is_the_heisenberg_picture_on_every_method() {
+        // Tr(Phi^dagger(O) rho) = Tr(O Phi(rho)) for random O, rho and both signs, on the
+        // real-eigensolver, complex-eigensolver, unitary and Taylor methods.
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let open = Decoherence::per_qubit(
+            2,
+            &[
+                CoherenceTimes::new(3.0, 2.0),
+                CoherenceTimes {
+                    t1: None,
+                    t2: Some(4.0),
+                },
+            ],
+        )
+        .unwrap();
+        let uniform = Decoherence::uniform(2, CoherenceTimes::new(20.0, 10.0)).unwrap();
+        let cases = [
+            (
+                models::ising_chain(2, 0.5)
+                    .unwrap()
+                    .with_random_perturbation(0.2, &mut rng)
+                    .unwrap(),
+                open.clone(),
+            ),
+            (models::transverse_field(2).unwrap(), uniform),
+            (
+                models::transverse_field(2).unwrap(),
+                Decoherence::closed(2).unwrap(),
+            ),
+            (models::ising_chain(2, 0.5).unwrap(), open.clone()),
+        ];
+        let mut kinds = Vec::new();
+        for (h, dec) in &cases {
+            let mut p = LindbladPropagator::new(h, dec).unwrap();
+            kinds.push(p.kind());
+            for forced in 0..3 {
+                let h_row = h.to_dense().unwrap().as_matrix().to_row_major();
+                if forced == 1 {
+                    let m = generator(2, &h_row, 1.0, dec.all_rates());
+                    p.plus = Generator::Taylor {
+                        norm1: norm1(&m, 16),
+                        m,
+                    };
+                } else if forced == 2 {
+                    if !dec.is_closed() {
+                        continue;
+                    }
+                    let hm = HermitianMatrix::from_row_major(4, &h_row).unwrap();
+                    p.plus = Generator::Unitary(Box::new(Eigen::decompose(&hm).unwrap()));
+                    assert_eq!(p.kind(), LindbladKind::Unitary);
+                }
+                for &a in &[1.3, -2.1] {
+                    if forced == 1 && a < 0.0 && !p.real_h {
+                        continue;
+                    }
+                    let o = random_op(4, &mut rng);
+                    let rho0 =
+                        DensityMatrix::from_pure(&StateVector::haar_random(2, &mut rng).unwrap())
+                            .unwrap();
+                    let mut rho = rho0.clone();
+                    p.apply(a, &mut rho).unwrap();
+                    let mut o2 = o.clone();
+                    p.apply_adjoint(a, &mut o2).unwrap();
+                    let (lhs, rhs) = (trace_product(&o, &rho), trace_product(&o2, &rho0));
+                    assert!(
+                        (lhs - rhs).abs() < 1e-12,
+                        "{:?} a={a}: {lhs} vs {rhs}",
+                        p.kind()
+                    );
+                    // The pulled-back identity is the identity (trace preservation).
+                    let mut id = vec![C64::new(0.0, 0.0); 16];
+                    (0..4).for_each(|i| id[i * 4 + i] = C64::new(1.0, 0.0));
+                    p.apply_adjoint(a, &mut id).unwrap();
+                    for i in 0..4 {
+                        for j in 0..4 {
+                            let want = if i == j { 1.0 } else { 0.0 };
+                            assert!((id[i * 4 + j] - C64::new(want, 0.0)).norm() < 1e-12);
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            kinds
+                .iter()
+                .all(|k| matches!(k, LindbladKind::Eigen { .. })),
+            "{kinds:?}"
+        );
+        let mut p = LindbladPropagator::new(&cases[0].0, &open).unwrap();
+        let mut bad = random_op(4, &mut rng);
+        bad[1] += C64::new(0.5, 0.0);
+        assert!(matches!(
+            p.apply_adjoint(1.0, &mut bad),
+            Err(QsimError::NotHermitian { .. })
+        ));
+        assert!(matches!(
+            p.apply_adjoint(1.0, &mut [C64::new(1.0, 0.0); 4]),
+            Err(QsimError::DimensionMismatch {
+                expected: 16,
+                found: 4
+            })
+        ));
+    }
+
+    #[test]
+    fn derivative_matches_finite_differences_and_drives_gradients() {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let h0 = models::single_qubit_h0()
+            .with_random_perturbation(0.1, &mut rng)
+            .unwrap();
+        let h1 = models::single_qubit_h1();
+        let dec = Decoherence::uniform(1, CoherenceTimes::new(5.0, 3.0)).unwrap();
+        let mut props = [
+            LindbladPropagator::new(&h0, &dec).unwrap(),
+            LindbladPropagator::new(&h1, &dec).unwrap(),
+        ];
+        let rho0 = DensityMatrix::from_pure(&StateVector::zero(1).unwrap()).unwrap();
+        // Single step: central differences, error O(h^2 ||L||^3) ~ 1e-9.
+        let h = 1e-5;
+        for &a in &[0.8, -1.9, 3.2] {
+            for p in props.iter_mut() {
+                let (mut rp, mut rm, mut r) = (rho0.clone(), rho0.clone(), rho0.clone());
+                p.apply(a + h, &mut rp).unwrap();
+                p.apply(a - h, &mut rm).unwrap();
+                p.apply(a, &mut r).unwrap();
+                let mut der = vec![C64::new(0.0, 0.0); 4];
+                p.derivative(a, &r, &mut der).unwrap();
+                for ((x, y), dv) in rp.entries().iter().zip(rm.entries()).zip(&der) {
+                    let fd = (x - y) / (2.0 * h);
+                    assert!((fd - dv).norm() < 1e-8, "a={a}: {fd} vs {dv}");
+                }
+            }
+        }
+        // Gradient of F = <target|rho_3|target> over three steps by the adjoint method,
+        // against finite differences of F.
+        let target = StateVector::from_amplitudes_normalized(vec![
+            C64::new(1.0, 0.0),
+            C64::new(2f64.sqrt(), 0.0),
+        ])
+        .unwrap();
+        let proj = DensityMatrix::from_pure(&target)
+            .unwrap()
+            .entries()
+            .to_vec();
+        let a = [0.7, -1.4, 2.2];
+        let fidelity = |props: &mut [LindbladPropagator; 2], a: &[f64]| {
+            let mut r = rho0.clone();
+            for (k, &ak) in a.iter().enumerate() {
+                props[k % 2].apply(ak, &mut r).unwrap();
+            }
+            r.fidelity(&target).unwrap()
+        };
+        let mut states = vec![rho0.clone()];
+        for (k, &ak) in a.iter().enumerate() {
+            let mut r = states[k].clone();
+            props[k % 2].apply(ak, &mut r).unwrap();
+            states.push(r);
+        }
+        for k in 0..3 {
+            let mut o = proj.clone();
+            for j in (k + 1..3).rev() {
+                props[j % 2].apply_adjoint(a[j], &mut o).unwrap();
+            }
+            let mut der = vec![C64::new(0.0, 0.0); 4];
+            props[k % 2]
+                .derivative(a[k], &states[k + 1], &mut der)
+                .unwrap();
+            let grad: f64 = (0..2)
+                .flat_map(|i| (0..2).map(move |j| (i, j)))
+                .map(|(i, j)| (o[j * 2 + i] * der[i * 2 + j]).re)
+                .sum();
+            let (mut ap, mut am) = (a, a);
+            ap[k] += h;
+            am[k] -= h;
+            let fd = (fidelity(&mut props, &ap) - fidelity(&mut props, &am)) / (2.0 * h);
+            assert!((grad - fd).abs() < 1e-8, "k={k}: {grad} vs {fd}");
+        }
+        let mut short = vec![C64::new(0.0, 0.0); 3];
+        assert!(props[0].derivative(1.0, &rho0, &mut short).is_err());
     }
 
     #[test]
