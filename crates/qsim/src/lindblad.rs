@@ -63,14 +63,14 @@ struct Modes {
     rl: Vec<f64>,
     /// Their right vectors, `D x Kr` column-major.
     rv: Vec<f64>,
-    /// Their left vectors (rows of `V^-1`), `Kr x D` column-major.
+    /// Their left vectors (rows of `V^-1`), `Kr x D` row-major (one mode per row).
     rw: Vec<f64>,
     /// Complex eigenvalues.
     cl: Vec<C64>,
     /// Right vectors, `D x Kc` column-major, real and imaginary parts.
     cv_re: Vec<f64>,
     cv_im: Vec<f64>,
-    /// Left vectors times the weight, `Kc x D` column-major.
+    /// Left vectors times the weight, `Kc x D` row-major.
     cw_re: Vec<f64>,
     cw_im: Vec<f64>,
     condition: f64,
@@ -563,7 +563,7 @@ impl Modes {
                 j += 2;
             }
         }
-        // Left vectors, Kr x D and Kc x D column-major.
+        // Left vectors, Kr x D and Kc x D row-major.
         let (kr, kc) = (modes.rl.len(), modes.cl.len());
         modes.rw = vec![0.0; kr * n];
         modes.cw_re = vec![0.0; kc * n];
@@ -572,12 +572,12 @@ impl Modes {
             let (mut ir, mut ic, mut j) = (0, 0, 0);
             while j < n {
                 if s_im[j] == 0.0 {
-                    modes.rw[col * kr + ir] = u_inv[(j, col)];
+                    modes.rw[ir * n + col] = u_inv[(j, col)];
                     ir += 1;
                     j += 1;
                 } else {
-                    modes.cw_re[col * kc + ic] = u_inv[(j, col)];
-                    modes.cw_im[col * kc + ic] = -u_inv[(j + 1, col)];
+                    modes.cw_re[ic * n + col] = u_inv[(j, col)];
+                    modes.cw_im[ic * n + col] = -u_inv[(j + 1, col)];
                     ic += 1;
                     j += 2;
                 }
@@ -659,8 +659,8 @@ impl Modes {
         modes.cw_im = vec![0.0; kc * n];
         for col in 0..n {
             for (k, &(j, weight)) in kept.iter().enumerate() {
-                modes.cw_re[col * kc + k] = weight * u_inv[(j, col)].re;
-                modes.cw_im[col * kc + k] = weight * u_inv[(j, col)].im;
+                modes.cw_re[k * n + col] = weight * u_inv[(j, col)].re;
+                modes.cw_im[k * n + col] = weight * u_inv[(j, col)].im;
             }
         }
         modes.probe(m, n).then_some(modes)
@@ -710,26 +710,17 @@ impl Modes {
         r_id <= PROBE_TOLERANCE * pn && r_gen <= PROBE_TOLERANCE * scale
     }
 
-    /// Mode amplitudes `y = W x` into `w.yr`, `w.yc_re`, `w.yc_im`.
+    /// Mode amplitudes `y = W x` into `w.yr`, `w.yc_re`, `w.yc_im`: one dot product per
+    /// mode (four accumulators, so the sums vectorise).
     fn project(&self, w: &mut Work) {
         let (kr, kc) = (self.rl.len(), self.cl.len());
-        let (yr, yc_re, yc_im) = (&mut w.yr[..kr], &mut w.yc_re[..kc], &mut w.yc_im[..kc]);
-        yr.fill(0.0);
-        yc_re.fill(0.0);
-        yc_im.fill(0.0);
-        for (m, &xm) in w.x.iter().enumerate() {
-            if xm == 0.0 {
-                continue;
-            }
-            for (y, &c) in yr.iter_mut().zip(&self.rw[m * kr..(m + 1) * kr]) {
-                *y += c * xm;
-            }
-            for (y, &c) in yc_re.iter_mut().zip(&self.cw_re[m * kc..(m + 1) * kc]) {
-                *y += c * xm;
-            }
-            for (y, &c) in yc_im.iter_mut().zip(&self.cw_im[m * kc..(m + 1) * kc]) {
-                *y += c * xm;
-            }
+        let n = w.x.len();
+        for (k, y) in w.yr[..kr].iter_mut().enumerate() {
+            *y = dot(&self.rw[k * n..(k + 1) * n], &w.x);
+        }
+        for k in 0..kc {
+            w.yc_re[k] = dot(&self.cw_re[k * n..(k + 1) * n], &w.x);
+            w.yc_im[k] = dot(&self.cw_im[k * n..(k + 1) * n], &w.x);
         }
     }
 
@@ -756,20 +747,21 @@ impl Modes {
             w.yc_re[k] = z.re;
             w.yc_im[k] = z.im;
         }
-        for (m, o) in w.x.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for (&c, &y) in self.rw[m * kr..(m + 1) * kr].iter().zip(&w.yr[..kr]) {
-                acc += c * y;
+        w.x.fill(0.0);
+        for (k, &y) in w.yr[..kr].iter().enumerate() {
+            for (o, &c) in w.x.iter_mut().zip(&self.rw[k * n..(k + 1) * n]) {
+                *o += c * y;
             }
+        }
+        for k in 0..kc {
+            let (yr, yi) = (w.yc_re[k], -w.yc_im[k]);
             let (cr, ci) = (
-                &self.cw_re[m * kc..(m + 1) * kc],
-                &self.cw_im[m * kc..(m + 1) * kc],
+                &self.cw_re[k * n..(k + 1) * n],
+                &self.cw_im[k * n..(k + 1) * n],
             );
-            for (((&p, &q), &yr), &yi) in cr.iter().zip(ci).zip(&w.yc_re[..kc]).zip(&w.yc_im[..kc])
-            {
-                acc += p * yr - q * yi;
+            for ((o, &p), &q) in w.x.iter_mut().zip(cr).zip(ci) {
+                *o += p * yr + q * yi;
             }
-            *o = acc;
         }
     }
 
@@ -953,6 +945,25 @@ fn gemv(a: &[f64], x: &[f64], out: &mut [f64]) {
         }
     }
 }
+/// `sum a_i b_i` with four independent accumulators.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
 /// `out = A^T x` for a column-major square `A`: one dot product per column.
 fn gemv_t(a: &[f64], x: &[f64], out: &mut [f64]) {
     for (o, col) in out.iter_mut().zip(a.chunks_exact(x.len())) {
