@@ -11,9 +11,10 @@ use faer::linalg::solvers::DenseSolveCore;
 use faer::{Mat, MatRef, Par};
 
 /// The largest qubit count of [`LindbladPropagator`]: its generator is a `4^N x 4^N` real
-/// matrix, so `N = 6` keeps about two such matrices (128 MiB each) per sign and
-/// diagonalises a `4096 x 4096` matrix once (measured cost in the crate README). Larger
-/// `N` fails with [`QsimError::TooManyQubits`].
+/// matrix, so `N = 6` keeps two such matrices (128 MiB each) per sign and diagonalises a
+/// `4096 x 4096` matrix per Hamiltonian and sign (about 77 s each on a shared 2-core AMD
+/// EPYC, 1.6 GiB peak; then 23 ms per step; crate README). Larger `N` fails with
+/// [`QsimError::TooManyQubits`].
 pub const MAX_LINDBLAD_QUBITS: usize = 6;
 
 /// Eigenvector matrices with `kappa_1(V) = ||V||_1 ||V^-1||_1` above this are rejected
@@ -115,10 +116,13 @@ enum Generator {
 /// (see [`kind`](Self::kind)).
 ///
 /// # Cost
-/// Memory: about `2 D^2` f64 per prepared sign (`V`, `V^-1`), preparation a dense
-/// nonsymmetric eigendecomposition of `M`, `O(D^3) = O(64^N)`. `N <= 4` (`D <= 256`) is
-/// cheap, `N = 5` (`D = 1024`) takes seconds and `N = 6` (`D = 4096`, about 256 MiB per
-/// sign) minutes; larger `N` is refused ([`MAX_LINDBLAD_QUBITS`]).
+/// Memory: `2 D^2` f64 per prepared sign (`V`, `V^-1`; up to `4 D^2` when the complex
+/// solver was needed), preparation a dense nonsymmetric eigendecomposition of `M`,
+/// `O(D^3) = O(64^N)`, and a step `O(D^2)`. Measured on a shared 2-core AMD EPYC (crate
+/// README), per decomposition and per step: `N = 1`: ~8 us, 0.1 us; `N = 2`: 30-85 us,
+/// 0.5 us; `N = 4` (`D = 256`): ~40 ms, 43 us; `N = 5` (`D = 1024`): ~1.4 s, 1 ms;
+/// `N = 6` (`D = 4096`): ~77 s, 23 ms, 1.6 GiB peak. Larger `N` is refused
+/// ([`MAX_LINDBLAD_QUBITS`]).
 ///
 /// ```
 /// use qsim::{CoherenceTimes, Decoherence, DensityMatrix, Hamiltonian, LindbladPropagator,
