@@ -114,39 +114,78 @@ pub fn markdown(rows: &[ReportRow]) -> String {
 /// (`env.delta_low`; empty for one strength, when `delta` is the strength itself), and
 /// `delta_power` the power of its law (`env.delta_power`; empty when uniform).
 pub fn csv(rows: &[ReportRow]) -> String {
-    let mut s = String::from(
-        "run,preset,delta,delta_low,delta_power,seed,trajectories,finished,last_epoch_metric,agent_mean,agent_std,agent_n,do_nothing_mean,random_mean,wall_s\n",
-    );
+    /// One row of the table; empty cells for what a run does not have.
+    #[derive(serde::Serialize)]
+    struct Row {
+        run: String,
+        preset: String,
+        delta: String,
+        delta_low: String,
+        delta_power: String,
+        seed: u64,
+        trajectories: usize,
+        finished: bool,
+        last_epoch_metric: String,
+        agent_mean: String,
+        agent_std: String,
+        agent_n: Option<usize>,
+        do_nothing_mean: String,
+        random_mean: String,
+        wall_s: String,
+    }
+    let f = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.6}"));
+    let mut w = csv::Writer::from_writer(Vec::new());
     for r in rows {
         let o = r.outcome.as_ref();
         let e = o.and_then(|o| o.eval.as_ref());
-        let f = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.6}"));
-        s.push_str(&format!(
-            "{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.config.name,
-            r.config.env.preset,
-            r.config.env.delta,
-            r.config
+        // Writing into a Vec cannot fail.
+        let _ = w.serialize(Row {
+            run: r.config.name.clone(),
+            preset: format!("{:?}", r.config.env.preset),
+            // Rust's shortest form (`0`, `2`, `0.05`), as in the tables.
+            delta: r.config.env.delta.to_string(),
+            delta_low: r
+                .config
                 .env
                 .delta_low
                 .map_or(String::new(), |l| l.to_string()),
-            r.config
+            delta_power: r
+                .config
                 .env
                 .delta_power
                 .map_or(String::new(), |k| k.to_string()),
-            r.config.seed,
-            o.map_or(0, |o| o.trajectories),
-            o.is_some_and(|o| o.finished),
-            f(o.and_then(|o| o.last_epoch_metric)),
-            f(e.map(|e| e.agent.mean)),
-            f(e.map(|e| e.agent.std)),
-            e.map_or(String::new(), |e| e.agent.n.to_string()),
-            f(e.map(|e| e.do_nothing.mean)),
-            f(e.map(|e| e.random.mean)),
-            f(o.map(|o| o.wall_s)),
-        ));
+            seed: r.config.seed,
+            trajectories: o.map_or(0, |o| o.trajectories),
+            finished: o.is_some_and(|o| o.finished),
+            last_epoch_metric: f(o.and_then(|o| o.last_epoch_metric)),
+            agent_mean: f(e.map(|e| e.agent.mean)),
+            agent_std: f(e.map(|e| e.agent.std)),
+            agent_n: e.map(|e| e.agent.n),
+            do_nothing_mean: f(e.map(|e| e.do_nothing.mean)),
+            random_mean: f(e.map(|e| e.random.mean)),
+            wall_s: f(o.map(|o| o.wall_s)),
+        });
     }
-    s
+    if rows.is_empty() {
+        let _ = w.write_record([
+            "run",
+            "preset",
+            "delta",
+            "delta_low",
+            "delta_power",
+            "seed",
+            "trajectories",
+            "finished",
+            "last_epoch_metric",
+            "agent_mean",
+            "agent_std",
+            "agent_n",
+            "do_nothing_mean",
+            "random_mean",
+            "wall_s",
+        ]);
+    }
+    String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
 }
 
 /// One run's training curve, read from its `epochs.csv`.
@@ -197,16 +236,15 @@ fn parse_epochs(path: &Path, text: &str, label: String) -> Result<Curve> {
         path: path.to_owned(),
         message,
     };
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| bad("empty file".to_owned()))?
-        .split(',')
-        .collect();
+    let mut reader = csv::Reader::from_reader(text.as_bytes());
+    let header = reader.headers().map_err(|e| bad(e.to_string()))?.clone();
+    if header.is_empty() {
+        return Err(bad("empty file".to_owned()));
+    }
     let column = |name: &str| {
         header
             .iter()
-            .position(|h| *h == name)
+            .position(|h| h == name)
             .ok_or_else(|| bad(format!("no `{name}` column")))
     };
     let cols = [
@@ -220,11 +258,11 @@ fn parse_epochs(path: &Path, text: &str, label: String) -> Result<Curve> {
         epoch_mean: Vec::new(),
         running_mean: Vec::new(),
     };
-    for (i, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let fields: Vec<&str> = line.split(',').collect();
+    for (i, record) in reader.records().enumerate() {
+        let record = record.map_err(|e| bad(format!("line {}: {e}", i + 2)))?;
         let mut v = [0.0; 3];
         for (k, &c) in cols.iter().enumerate() {
-            v[k] = fields
+            v[k] = record
                 .get(c)
                 .and_then(|f| f.parse::<f64>().ok())
                 .ok_or_else(|| bad(format!("line {}: no number in column {}", i + 2, c + 1)))?;
@@ -308,6 +346,14 @@ mod tests {
         );
         assert_eq!((lines[2][d], lines[2][low], lines[2][k]), ("0.01", "", ""));
         assert_eq!((lines[3][d], lines[3][low], lines[3][k]), ("0.2", "0", "2"));
+        // A field with a comma or a quote is quoted, and reads back whole.
+        let mut odd = row(&[]);
+        odd.config.name = "a,b \"c\"".to_owned();
+        let text = csv(&[odd]);
+        let mut reader = ::csv::Reader::from_reader(text.as_bytes());
+        let rec = reader.records().next().unwrap().unwrap();
+        assert_eq!(&rec[0], "a,b \"c\"");
+        assert_eq!(rec.len(), lines[0].len());
     }
 
     #[test]

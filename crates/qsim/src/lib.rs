@@ -106,6 +106,7 @@ mod eigen;
 mod error;
 mod hamiltonian;
 mod lindblad;
+mod liouvillian;
 mod matrix;
 pub mod models;
 mod pauli;
