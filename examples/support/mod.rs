@@ -63,11 +63,14 @@ impl ExampleArgs {
     }
 }
 
-/// A run directory under `out` that does not exist yet: `<out>/<name>`, then `<name>-2`, ...
+/// A new, empty run directory under `out`: `<out>/<name>`, else `<name>-2`, `<name>-3`, ...
 pub fn fresh_run_dir(out: &Path, name: &str) -> PathBuf {
+    // Claimed with `create_dir`, which fails if the directory exists: two examples started
+    // at once never pick the same one.
+    let _ = std::fs::create_dir_all(out);
     let mut dir = out.join(name);
     let mut k = 2;
-    while dir.exists() {
+    while std::fs::create_dir(&dir).is_err() && k < 100_000 {
         dir = out.join(format!("{name}-{k}"));
         k += 1;
     }

@@ -759,7 +759,25 @@ fn bad_configurations_are_typed_errors() {
         shots: 0,
         readout_error: 0.0,
     };
-    assert_eq!(check_err(&p), QenvError::ZeroShots);
+    assert_eq!(
+        check_err(&p),
+        QenvError::InvalidShots {
+            shots: 0,
+            max: crate::MAX_SHOTS
+        }
+    );
+    p.observation.estimator = Estimator::Shots {
+        shots: u64::MAX,
+        readout_error: 0.0,
+    };
+    assert!(matches!(check_err(&p), QenvError::InvalidShots { .. }));
+    let mut identity = base.clone();
+    identity.observation.observables = vec!["X".into(), "I".into()];
+    identity.observation.mask = crate::Mask::None;
+    assert_eq!(
+        check_err(&identity),
+        QenvError::IdentityObservable { label: "I".into() }
+    );
     p.observation.estimator = Estimator::Shots {
         shots: 10,
         readout_error: 0.6,

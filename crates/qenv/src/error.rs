@@ -48,8 +48,8 @@ pub enum QenvError {
     /// `step` was called before the first `reset`.
     #[error("step called before reset")]
     NotReset,
-    /// The perturbation strength is negative or not finite.
-    #[error("perturbation strength d = {delta} must be finite and >= 0")]
+    /// The perturbation strength is negative, not finite, or above [`crate::MAX_DELTA`].
+    #[error("perturbation strength d = {delta} must lie in [0, {max}]", max = crate::MAX_DELTA)]
     InvalidDelta {
         /// The rejected value.
         delta: f64,
@@ -78,9 +78,21 @@ pub enum QenvError {
         /// The rejected value.
         fraction: f64,
     },
-    /// A finite-shot estimator with zero shots.
-    #[error("the number of shots must be at least 1")]
-    ZeroShots,
+    /// A finite-shot estimator with zero shots or more than [`crate::MAX_SHOTS`].
+    #[error("{shots} shots per expectation: must be in 1..={max}")]
+    InvalidShots {
+        /// The rejected count.
+        shots: u64,
+        /// The largest accepted count.
+        max: u64,
+    },
+    /// An observable that is the identity: its expectation is 1 on every state, so it
+    /// carries no information.
+    #[error("observable `{label}` is the identity, whose expectation is always 1")]
+    IdentityObservable {
+        /// The label as given.
+        label: String,
+    },
     /// The readout error probability is outside [0, 1/2].
     #[error("readout error {value} must lie in [0, 0.5]")]
     InvalidReadoutError {

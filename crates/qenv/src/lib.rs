@@ -128,11 +128,11 @@ pub use control::{ControlEnv, PropagatorKinds};
 pub use env::{Env, EnvSpec, Privileged, Step, StepInfo};
 pub use error::{QenvError, Result};
 pub use observation::{
-    Estimator, FinalMeasurement, Mask, Measurement, ObservationModel, ObservationParams,
+    Estimator, FinalMeasurement, MAX_SHOTS, Mask, Measurement, ObservationModel, ObservationParams,
 };
 pub use params::{
-    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DENSE_QUBITS, MAX_DEPTH, MatrixSpec,
-    PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
+    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DELTA, MAX_DENSE_QUBITS, MAX_DEPTH,
+    MatrixSpec, PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
 };
 pub use presets::TwoQubitObservables;
 pub use reward::{ObservedEnergyReward, RewardInput, RewardModel, StateTransferReward};

@@ -44,6 +44,12 @@ pub enum Mask {
     },
 }
 
+/// The largest number of shots per expectation a finite-shot estimator accepts: `10^12`,
+/// beyond any experiment (days of device time per expectation at a megahertz shot rate),
+/// and small enough that the shot counters of long runs stay far from overflow (they
+/// saturate regardless).
+pub const MAX_SHOTS: u64 = 1_000_000_000_000;
+
 /// How real coordinates are estimated.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -166,6 +172,16 @@ impl ObservationParams {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        if let Some((label, _)) = self
+            .observables
+            .iter()
+            .zip(&strings)
+            .find(|(_, s)| s.weight() == 0)
+        {
+            return Err(QenvError::IdentityObservable {
+                label: label.clone(),
+            });
+        }
         let m = strings.len();
         let real = match &self.mask {
             Mask::None => vec![true; m],
@@ -201,8 +217,11 @@ impl ObservationParams {
                 shots,
                 readout_error,
             } => {
-                if shots == 0 {
-                    return Err(QenvError::ZeroShots);
+                if shots == 0 || shots > MAX_SHOTS {
+                    return Err(QenvError::InvalidShots {
+                        shots,
+                        max: MAX_SHOTS,
+                    });
                 }
                 if !(0.0..=0.5).contains(&readout_error) {
                     return Err(QenvError::InvalidReadoutError {

@@ -20,6 +20,11 @@ pub const MAX_DENSE_QUBITS: usize = 12;
 /// experiment, small enough that per-trajectory buffers of `2 p` entries always fit.
 pub const MAX_DEPTH: usize = 1 << 20;
 
+/// The largest perturbation strength `d` accepted: the paper's range is `[0, 2]`; far
+/// beyond `d = 10^3` the perturbation `d H~` (entries of order `d`) swamps any control and
+/// the durations' phases lose all precision.
+pub const MAX_DELTA: f64 = 1e3;
+
 /// What to do with an action outside `[action_low, action_high]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -383,7 +388,7 @@ impl EnvParams {
         if n == 0 || n > max {
             return Err(QenvError::InvalidQubitCount { n_qubits: n, max });
         }
-        if !(self.delta.is_finite() && self.delta >= 0.0) {
+        if !(self.delta.is_finite() && (0.0..=MAX_DELTA).contains(&self.delta)) {
             return Err(QenvError::InvalidDelta { delta: self.delta });
         }
         if let Some(low) = self.delta_low {

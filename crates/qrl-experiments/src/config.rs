@@ -353,17 +353,39 @@ impl ExperimentConfig {
                 "must be non-empty and use only letters, digits, '-', '_' and '.'",
             ));
         }
-        if !(self.env.delta.is_finite() && self.env.delta >= 0.0) {
+        if !(self.env.delta.is_finite() && (0.0..=qenv::MAX_DELTA).contains(&self.env.delta)) {
             return Err(ExperimentError::invalid(
                 "env.delta",
-                format!("must be finite and >= 0, got {}", self.env.delta),
+                format!(
+                    "must be finite and in [0, {}], got {}",
+                    qenv::MAX_DELTA,
+                    self.env.delta
+                ),
             ));
         }
         self.train.validate()?;
+        if self.eval.trajectories == 0 {
+            return Err(ExperimentError::invalid("eval.trajectories", "must be > 0"));
+        }
         if self.eval.batch == 0 {
             return Err(ExperimentError::invalid("eval.batch", "must be > 0"));
         }
-        self.agent.check()?;
+        let agent = self.agent.check()?;
+        // The environment, and the agent for it: everything a run would refuse later is
+        // refused here, before any file is written.
+        let env = crate::envs::env_config(&self.env)?;
+        let spec = env.spec();
+        if let Err(td3::Td3Error::EpisodeTooLong { len, history_len }) =
+            agent.check_episode_len(spec.horizon)
+        {
+            return Err(ExperimentError::invalid(
+                "env.p",
+                format!(
+                    "trajectories of {len} steps (2p) do not fit agent.history_len = {history_len}, which agent.batching = \"episodes\" needs: lower env.p, raise agent.history_len, or use agent.batching = \"windows\""
+                ),
+            ));
+        }
+        td3::Agent::check_dims(&agent, spec.obs_dim, spec.act_dim)?;
         Ok(())
     }
 }
@@ -387,7 +409,7 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<()> {
             message: format!("`{assignment}` has an empty key"),
         });
     }
-    let value = parse_value(raw);
+    let value = parse_value(raw)?;
     let mut parts: Vec<&str> = key.split('.').collect();
     // The invariant above (no empty part) guarantees at least one element.
     let last = parts.pop().expect("split yields at least one part");
@@ -410,14 +432,28 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<()> {
     Ok(())
 }
 
-fn parse_value(raw: &str) -> toml::Value {
+fn parse_value(raw: &str) -> Result<toml::Value> {
     let doc = format!("v = {raw}");
     match toml::from_str::<toml::Table>(&doc) {
-        Ok(mut t) => t
+        Ok(mut t) => Ok(t
             .remove("v")
-            .unwrap_or_else(|| toml::Value::String(raw.to_owned())),
-        Err(_) => toml::Value::String(raw.to_owned()),
+            .unwrap_or_else(|| toml::Value::String(raw.to_owned()))),
+        // An integer TOML cannot hold (beyond i64) would otherwise become a string and be
+        // reported as "invalid type: string".
+        Err(_) if looks_like_integer(raw) => Err(ExperimentError::Config {
+            origin: "--set".to_owned(),
+            message: format!(
+                "`{raw}` is outside the 64-bit integer range (at most {})",
+                i64::MAX
+            ),
+        }),
+        Err(_) => Ok(toml::Value::String(raw.to_owned())),
     }
+}
+
+fn looks_like_integer(raw: &str) -> bool {
+    let digits = raw.strip_prefix(['-', '+']).unwrap_or(raw).replace('_', "");
+    !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit())
 }
 
 #[cfg(test)]
@@ -464,6 +500,42 @@ mod tests {
         config.set_test_strength(0.1).unwrap();
         assert_eq!(kept(&config), (0.1, None, None));
         assert_eq!(config.env.strength_label(), "0.1");
+    }
+
+    proptest::proptest! {
+        /// Arbitrary configuration text and overrides parse or are typed errors; they never
+        /// panic.
+        #[test]
+        fn arbitrary_text_and_overrides_never_panic(
+            text in "\\PC{0,200}",
+            key in "[a-z_.]{0,20}",
+            value in "[-+0-9a-zA-Z_.\\[\\], \"=]{0,30}",
+        ) {
+            let _ = ExperimentConfig::from_toml_str("t", &text, &[]);
+            let preset = crate::presets::base_text("single_qubit_quick").unwrap();
+            let _ = ExperimentConfig::from_toml_str("t", preset, &[format!("{key}={value}")]);
+            let mut t = toml::Table::new();
+            let _ = apply_override(&mut t, &format!("{key}={value}"));
+        }
+    }
+
+    #[test]
+    fn large_integers_are_named_not_mistaken_for_strings() {
+        let mut t = toml::Table::new();
+        let e = apply_override(&mut t, "env.shots=18446744073709551616").unwrap_err();
+        assert!(e.to_string().contains("64-bit integer range"), "{e}");
+        apply_override(&mut t, "env.observables=X1").unwrap();
+        assert_eq!(t["env"]["observables"].as_str(), Some("X1"));
+    }
+
+    #[test]
+    fn moved_loop_settings_name_their_new_key() {
+        for key in ["start_steps", "update_after", "update_every"] {
+            let e = crate::presets::load_with("two_qubit_quick", &[&format!("agent.{key}=5")])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("train.{key}")), "{e}");
+        }
     }
 
     #[test]

@@ -37,6 +37,7 @@ fn observable_list(spec: &str) -> Result<Vec<String>> {
 /// The unchecked environment parameters a section describes: the preset's values with the
 /// section's overrides applied.
 pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
+    check_keys_apply(section)?;
     let d = section.delta;
     let spec = section.observables.as_deref();
     // A two-qubit spec that names a set picks it; any other spec is an explicit list below.
@@ -88,6 +89,15 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         }
     }
     if let Some(shots) = section.shots {
+        if shots == 0 || shots > qenv::MAX_SHOTS {
+            return Err(ExperimentError::invalid(
+                "env.shots",
+                format!(
+                    "{shots} shots per expectation: must be in 1..={}",
+                    qenv::MAX_SHOTS
+                ),
+            ));
+        }
         params.observation.estimator = qenv::Estimator::Shots {
             shots,
             readout_error: section.readout_error.unwrap_or(0.0),
@@ -169,6 +179,29 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     Ok(params)
 }
 
+/// Refuses keys the section's preset does not read, so a setting is never accepted and
+/// silently ignored (`env.n_qubits` on the one-qubit task, say).
+fn check_keys_apply(section: &EnvSection) -> Result<()> {
+    let preset = section.preset;
+    let name = serde_json::to_value(preset)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default();
+    let not_here = |key: &str, which: &str| {
+        Err(ExperimentError::invalid(
+            key,
+            format!("does not apply to env.preset = \"{name}\" (only to {which})"),
+        ))
+    };
+    if section.n_qubits.is_some() && !matches!(preset, EnvPreset::Qaoa | EnvPreset::SpinChain) {
+        return not_here("env.n_qubits", "qaoa and spin_chain");
+    }
+    if section.instance_seed.is_some() && preset != EnvPreset::Qaoa {
+        return not_here("env.instance_seed", "qaoa");
+    }
+    Ok(())
+}
+
 /// The checked environment configuration a section describes.
 pub fn env_config(section: &EnvSection) -> Result<qenv::EnvConfig> {
     Ok(env_params(section)?.check()?)
@@ -200,9 +233,9 @@ mod tests {
             .collect();
         assert!(strengths.iter().all(|d| (0.1..0.2).contains(d)));
         assert!(strengths.iter().any(|&d| d != strengths[0]));
-        // The lower end above the upper one: qenv's typed error, named in the message.
-        let bad = load(&["env.delta=0.2", "env.delta_low=0.3"]).unwrap();
-        let err = env_config(&bad.env).unwrap_err();
+        // The lower end above the upper one: qenv's typed error, named in the message, when
+        // the configuration is loaded.
+        let err = load(&["env.delta=0.2", "env.delta_low=0.3"]).unwrap_err();
         assert!(err.to_string().contains("[0.3, 0.2]"), "{err}");
         // The law's power reaches qenv: same seeds, strengths mapped by u -> u^(1/2).
         let skewed = load(&["env.delta=0.2", "env.delta_low=0.1", "env.delta_power=2"]).unwrap();
@@ -213,14 +246,30 @@ mod tests {
             assert!((env.strength() - (0.1 + 0.1 * u.sqrt())).abs() < 1e-12);
         }
         // A power without a spread is refused, naming the key.
-        let lone = load(&["env.delta=0.2", "env.delta_power=2"]).unwrap();
-        let err = env_config(&lone.env).unwrap_err();
+        let err = load(&["env.delta=0.2", "env.delta_power=2"]).unwrap_err();
         assert!(err.to_string().contains("delta_power"), "{err}");
         // The model-based baselines work at one strength and say so.
         let opts =
             crate::baselines::BaselineOptions::new(crate::baselines::BaselineMethod::RobustGrape);
         let err = crate::baselines::run(&config, &opts).unwrap_err();
         assert!(err.to_string().contains("env.delta_low"), "{err}");
+    }
+
+    #[test]
+    fn keys_a_preset_does_not_read_are_refused() {
+        for (preset, set, key) in [
+            ("single_qubit_quick", "env.n_qubits=3", "env.n_qubits"),
+            ("two_qubit_quick", "env.n_qubits=2", "env.n_qubits"),
+            (
+                "two_qubit_quick",
+                "env.instance_seed=3",
+                "env.instance_seed",
+            ),
+        ] {
+            let e = presets::load_with(preset, &[set]).unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains("does not apply"), "{e}");
+        }
+        assert!(presets::load_with("qaoa6_quick", &["env.instance_seed=3"]).is_ok());
     }
 
     #[test]
@@ -243,9 +292,14 @@ mod tests {
             let err = params(preset, &[bad]).unwrap_err();
             assert!(err.to_string().contains("env.observables"), "{err}");
         }
-        // A malformed Pauli string is qenv's typed error when the environment is built.
-        let odd = params("single_qubit_quick", &["env.observables=\"X, Q\""]).unwrap();
-        assert!(odd.check().is_err());
+        // A malformed Pauli string, or the identity, is qenv's typed error when the
+        // configuration is loaded.
+        for bad in ["env.observables=\"X, Q\"", "env.observables=I"] {
+            let err = params("single_qubit_quick", &[bad])
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("observable"), "{bad}: {err}");
+        }
     }
 
     #[test]
@@ -268,14 +322,13 @@ mod tests {
         assert_eq!(scaled.action_scale, 0.1);
         assert!((scaled.applied_duration(0, 2.0) - (ramp[0] + 0.2)).abs() < 1e-15);
         assert_eq!(params(&[]).unwrap().action_scale, 1.0);
-        let zero = params(&["env.action_scale=0"]).unwrap();
         assert!(
-            zero.check().is_err(),
-            "a zero scale is refused when checked"
+            params(&["env.action_scale=0"]).is_err(),
+            "a zero scale is refused when loaded"
         );
-        // A list of the wrong length is qenv's typed error at check time.
-        let short = params(&["env.action_offset=[0.1, 0.2]"]).unwrap();
-        assert!(short.check().is_err());
+        // A list of the wrong length is qenv's typed error when loaded.
+        let err = params(&["env.action_offset=[0.1, 0.2]"]).unwrap_err();
+        assert!(err.to_string().contains("action offsets"), "{err}");
     }
 
     #[test]

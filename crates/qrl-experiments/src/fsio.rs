@@ -17,11 +17,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = dir {
         fs::create_dir_all(dir).map_err(|e| ExperimentError::io("creating directory", dir, e))?;
     }
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".to_owned());
-    let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
+    let tmp = temporary_for(path);
     let result = (|| {
         let mut f = fs::File::create(&tmp).map_err(|e| ExperimentError::io("creating", &tmp, e))?;
         f.write_all(bytes)
@@ -35,6 +31,121 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         let _ = fs::remove_file(&tmp);
     }
     result
+}
+
+/// The temporary name [`write_atomic`] and [`replace_atomically`] use for `path`: hidden,
+/// tagged with the process id, and keeping the extension (plot backends pick their format
+/// by it).
+fn temporary_for(path: &Path) -> PathBuf {
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".to_owned());
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    path.with_file_name(format!(".{file_name}{TMP_TAG}{}{ext}", std::process::id()))
+}
+
+/// The marker of temporary files in their names.
+const TMP_TAG: &str = ".tmp-";
+
+/// Lets `write` create the file at a temporary path beside `path`, then renames it over
+/// `path` (after an fsync): the file appears complete or not at all. For writers that
+/// insist on a path of their own (plot backends).
+///
+/// # Errors
+/// `write`'s error, or the IO error of syncing or renaming (the temporary file is removed).
+pub fn replace_atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(dir) = dir {
+        fs::create_dir_all(dir).map_err(|e| ExperimentError::io("creating directory", dir, e))?;
+    }
+    let tmp = temporary_for(path);
+    let result = write(&tmp).and_then(|()| {
+        fs::File::open(&tmp)
+            .and_then(|f| f.sync_all())
+            .map_err(|e| ExperimentError::io("syncing", &tmp, e))?;
+        fs::rename(&tmp, path).map_err(|e| ExperimentError::io("renaming into", path, e))
+    });
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// Removes the temporary files of writes that a kill interrupted (`.<name>.tmp-<pid>...`)
+/// from `dir`. Call it only while holding the directory's [`RunLock`]: then no other
+/// process is writing there.
+///
+/// # Errors
+/// The IO error of reading the directory or removing a file.
+pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+    let entries =
+        fs::read_dir(dir).map_err(|e| ExperimentError::io("reading directory", dir, e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| ExperimentError::io("reading directory", dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.contains(TMP_TAG) {
+            let path = entry.path();
+            fs::remove_file(&path).map_err(|e| ExperimentError::io("removing", &path, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// Exclusive ownership of a run directory for the life of a process: an advisory lock on
+/// its `.lock` file (which holds the owner's process id). The operating system releases the
+/// lock when the process ends, however it ends (a kill included), so a lock left by a dead
+/// process is never in the way; the file itself may stay.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: fs::File,
+}
+
+impl RunLock {
+    /// The lock file's name inside a run directory.
+    pub const FILE: &'static str = ".lock";
+
+    /// Takes the lock of `dir` (which must exist), or fails at once if another process
+    /// holds it.
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`] naming the directory and the holder's process id
+    /// when it is in use; IO errors.
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        let path = dir.join(Self::FILE);
+        let mut file = fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| ExperimentError::io("opening", &path, e))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                let holder = fs::read_to_string(&path).unwrap_or_default();
+                return Err(ExperimentError::invalid(
+                    "--out",
+                    format!(
+                        "run directory `{}` is in use by another qrl process (pid {}); wait for it to finish or choose another directory",
+                        dir.display(),
+                        holder.trim()
+                    ),
+                ));
+            }
+            Err(fs::TryLockError::Error(e)) => {
+                return Err(ExperimentError::io("locking", &path, e));
+            }
+        }
+        file.set_len(0)
+            .and_then(|()| file.write_all(std::process::id().to_string().as_bytes()))
+            .and_then(|()| file.flush())
+            .map_err(|e| ExperimentError::io("writing", &path, e))?;
+        Ok(Self { _file: file })
+    }
 }
 
 /// Reads a whole file, naming the path in the error.

@@ -225,16 +225,24 @@ impl Figure for Histogram<'_> {
 }
 
 /// Renders `figure` to `<stem>.png` and `<stem>.svg`; returns both paths.
+///
+/// Each file is drawn into a temporary file beside it and renamed into place, like every
+/// other file the crate writes ([`crate::fsio::write_atomic`]): a kill never leaves a
+/// truncated plot.
 fn render(stem: &Path, figure: &impl Figure) -> Result<Vec<PathBuf>> {
     register_font();
     let png = with_suffix(stem, "png");
     let svg = with_suffix(stem, "svg");
-    figure
-        .draw(&BitMapBackend::new(&png, (900, 560)).into_drawing_area())
-        .map_err(|e| plot_err(&png, e))?;
-    figure
-        .draw(&SVGBackend::new(&svg, (900, 560)).into_drawing_area())
-        .map_err(|e| plot_err(&svg, e))?;
+    crate::fsio::replace_atomically(&png, |tmp| {
+        figure
+            .draw(&BitMapBackend::new(tmp, (900, 560)).into_drawing_area())
+            .map_err(|e| plot_err(&png, e))
+    })?;
+    crate::fsio::replace_atomically(&svg, |tmp| {
+        figure
+            .draw(&SVGBackend::new(tmp, (900, 560)).into_drawing_area())
+            .map_err(|e| plot_err(&svg, e))
+    })?;
     Ok(vec![png, svg])
 }
 

@@ -176,16 +176,17 @@ mod tests {
             err.contains("sometimes") && err.contains("episodes"),
             "{err}"
         );
-        // Episodes longer than the history are refused before any training.
+        // Episodes longer than the history are refused when the configuration is loaded,
+        // naming both keys.
         let spec = crate::envs::env_config(&cfg.env).unwrap().spec().clone();
         assert!(crate::run::build_agent(&cfg, &spec).is_ok());
         let mut short = set("episodes");
         short.push(format!("agent.history_len={}", spec.horizon - 1));
-        let cfg = load("single_qubit_quick", &short).unwrap();
-        let err = crate::run::build_agent(&cfg, &spec)
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("history_len"), "{err}");
+        let err = load("single_qubit_quick", &short).unwrap_err().to_string();
+        assert!(
+            err.contains("env.p") && err.contains("history_len"),
+            "{err}"
+        );
     }
 
     #[test]

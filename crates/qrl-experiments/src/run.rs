@@ -41,9 +41,12 @@ pub struct TrainOptions {
     pub verbosity: Verbosity,
     /// Evaluate the trained policy (and the sanity baselines) at the end.
     pub evaluate: bool,
-    /// Stop after this many trajectories in this session (a checkpoint is written), as if
-    /// the process had been killed; used by tests and for time-boxed sessions.
+    /// Stop after this many trajectories in this invocation (a checkpoint is written), as if
+    /// the process had been killed; used by tests and for time-boxed jobs.
     pub stop_after: Option<usize>,
+    /// With [`TrainOptions::resume`]: when the run stopped before its first checkpoint,
+    /// train it again from the start in the same directory (otherwise that is an error).
+    pub restart: bool,
 }
 
 impl TrainOptions {
@@ -55,6 +58,7 @@ impl TrainOptions {
             verbosity: Verbosity::Normal,
             evaluate: true,
             stop_after: None,
+            restart: false,
         }
     }
 }
@@ -83,7 +87,7 @@ pub struct TrainOutcome {
     pub updates: u64,
     /// Measurement shots consumed during training.
     pub shots: u64,
-    /// Wall-clock seconds of training, summed over sessions.
+    /// Wall-clock seconds of training, summed over resumed invocations.
     pub wall_s: f64,
     /// The last epoch's mean metric.
     pub last_epoch_metric: Option<f64>,
@@ -120,11 +124,12 @@ pub fn build_agent(config: &ExperimentConfig, spec: &qenv::EnvSpec) -> Result<td
 /// Trains (or resumes) the run described by `config` in `opts.run_dir`.
 pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome> {
     let paths = RunPaths::new(&opts.run_dir);
+    // Everything that can be refused is refused before a file is touched.
+    config.validate()?;
     let env_cfg = envs::env_config(&config.env)?;
     let spec = env_cfg.spec().clone();
     let env = qenv::ControlEnv::new(env_cfg.clone())?;
     let config_text = config.to_toml_string()?;
-
     let loop_config = config.train.trainer_config()?;
     let fresh = |env| -> Result<Trainer> {
         Ok(Trainer::new(
@@ -134,8 +139,10 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             config.seed,
         )?)
     };
-    let (mut trainer, log_keep) = if opts.resume {
+    let (mut trainer, log_keep, _lock) = if opts.resume {
         refuse_old_layout(&paths)?;
+        let lock = fsio::RunLock::acquire(&paths.root)?;
+        fsio::remove_stale_temporaries(&paths.root)?;
         let saved_text = fsio::read_to_string(&paths.config())?;
         let saved = ExperimentConfig::from_toml_str(
             &paths.config().display().to_string(),
@@ -174,15 +181,24 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             (
                 Trainer::restore(env, &ck, loop_config.clone(), config.seed)?,
                 Some(log_bytes),
+                lock,
             )
-        } else {
-            // Killed before its first checkpoint: start over in the same directory.
+        } else if opts.restart {
+            // Stopped before its first checkpoint, and asked to start over in place.
             if extended {
                 fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
             }
-            (fresh(env)?, Some(0))
+            (fresh(env)?, Some(0), lock)
+        } else {
+            return Err(ExperimentError::Malformed {
+                path: paths.checkpoint(),
+                message: "missing: the run stopped before its first checkpoint, so there is nothing to continue; pass --restart to train it again from the start in the same directory".to_owned(),
+            });
         }
     } else {
+        let trainer = fresh(env)?;
+        fsio::create_dir_all(&paths.root)?;
+        let lock = fsio::RunLock::acquire(&paths.root)?;
         if paths.config().exists() {
             return Err(ExperimentError::invalid(
                 "--out",
@@ -192,9 +208,8 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
                 ),
             ));
         }
-        fsio::create_dir_all(&paths.root)?;
         fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
-        (fresh(env)?, Some(0))
+        (trainer, Some(0), lock)
     };
 
     let metric_name = envs::metric_name(&config.env);
@@ -206,21 +221,21 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         opts.verbosity,
         metric_name,
     );
-    let session_budget = opts.stop_after.unwrap_or(usize::MAX);
-    let mut session_done = 0usize;
+    let budget = opts.stop_after.unwrap_or(usize::MAX);
+    let mut done_now = 0usize;
     let chunk = if config.train.checkpoint_every == 0 {
         usize::MAX
     } else {
         config.train.checkpoint_every
     };
-    while !trainer.is_finished() && session_done < session_budget {
-        let n = chunk.min(session_budget - session_done);
+    while !trainer.is_finished() && done_now < budget {
+        let n = chunk.min(budget - done_now);
         let before = trainer.state().trajectories_done;
         {
             let mut observers: [&mut dyn Observer; 3] = [&mut log, &mut csv, &mut progress];
             trainer.run(n, &mut observers)?;
         }
-        session_done += trainer.state().trajectories_done - before;
+        done_now += trainer.state().trajectories_done - before;
         save_checkpoint(&trainer, &paths, &mut log)?;
     }
     progress.finish();
@@ -299,6 +314,25 @@ fn malformed(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
         path: path.to_owned(),
         message: e.to_string(),
     }
+}
+
+/// Checks that the run in `run_dir` was made with exactly `config` (a sweep skips a
+/// finished job only then).
+///
+/// # Errors
+/// [`ExperimentError::ResumeMismatch`] naming the first differing line; the errors of
+/// reading the saved configuration.
+pub fn check_same_run(run_dir: &Path, config: &ExperimentConfig) -> Result<()> {
+    let paths = RunPaths::new(run_dir);
+    let text = fsio::read_to_string(&paths.config())?;
+    let saved = ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
+    if &saved != config {
+        return Err(ExperimentError::ResumeMismatch {
+            path: paths.root.clone(),
+            detail: first_difference(&saved.to_toml_string()?, &config.to_toml_string()?),
+        });
+    }
+    Ok(())
 }
 
 /// Refuses a run directory of the earlier layout (`checkpoint.bin`, `policy.ckpt`) with a

@@ -9,11 +9,20 @@
 //! ```
 //!
 //! Jobs are numbered in a fixed order (keys sorted, last key fastest), so every shard of a
-//! job array computes the same list and takes the jobs `i` with `i % count == index`.
+//! job array computes the same list and takes the jobs `i` with `i % count == index`. A
+//! job is built from its index alone ([`SweepSpec::job`]), so listing or running one shard
+//! of a huge grid never builds the others.
+//!
+//! A job's name, also its run directory's, is the base name followed by `_<key><value>`
+//! for each grid key (the last part of a dotted key). Where that cannot tell two jobs apart
+//! (a value holding characters a directory name cannot, such as the comma and space of
+//! `"X1,Z2"` and `"X1 Z2"`, or an underscore), the name ends in `-h` and the first 8 hex
+//! digits of the SHA-256 of the job's assignments, so names are always injective.
 
 use std::collections::BTreeMap;
 
 use serde::Deserialize;
+use sha2::{Digest, Sha256};
 
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
@@ -84,26 +93,77 @@ impl Shard {
         Self::new(index, count).map_err(|_| bad())
     }
 
-    /// The shard of a Slurm job array (`SLURM_ARRAY_TASK_ID`, `SLURM_ARRAY_TASK_COUNT`),
-    /// when those variables are set.
+    /// The shard of a Slurm job array, from `SLURM_ARRAY_TASK_ID`, `_COUNT`, `_MIN`, `_MAX`
+    /// and `_STEP` (1 when absent): the shard is the position of the task's id in the array
+    /// `MIN, MIN + STEP, ..., MAX`, of `COUNT` shards. `None` when `SLURM_ARRAY_TASK_ID` is
+    /// unset.
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`] naming the variable when one is missing, not a
+    /// number, or inconsistent with the others (an id outside the array or off its step, a
+    /// count that does not match `MIN`-`MAX` by `STEP`, as for arrays with gaps such as
+    /// `--array=1,3,7`, which cannot be mapped to shards: use `--array=0-N` or `--shard`).
     pub fn from_slurm_env() -> Result<Option<Self>> {
-        let (Ok(id), Ok(count)) = (
-            std::env::var("SLURM_ARRAY_TASK_ID"),
-            std::env::var("SLURM_ARRAY_TASK_COUNT"),
-        ) else {
+        Self::from_slurm_vars(|name| std::env::var(name).ok())
+    }
+
+    /// [`Shard::from_slurm_env`] with the variables read through `var`.
+    ///
+    /// # Errors
+    /// As [`Shard::from_slurm_env`].
+    pub fn from_slurm_vars(var: impl Fn(&str) -> Option<String>) -> Result<Option<Self>> {
+        const ID: &str = "SLURM_ARRAY_TASK_ID";
+        let Some(id) = var(ID) else {
             return Ok(None);
         };
-        // Slurm arrays may start at any id; with `--array=0-(N-1)` the id is the index.
-        let min = std::env::var("SLURM_ARRAY_TASK_MIN").unwrap_or_else(|_| "0".to_owned());
-        let parse = |name: &str, v: &str| {
+        let number = |name: &'static str, v: &str| {
             v.trim()
-                .parse::<usize>()
+                .parse::<u64>()
                 .map_err(|_| ExperimentError::invalid(name, format!("`{v}` is not a number")))
         };
-        let id = parse("SLURM_ARRAY_TASK_ID", &id)?;
-        let min = parse("SLURM_ARRAY_TASK_MIN", &min)?;
-        let count = parse("SLURM_ARRAY_TASK_COUNT", &count)?;
-        Self::parse(&format!("{}/{count}", id.saturating_sub(min))).map(Some)
+        let required = |name: &'static str| {
+            let v = var(name).ok_or_else(|| {
+                ExperimentError::invalid(
+                    name,
+                    format!("is not set, but {ID} is: the job-array variables are inconsistent"),
+                )
+            })?;
+            number(name, &v)
+        };
+        let id = number(ID, &id)?;
+        let count = required("SLURM_ARRAY_TASK_COUNT")?;
+        let min = required("SLURM_ARRAY_TASK_MIN")?;
+        let max = required("SLURM_ARRAY_TASK_MAX")?;
+        let step = match var("SLURM_ARRAY_TASK_STEP") {
+            Some(v) => number("SLURM_ARRAY_TASK_STEP", &v)?,
+            None => 1,
+        };
+        let inconsistent =
+            |name: &'static str, why: String| Err(ExperimentError::invalid(name, why));
+        if step == 0 {
+            return inconsistent("SLURM_ARRAY_TASK_STEP", "must be > 0".to_owned());
+        }
+        if min > max || id < min || id > max {
+            return inconsistent(ID, format!("{id} is outside the array {min}-{max}"));
+        }
+        if (id - min) % step != 0 {
+            return inconsistent(ID, format!("{id} is not on the array {min}-{max}:{step}"));
+        }
+        if count != (max - min) / step + 1 {
+            return inconsistent(
+                "SLURM_ARRAY_TASK_COUNT",
+                format!(
+                    "{count} tasks do not make the array {min}-{max}:{step} (arrays with gaps, such as --array=1,3,7, cannot be mapped to shards: use --array=0-N or --shard K/N)"
+                ),
+            );
+        }
+        let to_usize = |v: u64| usize::try_from(v).unwrap_or(usize::MAX);
+        Self::new(to_usize((id - min) / step), to_usize(count)).map(Some)
+    }
+
+    /// The job indices of this shard among `total` jobs, in order, without building them.
+    pub fn indices(&self, total: usize) -> impl Iterator<Item = usize> {
+        (self.index..total).step_by(self.count)
     }
 
     /// Whether job `i` belongs to this shard.
@@ -129,60 +189,89 @@ impl SweepSpec {
         Ok(spec)
     }
 
-    /// All jobs, in their fixed order, each configuration resolved and validated.
-    pub fn jobs(&self) -> Result<Vec<SweepJob>> {
+    /// The number of jobs (the product of the grid's value counts).
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`] for an empty grid key or a count beyond `usize`.
+    pub fn job_count(&self) -> Result<usize> {
         if let Some((key, _)) = self.grid.iter().find(|(_, v)| v.is_empty()) {
             return Err(ExperimentError::invalid(
                 format!("grid.{key}"),
                 "needs at least one value",
             ));
         }
-        let keys: Vec<&String> = self.grid.keys().collect();
-        let total = self
-            .grid
+        self.grid
             .values()
             .try_fold(1usize, |acc, v| acc.checked_mul(v.len()))
-            .ok_or_else(|| ExperimentError::invalid("grid", "too many jobs"))?;
+            .ok_or_else(|| ExperimentError::invalid("grid", "too many jobs"))
+    }
+
+    /// Job `index` alone, its configuration resolved and validated.
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`] for an index beyond [`SweepSpec::job_count`]; the
+    /// configuration's error naming the key.
+    pub fn job(&self, index: usize) -> Result<SweepJob> {
+        let total = self.job_count()?;
+        if index >= total {
+            return Err(ExperimentError::invalid(
+                "job",
+                format!("{index} is beyond the sweep's {total} jobs"),
+            ));
+        }
         let base_name = crate::presets::load(&self.base, &self.set)?.name;
-        let mut jobs = Vec::with_capacity(total);
-        for index in 0..total {
-            let mut rem = index;
-            let mut assignments = Vec::with_capacity(keys.len());
-            let mut suffix = String::new();
-            for key in keys.iter().rev() {
-                let values = &self.grid[*key];
-                let v = &values[rem % values.len()];
-                rem /= values.len();
-                assignments.push(format!("{key}={v}"));
-                let short = key.rsplit('.').next().unwrap_or(key);
-                let shown = match v {
-                    toml::Value::String(s) => s.clone(),
-                    other => other.to_string(),
-                };
-                suffix = format!("_{short}{shown}{suffix}");
-            }
-            assignments.reverse();
-            let name: String = format!("{base_name}{suffix}")
+        let mut rem = index;
+        let mut assignments = Vec::with_capacity(self.grid.len());
+        let mut parts = Vec::with_capacity(self.grid.len());
+        let mut lossless = true;
+        for (key, values) in self.grid.iter().rev() {
+            let v = &values[rem % values.len()];
+            rem /= values.len();
+            assignments.push(format!("{key}={v}"));
+            let short = key.rsplit('.').next().unwrap_or(key);
+            let shown = match v {
+                toml::Value::String(s) => s.clone(),
+                other => other.to_string(),
+            };
+            let safe: String = shown
                 .chars()
                 .map(|c| {
-                    if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                    if c.is_ascii_alphanumeric() || "-.".contains(c) {
                         c
                     } else {
                         '-'
                     }
                 })
                 .collect();
-            let mut overrides = self.set.clone();
-            overrides.extend(assignments);
-            overrides.push(format!("name=\"{name}\""));
-            let config = crate::presets::load(&self.base, &overrides)?;
-            jobs.push(SweepJob {
-                index,
-                name,
-                config,
-            });
+            lossless &= safe == shown && !safe.is_empty();
+            parts.push(format!("_{short}{safe}"));
         }
-        Ok(jobs)
+        assignments.reverse();
+        parts.reverse();
+        let mut name = format!("{base_name}{}", parts.concat());
+        if !lossless {
+            let digest = Sha256::digest(assignments.join("\n").as_bytes());
+            let hex: String = digest.iter().take(4).map(|b| format!("{b:02x}")).collect();
+            name.push_str(&format!("-h{hex}"));
+        }
+        let mut overrides = self.set.clone();
+        overrides.extend(assignments);
+        overrides.push(format!("name=\"{name}\""));
+        let config = crate::presets::load(&self.base, &overrides)?;
+        Ok(SweepJob {
+            index,
+            name,
+            config,
+        })
+    }
+
+    /// All jobs, in their fixed order, each configuration resolved and validated (for small
+    /// grids; [`SweepSpec::job`] builds one).
+    ///
+    /// # Errors
+    /// As [`SweepSpec::job`].
+    pub fn jobs(&self) -> Result<Vec<SweepJob>> {
+        (0..self.job_count()?).map(|i| self.job(i)).collect()
     }
 }
 
@@ -226,6 +315,107 @@ mod tests {
             SweepSpec::from_toml_str("t", "base = \"qaoa6\"\n[grid]\nseed = [1]\n").unwrap();
         spec.grid.insert("seed".into(), vec![]);
         assert!(spec.jobs().unwrap_err().to_string().contains("grid.seed"));
+    }
+
+    #[test]
+    fn names_are_injective_where_values_lose_characters() {
+        let spec = SweepSpec::from_toml_str(
+            "t",
+            "base = \"two_qubit_quick\"\n[grid]\n\"env.observables\" = [\"X1,Z2\", \"X1 Z2\", \"O1\"]\n",
+        )
+        .unwrap();
+        let jobs = spec.jobs().unwrap();
+        let names: Vec<&str> = jobs.iter().map(|j| j.name.as_str()).collect();
+        assert!(
+            names[0].starts_with("two_qubit_quick_observablesX1-Z2-h"),
+            "{names:?}"
+        );
+        assert!(names[1].starts_with("two_qubit_quick_observablesX1-Z2-h"));
+        assert_ne!(names[0], names[1]);
+        assert_eq!(names[2], "two_qubit_quick_observablesO1");
+        assert_eq!(spec.job(1).unwrap().name, names[1]);
+        assert!(spec.job(3).is_err());
+    }
+
+    #[test]
+    fn a_huge_grid_lists_one_shard_without_building_the_rest() {
+        let values: Vec<String> = (0..16).map(|i| i.to_string()).collect();
+        let row = values.join(", ");
+        let text = format!(
+            "base = \"single_qubit_quick\"\n[grid]\nseed = [{row}]\n\"eval.seed\" = [{row}]\n\"train.trajectories\" = [{}]\n\"eval.trajectories\" = [{}]\n\"eval.batch\" = [{}]\n",
+            (1..=16)
+                .map(|i| i.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            (1..=16)
+                .map(|i| i.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            (1..=16)
+                .map(|i| i.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+        );
+        let spec = SweepSpec::from_toml_str("t", &text).unwrap();
+        let total = spec.job_count().unwrap();
+        assert_eq!(total, 1 << 20);
+        let shard = Shard::new(5, 1 << 18).unwrap();
+        let idx: Vec<usize> = shard.indices(total).collect();
+        assert_eq!(idx, vec![5, 5 + (1 << 18), 5 + (2 << 18), 5 + (3 << 18)]);
+        for i in idx {
+            assert_eq!(spec.job(i).unwrap().index, i);
+        }
+    }
+
+    fn slurm(vars: &[(&str, &str)]) -> Result<Option<Shard>> {
+        let vars: Vec<(String, String)> = vars
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        Shard::from_slurm_vars(|name| vars.iter().find(|(k, _)| k == name).map(|(_, v)| v.clone()))
+    }
+
+    #[test]
+    fn slurm_arrays_map_task_ids_to_shards_or_say_what_is_inconsistent() {
+        let full = |id: &str, count: &str, min: &str, max: &str, step: Option<&str>| {
+            let mut v = vec![
+                ("SLURM_ARRAY_TASK_ID", id),
+                ("SLURM_ARRAY_TASK_COUNT", count),
+                ("SLURM_ARRAY_TASK_MIN", min),
+                ("SLURM_ARRAY_TASK_MAX", max),
+            ];
+            if let Some(s) = step {
+                v.push(("SLURM_ARRAY_TASK_STEP", s));
+            }
+            slurm(&v)
+        };
+        assert_eq!(slurm(&[]).unwrap(), None);
+        assert_eq!(
+            full("3", "5", "0", "4", None).unwrap(),
+            Some(Shard::new(3, 5).unwrap())
+        );
+        // --array=10-14: ids start at 10.
+        assert_eq!(
+            full("10", "5", "10", "14", Some("1")).unwrap(),
+            Some(Shard::new(0, 5).unwrap())
+        );
+        // --array=0-4:2 runs ids 0, 2, 4: three shards, id 2 is the second, id 4 the third.
+        assert_eq!(
+            full("2", "3", "0", "4", Some("2")).unwrap(),
+            Some(Shard::new(1, 3).unwrap())
+        );
+        assert_eq!(
+            full("4", "3", "0", "4", Some("2")).unwrap(),
+            Some(Shard::new(2, 3).unwrap())
+        );
+        let err = |r: Result<Option<Shard>>| r.unwrap_err().to_string();
+        assert!(err(slurm(&[("SLURM_ARRAY_TASK_ID", "1")])).contains("SLURM_ARRAY_TASK_COUNT"));
+        assert!(err(full("1", "5", "2", "6", None)).contains("outside"));
+        assert!(err(full("3", "3", "0", "4", Some("2"))).contains("not on the array"));
+        // --array=1,3,7: count 3, min 1, max 7, no step that fits.
+        assert!(err(full("3", "3", "1", "7", None)).contains("gaps"));
+        assert!(err(full("x", "3", "0", "2", None)).contains("not a number"));
+        assert!(err(full("1", "2", "0", "1", Some("0"))).contains("STEP"));
     }
 
     #[test]

@@ -945,6 +945,16 @@ mod tests {
             prop_assert_eq!(&PauliString::parse(&p.sparse_label(), 7).unwrap(), &p);
             prop_assert_eq!(&PauliString::parse(&p.dense_label(), 7).unwrap(), &p);
         }
+
+        /// Any string, for any qubit count, parses or is a typed error; it never panics,
+        /// and what parses has the asked-for qubit count.
+        #[test]
+        fn arbitrary_labels_never_panic(label in "[ IXYZxyz0-9+-]{0,24}|\\PC{0,12}", n in 0usize..70) {
+            if let Ok(p) = PauliString::parse(&label, n) {
+                prop_assert_eq!(p.n_qubits(), n);
+            }
+            let _ = PauliString::parse_dense(&label);
+        }
     }
 
     #[test]

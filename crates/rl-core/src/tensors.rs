@@ -359,7 +359,9 @@ impl Tensors {
                 )
             })
             .collect();
-        safetensors::serialize(views, Some(metadata)).map_err(|e| RlError::tensors(e.to_string()))
+        let bytes = safetensors::serialize(views, Some(metadata))
+            .map_err(|e| RlError::tensors(e.to_string()))?;
+        canonical_header(&bytes)
     }
 
     /// Reads a file written by [`Tensors::to_bytes`] and checks its digest.
@@ -416,6 +418,39 @@ impl Tensors {
     }
 }
 
+/// The same file with its JSON header's keys (and the metadata's) in sorted order: the
+/// safetensors writer keeps the metadata in a hash map, whose order changes from run to
+/// run, and the same contents must give the same bytes.
+fn canonical_header(bytes: &[u8]) -> Result<Vec<u8>> {
+    let bad = || RlError::tensors("the safetensors writer produced an unreadable header");
+    let n = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .and_then(|n| usize::try_from(n).ok())
+        .ok_or_else(bad)?;
+    let header = bytes.get(8..8 + n).ok_or_else(bad)?;
+    let value: serde_json::Value = serde_json::from_slice(header).map_err(|_| bad())?;
+    fn sorted(v: serde_json::Value) -> serde_json::Value {
+        match v {
+            serde_json::Value::Object(m) => {
+                let m: BTreeMap<String, serde_json::Value> =
+                    m.into_iter().map(|(k, v)| (k, sorted(v))).collect();
+                serde_json::to_value(m).unwrap_or(serde_json::Value::Null)
+            }
+            other => other,
+        }
+    }
+    let mut text = serde_json::to_vec(&sorted(value)).map_err(|_| bad())?;
+    // The data section must start 8-byte aligned, as the writer pads.
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[8 + n..]);
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -450,6 +485,28 @@ mod tests {
         assert!(back.f32s("w", Some(&[3, 2])).is_err());
         assert!(back.u64s("w", None).is_err());
         assert!(back.f32s("missing", None).is_err());
+    }
+
+    #[test]
+    fn the_same_contents_give_the_same_bytes() {
+        let mut t = sample();
+        for k in 0..20 {
+            t.set_meta(format!("key{k}"), format!("value{k}"));
+        }
+        let first = t.to_bytes().unwrap();
+        for _ in 0..10 {
+            assert_eq!(t.clone().to_bytes().unwrap(), first);
+        }
+        assert_eq!(Tensors::from_bytes(&first).unwrap(), t.clone().tap_digest());
+    }
+
+    impl Tensors {
+        /// The set as read back: with its digest in the metadata.
+        fn tap_digest(mut self) -> Self {
+            let d = self.digest();
+            self.set_meta(DIGEST_KEY, d);
+            self
+        }
     }
 
     #[test]

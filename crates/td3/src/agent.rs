@@ -155,10 +155,17 @@ pub(crate) fn check_sizes(
 }
 
 impl Agent {
-    /// A fresh agent; weights and all later noise come from `ChaCha8Rng::seed_from_u64(seed)`.
-    /// Targets start as exact copies of the online networks.
-    pub fn new(config: Td3Config, obs_dim: usize, bounds: ActionBounds) -> Result<Self> {
-        bounds.check()?;
+    /// Checks, without allocating anything, that an agent of `config` can be built for
+    /// observations of `obs_dim` and actions of `act_dim` entries: sizes within limits, at
+    /// most `2^28` parameters, and a batch's history windows of at most `2^28` entries.
+    ///
+    /// # Errors
+    /// [`Td3Error::InvalidParameter`] naming the size or field.
+    pub fn check_dims(config: &Td3Config, obs_dim: usize, act_dim: usize) -> Result<()> {
+        let bounds = ActionBounds {
+            low: vec![-1.0; act_dim.min(MAX_DIM + 1)],
+            high: vec![1.0; act_dim.min(MAX_DIM + 1)],
+        };
         check_sizes(
             config.params(),
             obs_dim,
@@ -167,7 +174,7 @@ impl Agent {
         )?;
         let history = config.params().batch_size as u128
             * config.params().history_len as u128
-            * (obs_dim + bounds.dim()) as u128;
+            * (obs_dim + act_dim) as u128;
         if history > MAX_BATCH_HISTORY {
             return Err(Td3Error::InvalidParameter {
                 field: "batch_size",
@@ -175,6 +182,14 @@ impl Agent {
                 expected: "batch_size * history_len * (obs_dim + act_dim) <= 2^28",
             });
         }
+        Ok(())
+    }
+
+    /// A fresh agent; weights and all later noise come from `ChaCha8Rng::seed_from_u64(seed)`.
+    /// Targets start as exact copies of the online networks.
+    pub fn new(config: Td3Config, obs_dim: usize, bounds: ActionBounds) -> Result<Self> {
+        bounds.check()?;
+        Self::check_dims(&config, obs_dim, bounds.dim())?;
         let p = config.params().clone();
         let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
         let online = VarMap::new();

@@ -120,9 +120,13 @@ struct TrainArgs {
     /// Skip the final evaluation.
     #[arg(long)]
     no_eval: bool,
-    /// Stop (with a checkpoint) after this many trajectories in this session.
+    /// Stop (with a checkpoint) after this many trajectories in this invocation.
     #[arg(long, value_name = "N")]
     stop_after: Option<usize>,
+    /// With --resume: if the run stopped before its first checkpoint, train it again from
+    /// the start in the same directory (without this flag that is an error).
+    #[arg(long, requires = "resume")]
+    restart: bool,
     #[command(flatten)]
     output: OutputArgs,
 }
@@ -351,6 +355,7 @@ fn train(args: TrainArgs) -> Result<(), ExperimentError> {
         verbosity,
         evaluate: !args.no_eval,
         stop_after: args.stop_after,
+        restart: args.restart,
         ..opts
     };
     let outcome = run::train(&config, &opts)?;
@@ -412,9 +417,9 @@ fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
         Some(s) => Shard::parse(s)?,
         None => Shard::from_slurm_env()?.unwrap_or(Shard::ALL),
     };
-    let jobs = spec.jobs()?;
-    let total = jobs.len();
-    for job in jobs.into_iter().filter(|j| shard.contains(j.index)) {
+    let total = spec.job_count()?;
+    for index in shard.indices(total) {
+        let job = spec.job(index)?;
         let dir = args.out.join(&job.name);
         let paths = fsio::RunPaths::new(&dir);
         outln!(
@@ -431,6 +436,8 @@ fn sweep(args: SweepArgs) -> Result<(), ExperimentError> {
             let done: run::TrainOutcome =
                 serde_json::from_slice(&fsio::read(&paths.summary_json())?)?;
             if done.finished {
+                // Skip only the very run the job describes.
+                run::check_same_run(&dir, &job.config)?;
                 outln!("  already finished, skipped");
                 continue;
             }

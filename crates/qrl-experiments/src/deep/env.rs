@@ -24,11 +24,11 @@ pub enum RewardProtocol {
     #[default]
     Telescoping,
     /// Zhang et al. (2019)'s: `0.95^t * 10 F` per step, or `0.95^t * 2500` instead once
-    /// `F >= 0.999`, which ends the episode (see the [module docs](self)).
+    /// `F >= 0.999`, which ends the episode (see the [module docs](crate::deep)).
     Zhang2019,
     /// Zhang et al. (2019)'s 1-qubit scripts': `10 [F > 0.5] + 100 [F > 0.9] +
     /// 5000 [F > 0.99]` per step; the episode ends once `F > 0.99` (see the
-    /// [module docs](self)).
+    /// [module docs](crate::deep)).
     Zhang2019SingleQubit,
 }
 
@@ -131,7 +131,7 @@ pub fn full_state_params(section: &EnvSection) -> Result<qenv::EnvParams> {
 }
 
 /// A qenv control environment seen with full-state observations and a discrete set of
-/// durations (see the [module docs](self)).
+/// durations (see the [module docs](crate::deep)).
 #[derive(Debug)]
 pub struct FullStateEnv {
     env: ControlEnv,

@@ -316,7 +316,7 @@ fn one_run(
 }
 
 /// Runs a deep-RL baseline on the problem of `config`'s `[env]` section (see the
-/// [module docs](self) for the protocol).
+/// [module docs](crate::deep) for the protocol).
 pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> {
     if opts.runs == 0 {
         return Err(ExperimentError::invalid("runs", "must be > 0"));
