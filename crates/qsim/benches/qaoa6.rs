@@ -1,5 +1,5 @@
 //! Hot paths of the 6-qubit QAOA environment (paper Section IV.C), against the NumPy
-//! reference `/work/shared/reference/qaoa6_env_step_bench.py` (567 us/step at d = 0.01).
+//! reference `../shared/reference/qaoa6_env_step_bench.py` (beside the workspace) (567 us/step at d = 0.01).
 //!
 //! `cargo bench -p qsim --bench qaoa6 -- --warm-up-time 1 --measurement-time 3`
 
