@@ -3,7 +3,7 @@
 //! Each iteration runs whole trajectories (reset + 2p steps, so a fresh perturbation and
 //! its two eigendecompositions are included when d > 0); the throughput is in steps, so
 //! criterion's "elem/s" is steps/s. Compare with
-//! `python3 ../shared/reference/qaoa6_env_step_bench.py` (the NumPy anchor beside the workspace) (NumPy, qaoa6 at d = 0.01).
+//! `python3 ../shared/reference/qaoa6_env_step_bench.py` (the NumPy anchor beside the workspace, qaoa6 at d = 0.01).
 
 // criterion's macros generate undocumented public functions.
 #![allow(missing_docs)]
