@@ -1,13 +1,13 @@
 //! The control environment of eq. 1 and 7.
 
-use qsim::{C64, Hamiltonian, HermitianMatrix, Propagator, PropagatorKind, StateVector};
+use qsim::{C64, Hamiltonian, Propagator, PropagatorKind, StateVector};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
 use crate::env::{Env, EnvSpec, Privileged, Step, StepInfo};
 use crate::observation::Measurement;
-use crate::params::{BoundsPolicy, EnvConfig, PerturbationPair, StateSource};
+use crate::params::{BoundsPolicy, EnvConfig, Perturbations, StateSource, draw_perturbations};
 use crate::reward::RewardInput;
 use crate::{QenvError, Result};
 
@@ -26,15 +26,6 @@ pub(crate) fn stream_rng(seed: u64, stream: u64) -> ChaCha8Rng {
     rng
 }
 
-/// Which propagator kinds the environment is using for `H0` and `H1`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct PropagatorKinds {
-    /// Kind used for the odd steps.
-    pub h0: PropagatorKind,
-    /// Kind used for the even steps.
-    pub h1: PropagatorKind,
-}
-
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Phase {
     NotReset,
@@ -42,40 +33,32 @@ enum Phase {
     Ended,
 }
 
-struct Propagators {
-    h0: Propagator,
-    h1: Propagator,
+/// One propagator per control.
+fn nominal_propagators(controls: &[Hamiltonian]) -> Result<Vec<Propagator>> {
+    controls.iter().map(|h| Ok(Propagator::new(h)?)).collect()
 }
 
-impl Propagators {
-    fn nominal(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<Self> {
-        Ok(Self {
-            h0: Propagator::new(h0)?,
-            h1: Propagator::new(h1)?,
-        })
-    }
-
-    fn perturbed(
-        h0: &Hamiltonian,
-        h1: &Hamiltonian,
-        delta: f64,
-        p: &PerturbationPair,
-    ) -> Result<Self> {
-        Ok(Self {
-            h0: Propagator::new(&h0.perturbed(delta, &p.h0)?)?,
-            h1: Propagator::new(&h1.perturbed(delta, &p.h1)?)?,
-        })
-    }
+/// One propagator per control for `H_k + d H~_k`.
+fn perturbed_propagators(
+    controls: &[Hamiltonian],
+    delta: f64,
+    perturbations: &Perturbations,
+) -> Result<Vec<Propagator>> {
+    controls
+        .iter()
+        .zip(perturbations)
+        .map(|(h, p)| Ok(Propagator::new(&h.perturbed(delta, p)?)?))
+        .collect()
 }
 
-/// The paper's control environment.
+/// The paper's control environment, for any number of controls.
 ///
-/// Step `t = 1, ..., 2p` applies `|psi_t> = exp(-i a_t (H_k + d H~_k)) |psi_{t-1}>` with
-/// `k = 0` at odd `t` (the first step) and `k = 1` at even `t` (eq. 7), then measures the
-/// new state and computes the reward from observations only. Observations follow
-/// Algorithm 1's indexing: `reset` returns `o_1` (the initial state), step `t` returns
-/// `o_{t+1}`. The episode terminates at `t = 2p` (`terminated = true` on the last step:
-/// the paper's done flag `f_t = 1`).
+/// Step `t = 1, ..., T` applies `|psi_t> = exp(-i a_t (H_k + d H~_k)) |psi_{t-1}>` with
+/// `k = (t - 1) mod K` (eq. 7 for the paper's `K = 2`, `T = 2p`: `H0` at odd `t`, `H1` at
+/// even `t`), then measures the new state and computes the reward from observations only.
+/// Observations follow Algorithm 1's indexing: `reset` returns `o_1` (the initial state),
+/// step `t` returns `o_{t+1}`. The episode terminates at `t = T` (`terminated = true` on
+/// the last step: the paper's done flag `f_t = 1`).
 ///
 /// Action: one duration `a_t` in `[action_low, action_high]` (`[-5, 5]` in the presets);
 /// out-of-range values are clipped or rejected by the [`BoundsPolicy`]; NaN and infinite
@@ -85,7 +68,8 @@ impl Propagators {
 /// random initial/target states, and observation noise.
 pub struct ControlEnv {
     config: EnvConfig,
-    props: Propagators,
+    /// One per control.
+    props: Vec<Propagator>,
     /// True when the propagators are redrawn at every reset (fresh perturbation, `d > 0`).
     fresh: bool,
     /// The perturbation strength of the current trajectory.
@@ -141,9 +125,9 @@ impl ControlEnv {
     pub fn new(config: EnvConfig) -> Result<Self> {
         let delta = config.params.delta;
         let props = match (&config.fixed_perturbation, delta > 0.0) {
-            (Some(pair), true) => Propagators::perturbed(&config.h0, &config.h1, delta, pair)?,
+            (Some(fixed), true) => perturbed_propagators(&config.controls, delta, fixed)?,
             // d = 0: skip the perturbation. Fresh d > 0: placeholder until reset.
-            _ => Propagators::nominal(&config.h0, &config.h1)?,
+            _ => nominal_propagators(&config.controls)?,
         };
         let fresh = delta > 0.0 && config.fixed_perturbation.is_none();
         let n = config.n_qubits();
@@ -216,12 +200,10 @@ impl ControlEnv {
         self.shots_episode
     }
 
-    /// The propagator kinds in use (at `d = 0`, qsim's fast paths where possible).
-    pub fn propagator_kinds(&self) -> PropagatorKinds {
-        PropagatorKinds {
-            h0: self.props.h0.kind(),
-            h1: self.props.h1.kind(),
-        }
+    /// The propagator kind in use for each control (at `d = 0`, qsim's fast paths where
+    /// possible).
+    pub fn propagator_kinds(&self) -> Vec<PropagatorKind> {
+        self.props.iter().map(Propagator::kind).collect()
     }
 
     /// **Privileged:** the perturbation strength `d` of the current trajectory: `delta`,
@@ -245,7 +227,11 @@ impl ControlEnv {
             .and_then(|t| qsim::fidelity(&self.state, t).ok());
         let (energy, approximation_ratio) = match self.config.energy_bounds {
             Some(bounds) => {
-                let e = self.config.h0.expectation(&self.state).ok();
+                let e = self
+                    .config
+                    .cost
+                    .as_ref()
+                    .and_then(|h| h.expectation(&self.state).ok());
                 (e, e.map(|e| qsim::approximation_ratio(e, bounds)))
             }
             None => (None, None),
@@ -310,11 +296,8 @@ impl ControlEnv {
         } else {
             self.before.clone_from(&self.current);
         }
-        let prop = if t_next % 2 == 1 {
-            &mut self.props.h0
-        } else {
-            &mut self.props.h1
-        };
+        let k = self.props.len();
+        let prop = &mut self.props[self.t % k];
         let duration = self.config.params.applied_duration(self.t, a);
         prop.apply(duration, &mut self.state)?;
         self.applied = [duration];
@@ -369,12 +352,10 @@ impl Env for ControlEnv {
         let mut strength = config.params.delta;
         let props = if self.fresh {
             let mut rng = stream_rng(seed, STREAM_PERTURBATION);
-            let dim = config.h0.dim();
-            let pair = PerturbationPair {
-                h0: HermitianMatrix::random_perturbation(dim, &mut rng)?,
-                h1: HermitianMatrix::random_perturbation(dim, &mut rng)?,
-            };
-            // Drawn after the pair, so the pair of a seed does not depend on the spread.
+            let dim = config.controls[0].dim();
+            let drawn = draw_perturbations(dim, config.controls.len(), &mut rng)?;
+            // Drawn after the perturbations, so a seed's perturbations do not depend on the
+            // spread.
             if let Some(low) = config.params.delta_low {
                 let u = rng.random::<f64>();
                 // Power 1 keeps `u` itself: a uniform spread's draws stay bit for bit.
@@ -386,9 +367,7 @@ impl Env for ControlEnv {
                 };
                 strength = low + (config.params.delta - low) * x;
             }
-            Some(Propagators::perturbed(
-                &config.h0, &config.h1, strength, &pair,
-            )?)
+            Some(perturbed_propagators(&config.controls, strength, &drawn)?)
         } else {
             None
         };

@@ -135,11 +135,10 @@ fn perturbed_one_qubit_matches_analytic_rotation_with_given_perturbation() {
     let d = 0.5;
     let mut params = presets::single_qubit(d);
     params.perturbation = PerturbationMode::Fixed {
-        h0: pert.clone(),
-        h1: pert,
+        matrices: vec![pert.clone(), pert],
     };
     let mut e = env(&params);
-    assert_eq!(e.propagator_kinds().h0, PropagatorKind::Eigen);
+    assert_eq!(e.propagator_kinds()[0], PropagatorKind::Eigen);
     e.reset(11).unwrap();
     let mut psi = [C64::new(1.0, 0.0), C64::new(0.0, 0.0)];
     for (k, &a) in ACTIONS.iter().enumerate() {
@@ -187,8 +186,8 @@ fn two_qubit_target_and_observation_sets() {
     }
     // At d = 0 both two-qubit Hamiltonians avoid dense diagonalisation.
     let kinds = e.propagator_kinds();
-    assert_eq!(kinds.h0, PropagatorKind::Diagonal);
-    assert_eq!(kinds.h1, PropagatorKind::LocalRotations);
+    assert_eq!(kinds[0], PropagatorKind::Diagonal);
+    assert_eq!(kinds[1], PropagatorKind::LocalRotations);
 }
 
 /// Dense diagonal of `sum w_jk z_j z_k`, written independently of qsim
@@ -402,8 +401,8 @@ fn qaoa6_masked_observations_and_rewards() {
             }
         }
     }
-    assert_eq!(kinds.h0, PropagatorKind::Diagonal);
-    assert_eq!(kinds.h1, PropagatorKind::LocalRotations);
+    assert_eq!(kinds[0], PropagatorKind::Diagonal);
+    assert_eq!(kinds[1], PropagatorKind::LocalRotations);
     // U(-1, 1): mean 0 (sd 1/sqrt(3 n)), E[x^2] = 1/3 (sd sqrt(4/45 / n)); 5-sigma bounds.
     let n = noise.len() as f64;
     assert_eq!(noise.len(), 200 * 9 * 6);
@@ -819,19 +818,22 @@ fn bad_configurations_are_typed_errors() {
     assert!(matches!(check_err(&p), QenvError::MissingTarget { .. }));
 
     let mut p = base.clone();
-    p.p = 0;
-    assert_eq!(check_err(&p), QenvError::InvalidDepth { p: 0 });
-    p.p = usize::MAX;
-    assert_eq!(check_err(&p), QenvError::InvalidDepth { p: usize::MAX });
-    p.p = crate::MAX_DEPTH + 1;
+    p.steps = 0;
+    assert_eq!(check_err(&p), QenvError::InvalidSteps { steps: 0 });
+    p.steps = usize::MAX;
+    assert_eq!(check_err(&p), QenvError::InvalidSteps { steps: usize::MAX });
+    p.steps = crate::MAX_STEPS + 1;
     assert_eq!(
         check_err(&p),
-        QenvError::InvalidDepth {
-            p: crate::MAX_DEPTH + 1
+        QenvError::InvalidSteps {
+            steps: crate::MAX_STEPS + 1
         }
     );
-    p.p = crate::MAX_DEPTH;
-    assert!(!matches!(p.check(), Err(QenvError::InvalidDepth { .. })));
+    p.steps = crate::MAX_STEPS;
+    assert!(!matches!(p.check(), Err(QenvError::InvalidSteps { .. })));
+    let mut p = base.clone();
+    p.controls.clear();
+    assert_eq!(check_err(&p), QenvError::NoControls);
     let mut p = base.clone();
     p.n_qubits = 0;
     assert!(matches!(check_err(&p), QenvError::InvalidQubitCount { .. }));
@@ -871,30 +873,34 @@ fn bad_configurations_are_typed_errors() {
     };
     assert!(matches!(check_err(&p), QenvError::WrongLength { .. }));
     let mut p = presets::qaoa6(0.0);
-    p.h0 = HamiltonianSpec::WeightedZz { weights: vec![0.5] };
+    p.controls[0] = HamiltonianSpec::WeightedZz { weights: vec![0.5] };
     assert!(matches!(check_err(&p), QenvError::WrongLength { .. }));
     let mut p = base.clone();
     p.perturbation = PerturbationMode::Fixed {
-        h0: MatrixSpec {
-            re: vec![1.0],
-            im: vec![0.0],
-        },
-        h1: MatrixSpec {
-            re: vec![0.0; 4],
-            im: vec![0.0; 4],
-        },
+        matrices: vec![
+            MatrixSpec {
+                re: vec![1.0],
+                im: vec![0.0],
+            },
+            MatrixSpec {
+                re: vec![0.0; 4],
+                im: vec![0.0; 4],
+            },
+        ],
     };
     assert!(matches!(check_err(&p), QenvError::WrongLength { .. }));
     // A non-Hermitian "perturbation" is rejected by qsim.
     p.perturbation = PerturbationMode::Fixed {
-        h0: MatrixSpec {
-            re: vec![0.0, 1.0, 0.0, 0.0],
-            im: vec![0.0; 4],
-        },
-        h1: MatrixSpec {
-            re: vec![0.0; 4],
-            im: vec![0.0; 4],
-        },
+        matrices: vec![
+            MatrixSpec {
+                re: vec![0.0, 1.0, 0.0, 0.0],
+                im: vec![0.0; 4],
+            },
+            MatrixSpec {
+                re: vec![0.0; 4],
+                im: vec![0.0; 4],
+            },
+        ],
     };
     assert!(matches!(
         check_err(&p),
@@ -1030,7 +1036,7 @@ fn privileged_metrics_never_change_observations_or_rewards() {
     // through o* in the reward).
     let on = presets::qaoa6(0.05);
     let mut off = on.clone();
-    off.privileged_energy = false;
+    off.cost = None;
     let a = run_episode(&mut env(&on), 4);
     let b = run_episode(&mut env(&off), 4);
     assert_eq!(a, b);
@@ -1051,8 +1057,8 @@ fn seed_streams_are_independent_of_delta() {
     b.reset(21).unwrap();
     assert_eq!(a.state(), b.state());
     assert_eq!(a.target(), b.target());
-    assert_eq!(a.propagator_kinds().h0, PropagatorKind::LocalRotations);
-    assert_eq!(b.propagator_kinds().h0, PropagatorKind::Eigen);
+    assert_eq!(a.propagator_kinds()[0], PropagatorKind::LocalRotations);
+    assert_eq!(b.propagator_kinds()[0], PropagatorKind::Eigen);
 }
 
 mod properties {
@@ -1164,7 +1170,7 @@ fn action_offsets_shift_every_duration() {
     assert_eq!(with.state().amplitudes(), without.state().amplitudes());
     // Zero actions play the reference schedule itself (here against the analytic rotation).
     let mut one = presets::single_qubit(0.0);
-    one.p = 1;
+    one.steps = 2;
     one.action_offset = vec![0.4, -0.9];
     let mut e = env(&one);
     e.reset(1).unwrap();

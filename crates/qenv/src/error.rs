@@ -139,21 +139,24 @@ pub enum QenvError {
         max: usize,
     },
     /// A Hamiltonian acts on a different number of qubits than the environment.
-    #[error("Hamiltonian {which} acts on {found} qubits, the environment has {expected}")]
+    #[error("control {index} (H{index}) acts on {found} qubits, the environment has {expected}")]
     HamiltonianQubits {
-        /// `"H0"` or `"H1"`.
-        which: &'static str,
+        /// The control's index (0-based: `H0`, `H1`, ...).
+        index: usize,
         /// The environment's qubit count.
         expected: usize,
         /// The Hamiltonian's.
         found: usize,
     },
-    /// The control depth `p` is zero or above [`crate::MAX_DEPTH`].
-    #[error("control depth p = {p} must be in 1..=1048576 (MAX_DEPTH)")]
-    InvalidDepth {
-        /// The rejected depth.
-        p: usize,
+    /// The number of steps per trajectory is zero or above [`crate::MAX_STEPS`].
+    #[error("steps = {steps} per trajectory must be in 1..=2097152 (MAX_STEPS)")]
+    InvalidSteps {
+        /// The rejected count.
+        steps: usize,
     },
+    /// No control Hamiltonian was given.
+    #[error("at least one control Hamiltonian is needed")]
+    NoControls,
     /// The reward scale is not finite and positive.
     #[error("reward scale sigma = {sigma} must be finite and > 0")]
     InvalidSigma {

@@ -124,14 +124,14 @@ pub mod presets;
 pub mod reward;
 
 pub use batch::BatchEnv;
-pub use control::{ControlEnv, PropagatorKinds};
+pub use control::ControlEnv;
 pub use env::{Env, EnvSpec, Privileged, Step, StepInfo};
 pub use error::{QenvError, Result};
 pub use observation::{
     Estimator, FinalMeasurement, MAX_SHOTS, Mask, Measurement, ObservationModel, ObservationParams,
 };
 pub use params::{
-    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DELTA, MAX_DENSE_QUBITS, MAX_DEPTH,
+    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DELTA, MAX_DENSE_QUBITS, MAX_STEPS,
     MatrixSpec, PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
 };
 pub use presets::TwoQubitObservables;

@@ -16,9 +16,9 @@ use crate::{QenvError, Result};
 /// is 256 MiB and one eigendecomposition takes seconds.
 pub const MAX_DENSE_QUBITS: usize = 12;
 
-/// Largest control depth `p` (so at most `2 p` steps per trajectory): far beyond any
-/// experiment, small enough that per-trajectory buffers of `2 p` entries always fit.
-pub const MAX_DEPTH: usize = 1 << 20;
+/// Largest number of steps per trajectory: far beyond any experiment (the paper's `2p`
+/// is at most 30), small enough that per-trajectory buffers of that many entries always fit.
+pub const MAX_STEPS: usize = 1 << 21;
 
 /// The largest perturbation strength `d` accepted: the paper's range is `[0, 2]`; far
 /// beyond `d = 10^3` the perturbation `d H~` (entries of order `d`) swamps any control and
@@ -209,25 +209,23 @@ impl MatrixSpec {
     }
 }
 
-/// How the perturbations `H~_0, H~_1` are chosen (Section IV.A).
+/// How the perturbations `H~_k` (one per control) are chosen (Section IV.A).
 #[derive(Clone, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum PerturbationMode {
-    /// A fresh pair per trajectory, drawn from the reset seed (the paper's training and
-    /// testing protocol).
+    /// A fresh draw per trajectory from the reset seed, the matrices in control order (the
+    /// paper's training and testing protocol).
     #[default]
     Fresh,
-    /// One pair drawn once from `seed` and used for every trajectory.
+    /// One draw (a matrix per control) made once from `seed` and used for every trajectory.
     FixedSeed {
-        /// Seed of the pair.
+        /// Seed of the draw.
         seed: u64,
     },
-    /// A given pair, used for every trajectory.
+    /// Given matrices `H~_k`, one per control, used for every trajectory.
     Fixed {
-        /// `H~_0`.
-        h0: MatrixSpec,
-        /// `H~_1`.
-        h1: MatrixSpec,
+        /// `H~_0, ..., H~_{K-1}`.
+        matrices: Vec<MatrixSpec>,
     },
 }
 
@@ -257,12 +255,12 @@ pub enum RewardParams {
 pub struct EnvParams {
     /// Number of qubits `N`.
     pub n_qubits: usize,
-    /// `H0`, applied at odd steps (the first step is `t = 1`).
-    pub h0: HamiltonianSpec,
-    /// `H1`, applied at even steps.
-    pub h1: HamiltonianSpec,
-    /// Control depth `p`: an episode has `2p` steps.
-    pub p: usize,
+    /// The control Hamiltonians `H_0, ..., H_{K-1}` (at least one): step `t = 1..T`
+    /// applies `exp(-i a_t (H_k + d H~_k))` with `k = (t - 1) mod K`, so two controls are
+    /// the paper's alternation `H0, H1, H0, ...` (eq. 7).
+    pub controls: Vec<HamiltonianSpec>,
+    /// Steps per trajectory `T` (the paper's `2p`).
+    pub steps: usize,
     /// Perturbation strength `d >= 0` in `H_k + d H~_k`; at `d = 0` nothing is drawn.
     /// With [`EnvParams::delta_low`] set, the upper end of the strengths drawn.
     pub delta: f64,
@@ -311,8 +309,11 @@ pub struct EnvParams {
     /// Bounds, noise and the action penalty stay in action units. Finite and `> 0`.
     #[cfg_attr(feature = "serde", serde(default = "unit_scale"))]
     pub action_scale: f64,
-    /// Report `<H0>` and the approximation ratio in [`crate::Privileged`] (QAOA).
-    pub privileged_energy: bool,
+    /// An energy observable `H_C` whose `<H_C>` and approximation ratio
+    /// `R = 1 - (E - E_min)/(E_max - E_min)` are reported in [`crate::Privileged`] (the
+    /// QAOA cost `H0`); `None`: none.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub cost: Option<HamiltonianSpec>,
 }
 
 /// Where an initial or target state comes from, after checking.
@@ -326,11 +327,19 @@ pub(crate) enum StateSource {
     Haar,
 }
 
-/// The pair `H~_0, H~_1`.
-#[derive(Clone, Debug)]
-pub(crate) struct PerturbationPair {
-    pub(crate) h0: HermitianMatrix,
-    pub(crate) h1: HermitianMatrix,
+/// The perturbations `H~_k`, one per control.
+pub(crate) type Perturbations = Vec<HermitianMatrix>;
+
+/// Draws one perturbation per control, in control order, from `rng` (for two controls the
+/// paper's pair `H~_0, H~_1`).
+pub(crate) fn draw_perturbations(
+    dim: usize,
+    k: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Perturbations> {
+    (0..k)
+        .map(|_| Ok(HermitianMatrix::random_perturbation(dim, rng)?))
+        .collect()
 }
 
 /// Checked configuration of a [`crate::ControlEnv`]; cheap to clone (the reward model is
@@ -339,9 +348,9 @@ pub(crate) struct PerturbationPair {
 pub struct EnvConfig {
     pub(crate) params: EnvParams,
     pub(crate) spec: EnvSpec,
-    pub(crate) h0: Hamiltonian,
-    pub(crate) h1: Hamiltonian,
-    pub(crate) fixed_perturbation: Option<PerturbationPair>,
+    pub(crate) controls: Vec<Hamiltonian>,
+    pub(crate) cost: Option<Hamiltonian>,
+    pub(crate) fixed_perturbation: Option<Perturbations>,
     pub(crate) initial: StateSource,
     pub(crate) target: Option<StateSource>,
     pub(crate) observation: ObservationModel,
@@ -380,6 +389,9 @@ impl EnvParams {
         let needs_dense = self.delta > 0.0
             || matches!(self.target, Some(StateSpec::GroundStateOfSum))
             || matches!(self.initial, StateSpec::GroundStateOfSum);
+        if self.controls.is_empty() {
+            return Err(QenvError::NoControls);
+        }
         let max = if needs_dense {
             MAX_DENSE_QUBITS
         } else {
@@ -420,10 +432,10 @@ impl EnvParams {
                 reason,
             });
         }
-        let horizon = match self.p.checked_mul(2) {
-            Some(h) if self.p > 0 && self.p <= MAX_DEPTH => h,
-            _ => return Err(QenvError::InvalidDepth { p: self.p }),
-        };
+        if self.steps == 0 || self.steps > MAX_STEPS {
+            return Err(QenvError::InvalidSteps { steps: self.steps });
+        }
+        let horizon = self.steps;
         if !(self.action_low.is_finite()
             && self.action_high.is_finite()
             && self.action_low < self.action_high)
@@ -452,18 +464,26 @@ impl EnvParams {
                 });
             }
         }
-        let h0 = self.h0.build(n)?;
-        let h1 = self.h1.build(n)?;
-        for (which, h) in [("H0", &h0), ("H1", &h1)] {
+        let controls = self
+            .controls
+            .iter()
+            .map(|spec| spec.build(n))
+            .collect::<Result<Vec<_>>>()?;
+        for (index, h) in controls.iter().enumerate() {
             if h.n_qubits() != n {
                 return Err(QenvError::HamiltonianQubits {
-                    which,
+                    index,
                     expected: n,
                     found: h.n_qubits(),
                 });
             }
         }
-        let dim = h0.dim();
+        let cost = match &self.cost {
+            Some(spec) => Some(spec.build(n)?),
+            None => None,
+        };
+        let dim = controls[0].dim();
+        let k = controls.len();
         let fixed_perturbation = match &self.perturbation {
             PerturbationMode::Fresh => None,
             // At d = 0 the perturbation is never used: do not draw a dense matrix for it.
@@ -471,20 +491,28 @@ impl EnvParams {
             PerturbationMode::FixedSeed { seed } => {
                 let mut rng =
                     crate::control::stream_rng(*seed, crate::control::STREAM_PERTURBATION);
-                Some(PerturbationPair {
-                    h0: HermitianMatrix::random_perturbation(dim, &mut rng)?,
-                    h1: HermitianMatrix::random_perturbation(dim, &mut rng)?,
-                })
+                Some(draw_perturbations(dim, k, &mut rng)?)
             }
-            PerturbationMode::Fixed { h0, h1 } => Some(PerturbationPair {
-                h0: h0.build(dim)?,
-                h1: h1.build(dim)?,
-            }),
+            PerturbationMode::Fixed { matrices } => {
+                if matrices.len() != k {
+                    return Err(QenvError::WrongLength {
+                        what: "fixed perturbations (one per control)",
+                        expected: k,
+                        found: matrices.len(),
+                    });
+                }
+                Some(
+                    matrices
+                        .iter()
+                        .map(|m| m.build(dim))
+                        .collect::<Result<Vec<_>>>()?,
+                )
+            }
         };
-        let initial = self.state_source(&self.initial, &h0, &h1)?;
+        let initial = self.state_source(&self.initial, &controls)?;
         let target = match &self.target {
             None => None,
-            Some(spec) => Some(self.state_source(spec, &h0, &h1)?),
+            Some(spec) => Some(self.state_source(spec, &controls)?),
         };
         let observation = self.observation.check(n)?;
         if observation.goal_conditioned() && target.is_none() {
@@ -522,10 +550,9 @@ impl EnvParams {
                 })
             }
         };
-        let energy_bounds = if self.privileged_energy {
-            Some(h0.spectrum_bounds()?)
-        } else {
-            None
+        let energy_bounds = match &cost {
+            Some(h) => Some(h.spectrum_bounds()?),
+            None => None,
         };
         let spec = EnvSpec {
             obs_dim: observation.obs_dim(),
@@ -537,8 +564,8 @@ impl EnvParams {
         Ok(EnvConfig {
             params: self.clone(),
             spec,
-            h0,
-            h1,
+            controls,
+            cost,
             fixed_perturbation,
             initial,
             target,
@@ -548,12 +575,7 @@ impl EnvParams {
         })
     }
 
-    fn state_source(
-        &self,
-        spec: &StateSpec,
-        h0: &Hamiltonian,
-        h1: &Hamiltonian,
-    ) -> Result<StateSource> {
+    fn state_source(&self, spec: &StateSpec, controls: &[Hamiltonian]) -> Result<StateSource> {
         let n = self.n_qubits;
         let dim = 1usize << n;
         let state = match spec {
@@ -581,19 +603,25 @@ impl EnvParams {
                     .collect();
                 StateVector::from_amplitudes_normalized(amps)?
             }
-            StateSpec::GroundStateOfSum => sum_ground_state(h0, h1)?,
+            StateSpec::GroundStateOfSum => sum_ground_state(controls)?,
         };
         Ok(StateSource::Fixed { state })
     }
 }
 
-/// Ground state of `H0 + H1` (eq. 17), through dense matrices.
-fn sum_ground_state(h0: &Hamiltonian, h1: &Hamiltonian) -> Result<StateVector> {
-    let a = h0.to_dense()?.as_matrix().to_row_major();
-    let b = h1.to_dense()?.as_matrix().to_row_major();
-    let sum: Vec<C64> = a.iter().zip(&b).map(|(x, y)| x + y).collect();
-    let m = HermitianMatrix::from_row_major(h0.dim(), &sum)?;
-    Ok(Hamiltonian::dense(h0.n_qubits(), m)?.ground_state()?.state)
+/// Ground state of the sum of the controls (eq. 17: `H0 + H1`), through dense matrices.
+fn sum_ground_state(controls: &[Hamiltonian]) -> Result<StateVector> {
+    let first = &controls[0];
+    let mut sum = first.to_dense()?.as_matrix().to_row_major();
+    for h in &controls[1..] {
+        for (x, y) in sum.iter_mut().zip(h.to_dense()?.as_matrix().to_row_major()) {
+            *x += y;
+        }
+    }
+    let m = HermitianMatrix::from_row_major(first.dim(), &sum)?;
+    Ok(Hamiltonian::dense(first.n_qubits(), m)?
+        .ground_state()?
+        .state)
 }
 
 impl EnvConfig {
@@ -612,19 +640,24 @@ impl EnvConfig {
         self.params.n_qubits
     }
 
-    /// Episode length `2p`.
+    /// Episode length `T` (the paper's `2p`).
     pub fn horizon(&self) -> usize {
         self.spec.horizon
     }
 
-    /// Unperturbed `H0`.
-    pub fn h0(&self) -> &Hamiltonian {
-        &self.h0
+    /// The unperturbed control Hamiltonians `H_0, ..., H_{K-1}`.
+    pub fn controls(&self) -> &[Hamiltonian] {
+        &self.controls
     }
 
-    /// Unperturbed `H1`.
-    pub fn h1(&self) -> &Hamiltonian {
-        &self.h1
+    /// The unperturbed Hamiltonian of step `t = step_index + 1`: `H_{step_index mod K}`.
+    pub fn control_of_step(&self, step_index: usize) -> &Hamiltonian {
+        &self.controls[step_index % self.controls.len()]
+    }
+
+    /// The energy observable of the privileged `<H_C>` and approximation ratio, if any.
+    pub fn cost(&self) -> Option<&Hamiltonian> {
+        self.cost.as_ref()
     }
 
     /// The checked observation model.
@@ -637,14 +670,14 @@ impl EnvConfig {
         &self.reward
     }
 
-    /// `E_min`, `E_max` of the unperturbed `H0`, when `privileged_energy` is on.
+    /// `E_min`, `E_max` of the cost observable ([`EnvParams::cost`]), when there is one.
     pub fn energy_bounds(&self) -> Option<SpectrumBounds> {
         self.energy_bounds
     }
 
-    /// The QAOA weights `w_jk` (eq. 6-1, eq. 6-4 order) when `H0` is weighted-ZZ.
+    /// The QAOA weights `w_jk` (eq. 6-1, eq. 6-4 order) when the cost is weighted-ZZ.
     pub fn problem_weights(&self) -> Option<&[f64]> {
-        match &self.params.h0 {
+        match self.params.cost.as_ref()? {
             HamiltonianSpec::WeightedZz { weights } => Some(weights),
             _ => None,
         }

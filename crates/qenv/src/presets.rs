@@ -72,9 +72,9 @@ fn base(
 ) -> EnvParams {
     EnvParams {
         n_qubits,
-        h0,
-        h1,
-        p,
+        controls: vec![h0, h1],
+        // Saturates instead of overflowing; check() rejects anything above MAX_STEPS.
+        steps: p.saturating_mul(2),
         delta,
         delta_low: None,
         delta_power: 1.0,
@@ -88,7 +88,7 @@ fn base(
         bounds_policy: BoundsPolicy::Clip,
         action_offset: Vec::new(),
         action_scale: 1.0,
-        privileged_energy: false,
+        cost: None,
     }
 }
 
@@ -189,11 +189,12 @@ pub fn qaoa_weights(n_qubits: usize, instance_seed: u64) -> Vec<f64> {
 /// `<H0>` and the approximation ratio `R_p` (Section IV.C) as privileged metrics.
 pub fn qaoa(n_qubits: usize, p: usize, delta: f64, instance_seed: u64) -> EnvParams {
     let weights = qaoa_weights(n_qubits, instance_seed);
+    let cost = HamiltonianSpec::WeightedZz {
+        weights: weights.clone(),
+    };
     let mut params = base(
         n_qubits,
-        HamiltonianSpec::WeightedZz {
-            weights: weights.clone(),
-        },
+        cost.clone(),
         HamiltonianSpec::TransverseField,
         p,
         delta,
@@ -221,7 +222,7 @@ pub fn qaoa(n_qubits: usize, p: usize, delta: f64, instance_seed: u64) -> EnvPar
         sigma: SIGMA_QAOA,
         weights,
     };
-    params.privileged_energy = true;
+    params.cost = Some(cost);
     params
 }
 

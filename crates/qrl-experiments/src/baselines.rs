@@ -208,6 +208,12 @@ pub fn control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem>
                 section.p.unwrap_or(5),
             )?
         }
+        EnvPreset::Custom => {
+            return Err(ExperimentError::invalid(
+                "env.preset",
+                "the model-based baselines do not take custom problems yet",
+            ));
+        }
     })
 }
 

@@ -20,6 +20,22 @@ pub enum EnvPreset {
     Qaoa,
     /// N-qubit Ising spin chain state transfer (eq. 12-14) for any N.
     SpinChain,
+    /// A problem written in the section itself (beyond the paper): `controls`, `steps`,
+    /// `initial`, and `target` or `cost` (see [`EnvSection`]).
+    Custom,
+}
+
+/// An initial or target state in a configuration: a label (`"010"`, `"+-0"`: see
+/// `qsim::StateVector::from_label`) or amplitudes `[[re, im], ...]` (normalised when
+/// loaded).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum StateField {
+    /// One character per qubit, qubit 1 first, from `0 1 + - r l`.
+    Label(String),
+    /// `2^N` complex amplitudes as `[re, im]` pairs, in basis order (qubit 1 the most
+    /// significant bit).
+    Amplitudes(Vec<[f64; 2]>),
 }
 
 /// The environment section (`[env]`) of a configuration.
@@ -44,12 +60,32 @@ pub struct EnvSection {
     /// uniform. Needs `delta_low`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delta_power: Option<f64>,
-    /// Number of qubits (`qaoa` and `spin_chain` only).
+    /// Number of qubits (`qaoa`, `spin_chain` and `custom` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub n_qubits: Option<usize>,
-    /// Control depth `p`: the trajectory has `2p` steps.
+    /// Control depth `p`: the trajectory has `2p` steps (the paper's presets; `custom`
+    /// problems give `steps`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub p: Option<usize>,
+    /// (`custom`) Steps per trajectory `T`: step `t` applies control `(t - 1) mod K`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
+    /// (`custom`) The control Hamiltonians `H_0, ..., H_{K-1}`, each a Pauli sum such as
+    /// `"-1 Z1 Z2 - 1 Z2 Z3"` (`qsim::PauliSum::parse`). Each gets its own perturbation
+    /// `d H~_k`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controls: Option<Vec<String>>,
+    /// (`custom`) The initial state; absent: `|0...0>`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial: Option<StateField>,
+    /// (`custom`) The target state of a state-transfer task (the fidelity is the metric).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<StateField>,
+    /// (`custom`) Instead of a target, an energy task's cost `H_C` as a Pauli sum: the reward
+    /// is the drop of the observed energy (the observables' cost coefficients as weights),
+    /// the metric the approximation ratio `1 - (E - E_min)/(E_max - E_min)`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cost: Option<String>,
     /// Seed of the QAOA instance weights `w_jk ~ U(0,1)`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub instance_seed: Option<u64>,
@@ -295,6 +331,24 @@ impl ExperimentConfig {
             origin: origin.to_owned(),
             message: e.to_string(),
         })?;
+        if let Some(base) = table.remove("base") {
+            let toml::Value::String(name) = base else {
+                return Err(ExperimentError::Config {
+                    origin: origin.to_owned(),
+                    message: "`base` must be a preset name (a string)".to_owned(),
+                });
+            };
+            let mut merged = crate::presets::table(&name)?;
+            // A file that names its own environment (`[env] preset = ...`) describes another
+            // problem: its [env] replaces the base's whole; the other sections merge.
+            if let Some(toml::Value::Table(env)) = table.get("env")
+                && env.contains_key("preset")
+            {
+                merged.remove("env");
+            }
+            merge_tables(&mut merged, table);
+            table = merged;
+        }
         for ov in overrides {
             apply_override(&mut table, ov)?;
         }
@@ -387,6 +441,20 @@ impl ExperimentConfig {
         }
         td3::Agent::check_dims(&agent, spec.obs_dim, spec.act_dim)?;
         Ok(())
+    }
+}
+
+/// Merges `over` into `base`: tables key by key, any other value replacing the base's. A
+/// configuration file with `base = "PRESET"` is the preset with the file's keys on top
+/// (the whole `[env]` replaced when the file's sets `preset`).
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
     }
 }
 

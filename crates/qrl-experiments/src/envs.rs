@@ -23,7 +23,7 @@ pub fn two_qubit_set(name: &str) -> Result<qenv::presets::TwoQubitObservables> {
 
 /// An explicit observable list, `"X, Z"` or `"X1, Z1, X1 X2"`: Pauli strings separated by
 /// commas (qenv checks each string when the environment is built).
-fn observable_list(spec: &str) -> Result<Vec<String>> {
+pub(crate) fn observable_list(spec: &str) -> Result<Vec<String>> {
     let labels: Vec<String> = spec.split(',').map(|l| l.trim().to_owned()).collect();
     if labels.iter().any(String::is_empty) {
         return Err(ExperimentError::invalid(
@@ -62,8 +62,9 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         EnvPreset::SpinChain => {
             qenv::presets::spin_chain(section.n_qubits.unwrap_or(2), section.p.unwrap_or(10), d)
         }
+        EnvPreset::Custom => crate::custom::params(section)?,
     };
-    if let Some(spec) = spec {
+    if let Some(spec) = spec.filter(|_| section.preset != EnvPreset::Custom) {
         if section.preset == EnvPreset::Qaoa {
             // The energy reward's weights follow the ZZ observables one to one.
             return Err(ExperimentError::invalid(
@@ -80,7 +81,10 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     params.delta_low = section.delta_low;
     params.delta_power = section.delta_power.unwrap_or(1.0);
     if let Some(p) = section.p {
-        params.p = p;
+        // `custom` refuses `p`; the paper's presets have 2p steps.
+        params.steps = p
+            .checked_mul(2)
+            .ok_or_else(|| ExperimentError::invalid("env.p", format!("{p} is too large")))?;
     }
     if let Some(sigma) = section.sigma {
         match &mut params.reward {
@@ -170,7 +174,15 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
             ));
         }
         (Some(offset), None) => params.action_offset = offset.clone(),
-        (None, Some(dt)) => params.action_offset = qcontrol::tqa_schedule(params.p, dt)?,
+        (None, Some(dt)) => {
+            if params.controls.len() != 2 || params.steps % 2 != 0 {
+                return Err(ExperimentError::invalid(
+                    "env.tqa_offset_dt",
+                    "the TQA ramp needs two alternating controls and an even number of steps",
+                ));
+            }
+            params.action_offset = qcontrol::tqa_schedule(params.steps / 2, dt)?;
+        }
         (None, None) => {}
     }
     if let Some(scale) = section.action_scale {
@@ -193,8 +205,18 @@ fn check_keys_apply(section: &EnvSection) -> Result<()> {
             format!("does not apply to env.preset = \"{name}\" (only to {which})"),
         ))
     };
-    if section.n_qubits.is_some() && !matches!(preset, EnvPreset::Qaoa | EnvPreset::SpinChain) {
-        return not_here("env.n_qubits", "qaoa and spin_chain");
+    if section.n_qubits.is_some()
+        && !matches!(
+            preset,
+            EnvPreset::Qaoa | EnvPreset::SpinChain | EnvPreset::Custom
+        )
+    {
+        return not_here("env.n_qubits", "qaoa, spin_chain and custom");
+    }
+    if preset != EnvPreset::Custom
+        && let Some(key) = crate::custom::custom_keys(section)
+    {
+        return not_here(key, "custom");
     }
     if section.instance_seed.is_some() && preset != EnvPreset::Qaoa {
         return not_here("env.instance_seed", "qaoa");
@@ -211,6 +233,7 @@ pub fn env_config(section: &EnvSection) -> Result<qenv::EnvConfig> {
 pub fn metric_name(section: &EnvSection) -> &'static str {
     match section.preset {
         EnvPreset::Qaoa => "approximation ratio",
+        EnvPreset::Custom if section.cost.is_some() => "approximation ratio",
         _ => "fidelity",
     }
 }

@@ -40,6 +40,7 @@
 
 pub mod baselines;
 pub mod config;
+pub mod custom;
 pub mod deep;
 pub mod diagnose;
 pub mod envs;
@@ -51,6 +52,7 @@ pub mod observers;
 pub mod plot;
 pub mod presets;
 pub mod report;
+pub mod rollout;
 pub mod run;
 pub mod sweep;
 pub mod threads;

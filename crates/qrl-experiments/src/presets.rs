@@ -7,18 +7,42 @@ use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 
 /// The base preset files, embedded at compile time so the binary needs no data directory.
-const BASES: &[(&str, &str)] = &[
-    ("single_qubit", include_str!("../presets/single_qubit.toml")),
-    ("two_qubit", include_str!("../presets/two_qubit.toml")),
-    ("qaoa6", include_str!("../presets/qaoa6.toml")),
-    ("qaoa6_quick", include_str!("../presets/qaoa6_quick.toml")),
+/// Each with a one-line description for `qrl presets`.
+const BASES: &[(&str, &str, &str)] = &[
+    (
+        "single_qubit",
+        include_str!("../presets/single_qubit.toml"),
+        "1 qubit, the paper's protocol (Section IV.A; 20 000 trajectories, d = 0)",
+    ),
+    (
+        "two_qubit",
+        include_str!("../presets/two_qubit.toml"),
+        "2 qubits, the paper's protocol (Section IV.B; 20 000 trajectories, d = 0)",
+    ),
+    (
+        "qaoa6",
+        include_str!("../presets/qaoa6.toml"),
+        "6-qubit QAOA, the paper's protocol (Section IV.C; 20 000 trajectories, d = 0.01)",
+    ),
+    (
+        "qaoa6_quick",
+        include_str!("../presets/qaoa6_quick.toml"),
+        "6-qubit QAOA in minutes: the default of `cargo run --example qaoa6`",
+    ),
     (
         "single_qubit_quick",
         include_str!("../presets/single_qubit_quick.toml"),
+        "1 qubit in minutes: the default of `cargo run --example single_qubit`",
     ),
     (
         "two_qubit_quick",
         include_str!("../presets/two_qubit_quick.toml"),
+        "2 qubits in minutes: the default of `cargo run --example two_qubit`",
+    ),
+    (
+        "ghz3",
+        include_str!("../presets/ghz3.toml"),
+        "|000> -> GHZ on 3 qubits, three controls, from a file (beyond the paper; `cargo run --example ghz3`)",
     ),
 ];
 
@@ -34,6 +58,7 @@ struct VariantFile {
 #[serde(deny_unknown_fields)]
 struct Variant {
     name: String,
+    about: String,
     base: String,
     set: Vec<String>,
 }
@@ -43,6 +68,8 @@ struct Variant {
 pub struct PresetInfo {
     /// The preset's name (`qrl train --preset NAME`).
     pub name: String,
+    /// What it is, in one line.
+    pub about: String,
     /// The base file it starts from.
     pub base: String,
     /// The `key=value` overrides applied to the base.
@@ -61,8 +88,9 @@ fn variants() -> Vec<Variant> {
 pub fn list() -> Vec<PresetInfo> {
     let mut out: Vec<PresetInfo> = BASES
         .iter()
-        .map(|(name, _)| PresetInfo {
+        .map(|(name, _, about)| PresetInfo {
             name: (*name).to_owned(),
+            about: (*about).to_owned(),
             base: (*name).to_owned(),
             overrides: Vec::new(),
         })
@@ -74,6 +102,7 @@ pub fn list() -> Vec<PresetInfo> {
             o
         },
         name: v.name,
+        about: v.about,
         base: v.base,
     }));
     out
@@ -81,7 +110,44 @@ pub fn list() -> Vec<PresetInfo> {
 
 /// The TOML text of a base preset file.
 pub fn base_text(name: &str) -> Option<&'static str> {
-    BASES.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+    BASES
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|(_, t, _)| *t)
+}
+
+/// A preset as a TOML table: its base file with its own overrides applied (what a
+/// configuration file's `base = "NAME"` starts from).
+///
+/// # Errors
+/// [`ExperimentError::UnknownPreset`]; an override's error.
+pub fn table(name: &str) -> Result<toml::Table> {
+    let info = list().into_iter().find(|p| p.name == name).ok_or_else(|| {
+        ExperimentError::UnknownPreset {
+            name: name.to_owned(),
+            available: list()
+                .iter()
+                .map(|p| p.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        }
+    })?;
+    let text = base_text(&info.base).ok_or_else(|| ExperimentError::UnknownPreset {
+        name: info.base.clone(),
+        available: BASES
+            .iter()
+            .map(|(n, _, _)| *n)
+            .collect::<Vec<_>>()
+            .join(", "),
+    })?;
+    let mut table: toml::Table = toml::from_str(text).map_err(|e| ExperimentError::Config {
+        origin: format!("preset `{name}`"),
+        message: e.to_string(),
+    })?;
+    for ov in &info.overrides {
+        crate::config::apply_override(&mut table, ov)?;
+    }
+    Ok(table)
 }
 
 /// Resolves a preset by name and applies further `key=value` overrides.
@@ -98,7 +164,11 @@ pub fn load(name: &str, overrides: &[String]) -> Result<ExperimentConfig> {
     })?;
     let text = base_text(&info.base).ok_or_else(|| ExperimentError::UnknownPreset {
         name: info.base.clone(),
-        available: BASES.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+        available: BASES
+            .iter()
+            .map(|(n, _, _)| *n)
+            .collect::<Vec<_>>()
+            .join(", "),
     })?;
     let mut all = info.overrides.clone();
     all.extend_from_slice(overrides);
@@ -115,6 +185,13 @@ pub(crate) fn load_with(name: &str, overrides: &[&str]) -> Result<ExperimentConf
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_preset_says_what_it_is() {
+        for p in list() {
+            assert!(p.about.len() > 10, "{}: {:?}", p.name, p.about);
+        }
+    }
 
     #[test]
     fn every_preset_loads_and_validates() {

@@ -27,6 +27,22 @@ pub enum QsimError {
         /// Why it was rejected.
         reason: String,
     },
+    /// A Pauli sum (`"0.5 X1 Z2 - Y3"`) that does not parse.
+    #[error("invalid Pauli sum {text:?}: {reason}")]
+    InvalidPauliSum {
+        /// The text as given.
+        text: String,
+        /// Why it was rejected (naming the offending term).
+        reason: String,
+    },
+    /// A product-state label (`"010"`, `"+-0"`) that does not parse.
+    #[error("invalid state label {label:?}: {reason}")]
+    InvalidStateLabel {
+        /// The label as given.
+        label: String,
+        /// Why it was rejected.
+        reason: String,
+    },
     /// A qubit index is outside `0..n_qubits` (0-based) or `1..=n_qubits` (1-based labels).
     #[error("qubit {qubit} out of range for {n_qubits} qubits")]
     QubitOutOfRange {

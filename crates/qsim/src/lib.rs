@@ -127,7 +127,7 @@ pub use pauli::{
     MAX_BLOCH_QUBITS, Pauli, PauliString, PauliSum, PauliTerm, all_pauli_strings,
     bloch_coordinates, expectations,
 };
-pub use propagator::{Propagator, PropagatorKind};
+pub use propagator::{CHEBYSHEV_MIN_QUBITS, Propagator, PropagatorKind};
 pub use state::{NORM_TOLERANCE, StateVector};
 
 /// The crate's result type.

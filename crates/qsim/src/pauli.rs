@@ -502,7 +502,117 @@ pub struct PauliSum {
     terms: Vec<PauliTerm>,
 }
 
+/// One token of a Pauli-sum text.
+#[derive(Debug, PartialEq)]
+enum SumToken<'a> {
+    Sign(f64),
+    Number(f64),
+    Label(&'a str),
+}
+
+/// Splits a Pauli-sum text into signs, numbers and label words (`"-X1"` is a sign and a
+/// label, `"-0.5"` and `"1e-3"` are numbers).
+fn sum_tokens(text: &str) -> std::result::Result<Vec<SumToken<'_>>, String> {
+    let mut out = Vec::new();
+    for word in text.split_whitespace() {
+        let mut rest = word;
+        while let Some(sign) = rest.strip_prefix(['+', '-']) {
+            let value = if rest.starts_with('-') { -1.0 } else { 1.0 };
+            if sign.starts_with(|c: char| c.is_ascii_digit() || c == '.') {
+                break;
+            }
+            out.push(SumToken::Sign(value));
+            rest = sign;
+        }
+        let rest = rest.strip_suffix('*').unwrap_or(rest);
+        if rest.is_empty() {
+            continue;
+        }
+        if rest.starts_with(|c: char| c.is_ascii_digit() || "+-.".contains(c)) {
+            let x: f64 = rest
+                .parse()
+                .map_err(|_| format!("`{rest}` is not a number"))?;
+            if !x.is_finite() {
+                return Err(format!("`{rest}` is not finite"));
+            }
+            out.push(SumToken::Number(x));
+        } else {
+            out.push(SumToken::Label(rest));
+        }
+    }
+    Ok(out)
+}
+
 impl PauliSum {
+    /// Parses a sum of Pauli strings: terms `[coefficient] label` joined by `+` or `-`,
+    /// where a label is sparse and 1-based (`"X1 Z2"`, written as one or more words) or
+    /// dense (`"XIZ"`), and a missing coefficient is 1. Examples, on three qubits:
+    /// `"-1 Z1 Z2 - 1 Z2 Z3"`, `"-X1 - X2 - X3"`, `"0.5 Y1 Y2 + 0.25 Z3"`, `"2 XXI + ZZZ"`,
+    /// `"1.5e-2 * Z1"`. An `I` term adds a multiple of the identity.
+    ///
+    /// # Errors
+    /// [`QsimError::InvalidPauliSum`] naming the offending term (a missing sign between
+    /// terms, a coefficient without a label, an empty text, ...), or the label's own error
+    /// ([`QsimError::QubitOutOfRange`] for a qubit above `n_qubits`,
+    /// [`QsimError::InvalidPauliLabel`]).
+    pub fn parse(text: &str, n_qubits: usize) -> Result<Self> {
+        let bad = |reason: String| QsimError::InvalidPauliSum {
+            text: text.to_owned(),
+            reason,
+        };
+        let tokens = sum_tokens(text).map_err(bad)?;
+        let mut sum = Self::new(n_qubits)?;
+        let mut i = 0;
+        let mut first = true;
+        while i < tokens.len() {
+            let mut sign = 1.0;
+            let mut signed = false;
+            while let Some(SumToken::Sign(s)) = tokens.get(i) {
+                sign *= s;
+                signed = true;
+                i += 1;
+            }
+            if !first && !signed && matches!(tokens.get(i), Some(SumToken::Number(_))) {
+                return Err(bad(format!(
+                    "term {} needs a `+` or `-` before it",
+                    sum.terms.len() + 1
+                )));
+            }
+            let mut coeff = sign;
+            if let Some(SumToken::Number(x)) = tokens.get(i) {
+                coeff *= x;
+                i += 1;
+            }
+            let start = i;
+            while let Some(SumToken::Label(_)) = tokens.get(i) {
+                i += 1;
+            }
+            if start == i {
+                return Err(bad(match tokens.get(i) {
+                    None => format!("term {} has no Pauli label", sum.terms.len() + 1),
+                    Some(_) => format!(
+                        "term {} has two coefficients or signs in a row",
+                        sum.terms.len() + 1
+                    ),
+                }));
+            }
+            let label: Vec<&str> = tokens[start..i]
+                .iter()
+                .map(|t| match t {
+                    SumToken::Label(l) => *l,
+                    _ => "",
+                })
+                .collect();
+            let label = label.join(" ");
+            sum.push(coeff, PauliString::parse(&label, n_qubits)?)?;
+            first = false;
+        }
+        if sum.terms.is_empty() {
+            return Err(bad("no terms".to_owned()));
+        }
+        Ok(sum)
+    }
+
     /// The empty (zero) sum on `n_qubits` qubits.
     ///
     /// # Errors
@@ -954,6 +1064,59 @@ mod tests {
                 prop_assert_eq!(p.n_qubits(), n);
             }
             let _ = PauliString::parse_dense(&label);
+        }
+    }
+
+    #[test]
+    fn pauli_sums_parse_from_text() {
+        let h = PauliSum::parse("-1 Z1 Z2 - 1 Z2 Z3", 3).unwrap();
+        let t: Vec<(f64, String)> = h
+            .terms()
+            .iter()
+            .map(|t| (t.coeff, t.string.sparse_label()))
+            .collect();
+        assert_eq!(t, [(-1.0, "Z1 Z2".to_owned()), (-1.0, "Z2 Z3".to_owned())]);
+        let h = PauliSum::parse("-X1 - X2 -X3", 3).unwrap();
+        assert!(h.terms().iter().all(|t| t.coeff == -1.0));
+        assert_eq!(h.terms().len(), 3);
+        let h = PauliSum::parse("0.5 Y1 Y2 + 0.25 Z3", 3).unwrap();
+        assert_eq!(h.terms()[1].coeff, 0.25);
+        assert_eq!(h.terms()[1].string.dense_label(), "IIZ");
+        let h = PauliSum::parse("2 XXI + ZZZ - 1.5e-2 * Z1 + 3 I", 3).unwrap();
+        let t: Vec<(f64, String)> = h
+            .terms()
+            .iter()
+            .map(|t| (t.coeff, t.string.dense_label()))
+            .collect();
+        assert_eq!(
+            t,
+            [
+                (2.0, "XXI".to_owned()),
+                (1.0, "ZZZ".to_owned()),
+                (-0.015, "ZII".to_owned()),
+                (3.0, "III".to_owned())
+            ]
+        );
+        for (bad, needle) in [
+            ("", "no terms"),
+            ("0.5", "no Pauli label"),
+            ("X1 0.5 Z2", "needs a `+` or `-`"),
+            ("X1 + + 2 2 Z1", "two coefficients"),
+            ("1e400 X1", "not finite"),
+            ("0.5 X4", "qubit"),
+            ("0.5 Q1", "Q"),
+            ("abc", "label"),
+        ] {
+            let e = PauliSum::parse(bad, 3).unwrap_err().to_string();
+            assert!(e.contains(needle), "{bad:?}: {e}");
+        }
+    }
+
+    proptest! {
+        /// Any text parses or is a typed error, never a panic.
+        #[test]
+        fn arbitrary_sums_never_panic(text in "[ IXYZ0-9.e+*-]{0,40}|\\PC{0,20}") {
+            let _ = PauliSum::parse(&text, 3);
         }
     }
 

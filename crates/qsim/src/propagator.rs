@@ -15,7 +15,17 @@ pub enum PropagatorKind {
     LocalRotations,
     /// Dense `H = V diag(lambda) V^dagger`, diagonalised once: O(d^2) per application.
     Eigen,
+    /// Dense `H` on at least [`CHEBYSHEV_MIN_QUBITS`] qubits: the Chebyshev series
+    /// ([`crate::ChebyshevPropagator`]), no diagonalisation, about `|t| ||H||` matrix-vector
+    /// products per application.
+    Chebyshev,
 }
+
+/// From this many qubits on, [`Propagator::new`] expands a dense `H` in Chebyshev
+/// polynomials instead of diagonalising it: at `N = 11` an eigendecomposition (`O(d^3)`,
+/// `d = 2048`) costs seconds, more than the few applications a freshly perturbed
+/// Hamiltonian gets in one trajectory.
+pub const CHEBYSHEV_MIN_QUBITS: usize = 11;
 
 /// Coefficients of `a X + b Y + c Z` on one qubit.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -40,6 +50,7 @@ enum Method {
         /// Working vectors, reused so `apply` never allocates.
         scratch: ApplyScratch,
     },
+    Chebyshev(Box<crate::chebyshev::ChebyshevPropagator>),
 }
 
 /// `exp(-i t H)` for any real `t` (negative durations included), prepared once per
@@ -54,7 +65,8 @@ impl Propagator {
     /// Prepares the cheapest exact method for `h`: [`PropagatorKind::Diagonal`] if `h` is
     /// diagonal, [`PropagatorKind::LocalRotations`] if it is a Pauli sum of single-qubit
     /// terms (e.g. `-sum_j X_j`, eq. 13), else one eigendecomposition
-    /// ([`PropagatorKind::Eigen`]).
+    /// ([`PropagatorKind::Eigen`]) below [`CHEBYSHEV_MIN_QUBITS`] qubits and the Chebyshev
+    /// series ([`PropagatorKind::Chebyshev`]) from there on.
     pub fn new(h: &Hamiltonian) -> Result<Self> {
         let n_qubits = h.n_qubits();
         if let Some(d) = h.diagonal_entries() {
@@ -87,6 +99,12 @@ impl Propagator {
             });
         }
         crate::check_dense_qubits(n_qubits)?;
+        if n_qubits >= CHEBYSHEV_MIN_QUBITS {
+            return Ok(Self {
+                n_qubits,
+                method: Method::Chebyshev(Box::new(crate::chebyshev::ChebyshevPropagator::new(h)?)),
+            });
+        }
         let dense;
         let m = match h.repr_dense() {
             Some(m) => m,
@@ -111,6 +129,7 @@ impl Propagator {
             Method::Diagonal(_) => PropagatorKind::Diagonal,
             Method::LocalRotations { .. } => PropagatorKind::LocalRotations,
             Method::Eigen { .. } => PropagatorKind::Eigen,
+            Method::Chebyshev(_) => PropagatorKind::Chebyshev,
         }
     }
 
@@ -129,6 +148,9 @@ impl Propagator {
                 expected: 1 << self.n_qubits,
                 found: state.dim(),
             });
+        }
+        if let Method::Chebyshev(c) = &mut self.method {
+            return c.apply(t, state);
         }
         let n = self.n_qubits;
         let psi = state.amplitudes_mut();
@@ -150,6 +172,8 @@ impl Propagator {
                 }
             }
             Method::Eigen { eig, scratch } => eig.apply_exp(t, psi, scratch),
+            // Handled above: it works on the state, not its amplitudes.
+            Method::Chebyshev(_) => {}
         }
         Ok(())
     }
@@ -244,6 +268,26 @@ mod tests {
             .zip(b)
             .map(|(x, y)| (x - y).norm())
             .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn large_dense_hamiltonians_use_the_chebyshev_series() {
+        // exp(-i t X1 X2) = cos t - i sin t X1 X2 on 11 qubits: X1 X2 flips the two most
+        // significant bits.
+        let n = CHEBYSHEV_MIN_QUBITS;
+        let mut sum = crate::PauliSum::new(n).unwrap();
+        sum.push(1.0, crate::PauliString::parse_sparse("X1 X2", n).unwrap())
+            .unwrap();
+        let mut prop = Propagator::new(&Hamiltonian::pauli_sum(sum)).unwrap();
+        assert_eq!(prop.kind(), PropagatorKind::Chebyshev);
+        let mut psi = StateVector::basis(n, 5).unwrap();
+        let t = 0.7;
+        prop.apply(t, &mut psi).unwrap();
+        let a = psi.amplitudes();
+        let flipped = 5 | (0b11 << (n - 2));
+        assert!((a[5] - C64::new(t.cos(), 0.0)).norm() < 1e-12);
+        assert!((a[flipped] - C64::new(0.0, -t.sin())).norm() < 1e-12);
+        assert!((psi.norm() - 1.0).abs() < 1e-12);
     }
 
     #[test]

@@ -105,6 +105,52 @@ impl StateVector {
         Ok(Self { n_qubits, amps })
     }
 
+    /// A product state from a label of one character per qubit, qubit 1 first: `0`, `1`
+    /// (the Z basis, `|0>` the +1 eigenstate), `+`, `-` (the X eigenstates) and `r`, `l`
+    /// (the Y eigenstates `(|0> + i|1>)/sqrt2`, `(|0> - i|1>)/sqrt2`). `"010"` is the
+    /// basis state `|2>`; `"+-0"` is `|+>|->|0>`.
+    ///
+    /// # Errors
+    /// [`QsimError::InvalidStateLabel`] for an empty label or another character;
+    /// [`QsimError::TooManyQubits`] beyond [`crate::MAX_QUBITS`].
+    pub fn from_label(label: &str) -> Result<Self> {
+        let bad = |reason: String| QsimError::InvalidStateLabel {
+            label: label.to_owned(),
+            reason,
+        };
+        let chars: Vec<char> = label.trim().chars().collect();
+        if chars.is_empty() {
+            return Err(bad("empty".to_owned()));
+        }
+        if chars.len() > crate::MAX_QUBITS {
+            return Err(QsimError::TooManyQubits {
+                requested: chars.len(),
+                max: crate::MAX_QUBITS,
+            });
+        }
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let mut amps = vec![C64::new(1.0, 0.0)];
+        for (q, c) in chars.iter().enumerate() {
+            let (a, b) = match c {
+                '0' => (C64::new(1.0, 0.0), C64::new(0.0, 0.0)),
+                '1' => (C64::new(0.0, 0.0), C64::new(1.0, 0.0)),
+                '+' => (C64::new(h, 0.0), C64::new(h, 0.0)),
+                '-' => (C64::new(h, 0.0), C64::new(-h, 0.0)),
+                'r' => (C64::new(h, 0.0), C64::new(0.0, h)),
+                'l' => (C64::new(h, 0.0), C64::new(0.0, -h)),
+                other => {
+                    return Err(bad(format!(
+                        "qubit {} is {other:?}; expected one of 0 1 + - r l",
+                        q + 1
+                    )));
+                }
+            };
+            // Qubit 1 is the most significant bit: each new qubit is the rightmost factor.
+            amps = amps.iter().flat_map(|x| [x * a, x * b]).collect();
+        }
+        Self::from_amplitudes_normalized(amps)
+    }
+
     /// The paper's random single-qubit state `a|0> + sqrt(1 - a^2)|1>`, `a ~ U(0,1)`
     /// (eq. 10-11).
     pub fn random_real_qubit<R: rand::Rng + ?Sized>(rng: &mut R) -> Self {
@@ -222,6 +268,33 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn product_labels() {
+        let s = StateVector::from_label("010").unwrap();
+        assert_eq!(s.n_qubits(), 3);
+        assert!((s.amplitudes()[2].re - 1.0).abs() < 1e-15);
+        let s = StateVector::from_label("+-").unwrap();
+        let h = 0.5;
+        let expected = [h, -h, h, -h];
+        for (a, e) in s.amplitudes().iter().zip(expected) {
+            assert!((a.re - e).abs() < 1e-15 && a.im == 0.0);
+        }
+        let r = StateVector::from_label("r").unwrap();
+        assert!((r.amplitudes()[1].im - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
+        // <Y> = +1 on r, -1 on l (checked through the Pauli expectation).
+        let y = crate::PauliString::parse_dense("Y").unwrap();
+        assert!((y.expectation(&r).unwrap() - 1.0).abs() < 1e-15);
+        let l = StateVector::from_label("l").unwrap();
+        assert!((y.expectation(&l).unwrap() + 1.0).abs() < 1e-15);
+        for bad in ["", "01x", "0 1"] {
+            assert!(matches!(
+                StateVector::from_label(bad),
+                Err(QsimError::InvalidStateLabel { .. })
+            ));
+        }
+        assert!(StateVector::from_label(&"0".repeat(40)).is_err());
+    }
 
     #[test]
     fn basis_and_ordering() {

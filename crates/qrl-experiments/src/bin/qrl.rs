@@ -55,9 +55,28 @@ enum Command {
     Presets,
     /// Print the resolved configuration of a preset or file (with overrides) as TOML.
     ShowConfig(ConfigArgs),
+    /// Apply a duration sequence to a problem and print what happened as one JSON object:
+    /// the observations as the agent sees them, the rewards, the final fidelity, energy and
+    /// approximation ratio, and the shots spent.
+    Rollout(RolloutArgs),
     /// Convert run directories of the earlier layout (`checkpoint.bin`, `policy.ckpt`, loop
     /// settings under `[agent]`) to the current one; the old files are kept as `*.old`.
     Upgrade(UpgradeArgs),
+}
+
+#[derive(Args)]
+struct RolloutArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// The durations, one per step, separated by commas: "a1,a2,...,aT".
+    #[arg(long, allow_hyphen_values = true)]
+    actions: String,
+    /// The episode seed: it picks the perturbation (and the shot noise) when there is any.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Clip out-of-bounds actions to the bounds (as training does) instead of refusing them.
+    #[arg(long)]
+    clip: bool,
 }
 
 #[derive(Args)]
@@ -536,16 +555,21 @@ fn main() -> ExitCode {
         }
         Command::Presets => {
             for p in presets::list() {
-                if p.overrides.is_empty() {
-                    outln!("{}", p.name);
-                } else {
-                    outln!("{:<34} {} + {}", p.name, p.base, p.overrides.join(" "));
+                outln!("{:<32} {}", p.name, p.about);
+                if !p.overrides.is_empty() {
+                    outln!("{:<32}   = {} + {}", "", p.base, p.overrides.join(" "));
                 }
             }
             Ok(())
         }
         Command::ShowConfig(a) => load_config(&a).and_then(|c| {
             out!("{}", c.to_toml_string()?);
+            Ok(())
+        }),
+        Command::Rollout(a) => load_config(&a.config).and_then(|c| {
+            let actions = qrl_experiments::rollout::parse_actions(&a.actions)?;
+            let report = qrl_experiments::rollout::rollout(&c, &actions, a.seed, a.clip)?;
+            outln!("{}", serde_json::to_string(&report)?);
             Ok(())
         }),
         Command::Upgrade(a) => a.dirs.iter().try_for_each(|dir| {
