@@ -95,7 +95,7 @@ fn main() -> Result<()> {
 
     // Clairvoyant ceiling.
     let c0 = one.random_controls(&mut ChaCha8Rng::seed_from_u64(3));
-    let s = clairvoyant_open_loop(&one, &[c0.clone()], 0.5, 4, 11, &short)?;
+    let s = clairvoyant_open_loop(&one, std::slice::from_ref(&c0), 0.5, 4, 11, &short)?;
     emit("one_clairvoyant", &[s.mean, s.std, s.min, s.max]);
     let c2 = two.random_controls(&mut ChaCha8Rng::seed_from_u64(5));
     let s = clairvoyant_open_loop(&two, &[c2], 0.05, 3, 17, &short)?;

@@ -7,51 +7,64 @@ use rand_chacha::rand_core::SeedableRng;
 use crate::problem::{ControlProblem, Objective};
 use crate::{QcontrolError, Result};
 
-/// One draw of the paper's perturbation pair `(H~_0, H~_1)` (Section IV.A recipe:
-/// diagonal `U(0,1)`, upper-triangle real and imaginary parts `U(0,1)`, lower triangle
-/// conjugate).
+/// One draw of the paper's perturbations `H~_0, ..., H~_{K-1}`, one per control
+/// Hamiltonian (Section IV.A recipe: diagonal `U(0,1)`, upper-triangle real and imaginary
+/// parts `U(0,1)`, lower triangle conjugate).
 #[derive(Clone, Debug)]
-pub struct PerturbationPair {
-    /// `H~_0`, added to `H0` as `H0 + delta H~_0`.
-    pub h0: HermitianMatrix,
-    /// `H~_1`, added to `H1` as `H1 + delta H~_1`.
-    pub h1: HermitianMatrix,
+pub struct Perturbation {
+    /// `H~_k`, added to control `k` as `H_k + delta H~_k`, in control order.
+    pub controls: Vec<HermitianMatrix>,
 }
 
-impl PerturbationPair {
-    /// Draws `H~_0` then `H~_1` from `rng` (the order qenv's environments use).
+impl Perturbation {
+    /// Draws `H~_0`, then `H~_1`, ..., `H~_{K-1}` from `rng` (`K = n_controls`; for
+    /// `K = 2` the order qenv's environments use).
     ///
     /// Fails (with [`qsim::QsimError::TooManyQubits`]) if `dim > 2^MAX_DENSE_QUBITS`
     /// ([`qsim::MAX_DENSE_QUBITS`]).
-    pub fn random<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Result<Self> {
-        let h0 = HermitianMatrix::random_perturbation(dim, rng)?;
-        let h1 = HermitianMatrix::random_perturbation(dim, rng)?;
-        Ok(Self { h0, h1 })
+    pub fn random<R: rand::Rng + ?Sized>(
+        dim: usize,
+        n_controls: usize,
+        rng: &mut R,
+    ) -> Result<Self> {
+        let controls = (0..n_controls)
+            .map(|_| HermitianMatrix::random_perturbation(dim, rng))
+            .collect::<qsim::Result<Vec<_>>>()?;
+        Ok(Self { controls })
     }
 }
 
-/// `n` perturbation pairs from one `ChaCha8Rng::seed_from_u64(seed)` stream.
+/// `n` perturbations of `n_controls` matrices each, from one
+/// `ChaCha8Rng::seed_from_u64(seed)` stream (member by member, each in control order).
 ///
-/// Fails as [`PerturbationPair::random`] does.
-pub fn sample_perturbations(dim: usize, n: usize, seed: u64) -> Result<Vec<PerturbationPair>> {
+/// Fails as [`Perturbation::random`] does.
+pub fn sample_perturbations(
+    dim: usize,
+    n_controls: usize,
+    n: usize,
+    seed: u64,
+) -> Result<Vec<Perturbation>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
-        .map(|_| PerturbationPair::random(dim, &mut rng))
+        .map(|_| Perturbation::random(dim, n_controls, &mut rng))
         .collect()
 }
 
-/// One realisation of the dynamics: the (possibly perturbed) `H0`, `H1` and their
-/// propagators, each diagonalised once.
+/// One realisation of the dynamics: the (possibly perturbed) control Hamiltonians and
+/// their propagators, each diagonalised once.
 #[derive(Clone, Debug)]
 struct System {
-    h: [Hamiltonian; 2],
-    props: [Propagator; 2],
+    h: Vec<Hamiltonian>,
+    props: Vec<Propagator>,
 }
 
 impl System {
-    fn new(h0: Hamiltonian, h1: Hamiltonian) -> Result<Self> {
-        let props = [Propagator::new(&h0)?, Propagator::new(&h1)?];
-        Ok(Self { h: [h0, h1], props })
+    fn new(h: Vec<Hamiltonian>) -> Result<Self> {
+        let props = h
+            .iter()
+            .map(Propagator::new)
+            .collect::<qsim::Result<Vec<_>>>()?;
+        Ok(Self { h, props })
     }
 }
 
@@ -88,7 +101,7 @@ pub struct Ensemble {
 impl Ensemble {
     /// The unperturbed problem alone (`M = 1`, `delta = 0`).
     pub fn nominal(problem: &ControlProblem) -> Result<Self> {
-        let sys = System::new(problem.h0().clone(), problem.h1().clone())?;
+        let sys = System::new(problem.controls().to_vec())?;
         Self::from_systems(problem, 0.0, vec![sys])
     }
 
@@ -100,28 +113,48 @@ impl Ensemble {
         members: usize,
         seed: u64,
     ) -> Result<Self> {
-        let dim = problem.h0().dim();
-        Self::from_perturbations(problem, delta, &sample_perturbations(dim, members, seed)?)
+        let (dim, k) = (problem.dim(), problem.n_controls());
+        Self::from_perturbations(
+            problem,
+            delta,
+            &sample_perturbations(dim, k, members, seed)?,
+        )
     }
 
-    /// One member per perturbation pair, `H_k + delta H~_k`.
+    /// One member per perturbation, `H_k + delta H~_k` for every control `k`; each
+    /// perturbation must hold one matrix per control ([`QcontrolError::PerturbationCount`]).
     pub fn from_perturbations(
         problem: &ControlProblem,
         delta: f64,
-        perturbations: &[PerturbationPair],
+        perturbations: &[Perturbation],
     ) -> Result<Self> {
         if perturbations.is_empty() {
             return Err(QcontrolError::Empty {
                 what: "perturbation ensemble",
             });
         }
+        let k = problem.n_controls();
+        if let Some((member, pp)) = perturbations
+            .iter()
+            .enumerate()
+            .find(|(_, pp)| pp.controls.len() != k)
+        {
+            return Err(QcontrolError::PerturbationCount {
+                member,
+                expected: k,
+                found: pp.controls.len(),
+            });
+        }
         let systems = perturbations
             .iter()
             .map(|pp| {
-                System::new(
-                    problem.h0().perturbed(delta, &pp.h0)?,
-                    problem.h1().perturbed(delta, &pp.h1)?,
-                )
+                let h = problem
+                    .controls()
+                    .iter()
+                    .zip(&pp.controls)
+                    .map(|(h, ht)| h.perturbed(delta, ht))
+                    .collect::<qsim::Result<Vec<_>>>()?;
+                System::new(h)
             })
             .collect::<Result<Vec<_>>>()?;
         Self::from_systems(problem, delta, systems)
@@ -132,7 +165,7 @@ impl Ensemble {
         let ws = Workspace {
             states: vec![init.clone(); problem.steps() + 1],
             chi: init,
-            hpsi: vec![C64::new(0.0, 0.0); problem.h0().dim()],
+            hpsi: vec![C64::new(0.0, 0.0); problem.dim()],
         };
         Ok(Self {
             problem: problem.clone(),
@@ -213,12 +246,13 @@ impl Ensemble {
     /// Fills `ws.states` for member `m`.
     fn forward(&mut self, m: usize, controls: &[f64]) -> Result<()> {
         let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
         let states = &mut self.ws.states;
         states[0].copy_from(self.problem.initial())?;
         for (k, &t) in controls.iter().enumerate() {
             let (done, rest) = states.split_at_mut(k + 1);
             rest[0].copy_from(&done[k])?;
-            sys.props[k % 2].apply(t, &mut rest[0])?;
+            sys.props[k % n_controls].apply(t, &mut rest[0])?;
         }
         Ok(())
     }
@@ -269,14 +303,15 @@ impl Ensemble {
             }
         };
         let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
         for k in (0..n).rev() {
-            let hk = &sys.h[k % 2];
+            let hk = &sys.h[k % n_controls];
             hk.apply_into(&self.ws.states[k + 1], &mut self.ws.hpsi)?;
             let z = coef * braket(self.ws.chi.amplitudes(), &self.ws.hpsi);
             grad[k] += 2.0 * z.im;
             if k > 0 {
                 // chi_{k-1} = U_k^dagger chi_k = exp(+i t_k H_k) chi_k.
-                sys.props[k % 2].apply(-controls[k], &mut self.ws.chi)?;
+                sys.props[k % n_controls].apply(-controls[k], &mut self.ws.chi)?;
             }
         }
         Ok(value)
@@ -299,10 +334,11 @@ impl Ensemble {
         let n = controls.len();
         out[n].copy_from(target)?;
         let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
         for k in (1..=n).rev() {
             let (lo, hi) = out.split_at_mut(k);
             lo[k - 1].copy_from(&hi[0])?;
-            sys.props[(k - 1) % 2].apply(-controls[k - 1], &mut lo[k - 1])?;
+            sys.props[(k - 1) % n_controls].apply(-controls[k - 1], &mut lo[k - 1])?;
         }
         Ok(())
     }
@@ -315,7 +351,9 @@ impl Ensemble {
         t: f64,
         state: &mut StateVector,
     ) -> Result<()> {
-        Ok(self.systems[m].props[k % 2].apply(t, state)?)
+        let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
+        Ok(sys.props[k % n_controls].apply(t, state)?)
     }
 
     /// Krotov support: `<phi|H_k|psi>` for member `m`, step `k`.
@@ -326,7 +364,8 @@ impl Ensemble {
         phi: &StateVector,
         psi: &StateVector,
     ) -> Result<C64> {
-        self.systems[m].h[k % 2].apply_into(psi, &mut self.ws.hpsi)?;
+        let sys = &self.systems[m];
+        sys.h[k % sys.h.len()].apply_into(psi, &mut self.ws.hpsi)?;
         Ok(braket(phi.amplitudes(), &self.ws.hpsi))
     }
 }
@@ -368,7 +407,7 @@ impl Stats {
 
 /// Open-loop evaluation: the figure of merit of fixed `controls` on `n` fresh
 /// perturbations `H_k + delta H~_k` drawn from `ChaCha8Rng::seed_from_u64(seed)`
-/// (`H~_0` then `H~_1` per sample). `delta = 0` gives `n` copies of the nominal value.
+/// ([`sample_perturbations`]: `H~_0, ..., H~_{K-1}` per sample). `delta = 0` gives `n` copies of the nominal value.
 pub fn evaluate_open_loop(
     problem: &ControlProblem,
     controls: &[f64],
@@ -529,16 +568,73 @@ mod tests {
     fn huge_perturbations_are_typed_errors() {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         assert!(matches!(
-            PerturbationPair::random(1 << 20, &mut rng),
+            Perturbation::random(1 << 20, 2, &mut rng),
             Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits {
                 requested: 20,
                 ..
             }))
         ));
         assert!(matches!(
-            sample_perturbations(usize::MAX, 2, 0),
+            sample_perturbations(usize::MAX, 2, 2, 0),
             Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits { .. }))
         ));
-        assert_eq!(sample_perturbations(4, 3, 0).unwrap().len(), 3);
+        assert_eq!(sample_perturbations(4, 2, 3, 0).unwrap().len(), 3);
+    }
+
+    #[test]
+    fn three_and_one_control_gradients_match_finite_differences() {
+        let p = crate::problem::fixtures::ghz3();
+        check_gradient(&mut Ensemble::nominal(&p).unwrap(), 31);
+        check_gradient(&mut Ensemble::sampled(&p, 0.1, 2, 32).unwrap(), 33);
+        // One control on one qubit, the one-qubit preset's start and target.
+        let base = ControlProblem::single_qubit().unwrap();
+        let one = crate::ControlProblemParams {
+            controls: vec![qsim::models::single_qubit_h0()],
+            initial: base.initial().clone(),
+            objective: base.objective().clone(),
+            steps: 6,
+            bounds: base.bounds(),
+        }
+        .check()
+        .unwrap();
+        check_gradient(&mut Ensemble::sampled(&one, 0.3, 2, 34).unwrap(), 35);
+    }
+
+    #[test]
+    fn perturbations_come_one_per_control_in_stream_order() {
+        // Member m's matrices are draws K m, ..., K m + K - 1 of the stream: for K = 2 the
+        // old H~_0-then-H~_1 order, for K = 3 three consecutive draws.
+        let mut rng = ChaCha8Rng::seed_from_u64(40);
+        let manual: Vec<HermitianMatrix> = (0..6)
+            .map(|_| HermitianMatrix::random_perturbation(8, &mut rng).unwrap())
+            .collect();
+        let three = sample_perturbations(8, 3, 2, 40).unwrap();
+        let two = sample_perturbations(8, 2, 3, 40).unwrap();
+        for (i, m) in manual.iter().enumerate() {
+            assert_eq!(three[i / 3].controls[i % 3].as_matrix(), m.as_matrix());
+            assert_eq!(two[i / 2].controls[i % 2].as_matrix(), m.as_matrix());
+        }
+        // A perturbation with the wrong number of matrices is refused by index.
+        let p = crate::problem::fixtures::ghz3();
+        let err =
+            Ensemble::from_perturbations(&p, 0.1, &[three[0].clone(), two[1].clone()]).unwrap_err();
+        assert_eq!(
+            err,
+            QcontrolError::PerturbationCount {
+                member: 1,
+                expected: 3,
+                found: 2
+            }
+        );
+    }
+
+    #[test]
+    fn three_control_open_loop_at_zero_delta_is_nominal() {
+        let p = crate::problem::fixtures::ghz3();
+        let c: Vec<f64> = (0..9).map(|k| 0.2 * k as f64 - 0.8).collect();
+        let s = evaluate_open_loop(&p, &c, 0.0, 4, 3).unwrap();
+        assert!((s.mean - p.evaluate(&c).unwrap()).abs() < 1e-12 && s.std < 1e-12);
+        let s = evaluate_open_loop(&p, &c, 0.3, 20, 3).unwrap();
+        assert!(s.std > 1e-3 && s.n == 20, "{s:?}");
     }
 }

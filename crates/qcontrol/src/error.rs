@@ -17,13 +17,50 @@ pub enum QcontrolError {
         /// The step count of the problem.
         steps: usize,
     },
-    /// The two control Hamiltonians, the initial state or the objective act on
-    /// different numbers of qubits.
+    /// A control problem without control Hamiltonians (`K = 0`).
+    #[error("a control problem needs at least one control Hamiltonian (K >= 1)")]
+    NoControls,
+    /// A control Hamiltonian acts on another number of qubits than the first one.
+    #[error(
+        "control Hamiltonian {index} has {found} qubits, expected {expected} (those of control 0)"
+    )]
+    ControlQubitMismatch {
+        /// Its index in `controls` (0-based).
+        index: usize,
+        /// The qubit count of control 0.
+        expected: usize,
+        /// The qubit count found.
+        found: usize,
+    },
+    /// A method that needs a fixed number of control Hamiltonians (TQA/QAOA: the cost
+    /// and the mixer, `K = 2`) got another number.
+    #[error("{method} needs {expected} control Hamiltonians, the problem has {found}")]
+    ControlHamiltonianCount {
+        /// The method.
+        method: &'static str,
+        /// The number it needs.
+        expected: usize,
+        /// The problem's `K`.
+        found: usize,
+    },
+    /// A perturbation with another number of matrices than the problem has control
+    /// Hamiltonians.
+    #[error("perturbation {member} has {found} matrices, expected one per control ({expected})")]
+    PerturbationCount {
+        /// Its index in the ensemble (0-based).
+        member: usize,
+        /// The problem's `K`.
+        expected: usize,
+        /// The number of matrices found.
+        found: usize,
+    },
+    /// The initial state, the objective (or the decoherence) acts on another number of
+    /// qubits than the control Hamiltonians.
     #[error("{what} has {found} qubits, expected {expected}")]
     QubitMismatch {
         /// Which part of the problem disagrees.
         what: &'static str,
-        /// The qubit count of `H0`.
+        /// The qubit count of the control Hamiltonians.
         expected: usize,
         /// The qubit count found.
         found: usize,

@@ -393,7 +393,7 @@ pub fn clairvoyant_open_loop(
     for start in starts {
         problem.check_initial_controls(start)?;
     }
-    let perturbations = crate::sample_perturbations(problem.h0().dim(), n, seed)?;
+    let perturbations = crate::sample_perturbations(problem.dim(), problem.n_controls(), n, seed)?;
     let values = perturbations
         .par_iter()
         .map(|pp| {
@@ -600,6 +600,38 @@ mod tests {
             "robust {} vs nominal {}",
             test_rob.mean,
             test_nom.mean
+        );
+    }
+
+    #[test]
+    fn grape_prepares_ghz_with_three_controls() {
+        // Issue 28's 3-control GHZ problem (9 steps in [-2, 2]). F = 1 is reachable (an
+        // independent SciPy L-BFGS-B multistart finds it from 12 of 60 starts, at
+        // durations of +-pi/2, +-pi/4 and free ones), but the landscape has local optima
+        // (0.878 among them): `cargo run --example ghz3 -- 60` lists the seeded starts,
+        // of which seeds 14 and 52 reach F > 1 - 1e-12 here. Best of the first 16:
+        let p = crate::problem::fixtures::ghz3();
+        let cfg = GrapeConfig::default();
+        let mut best = 0.0f64;
+        for seed in 0..16 {
+            let c0 = p.random_controls(&mut ChaCha8Rng::seed_from_u64(seed));
+            let r = grape(&p, &c0, &cfg).unwrap();
+            assert!((p.evaluate(&r.controls).unwrap() - r.value).abs() < 1e-12);
+            assert!(r.value >= p.evaluate(&c0).unwrap());
+            assert!(r.controls.iter().all(|t| (-2.0..=2.0).contains(t)));
+            best = best.max(r.value);
+        }
+        assert!(best > 1.0 - 1e-9, "best GHZ fidelity {best}");
+        // The clairvoyant ceiling works for K = 3 too: it never loses on its start, and
+        // re-optimising each known perturbation (d = 0.05) recovers most of what the
+        // nominal optimum loses (measured: open loop 0.960, clairvoyant 0.990 on these 3).
+        let c0 = p.random_controls(&mut ChaCha8Rng::seed_from_u64(14));
+        let start = grape(&p, &c0, &cfg).unwrap().controls;
+        let open = evaluate_open_loop(&p, &start, 0.05, 3, 9).unwrap();
+        let clair = clairvoyant_open_loop(&p, &[start], 0.05, 3, 9, &cfg).unwrap();
+        assert!(
+            clair.min >= open.min - 1e-12 && clair.mean > open.mean + 0.02,
+            "{open:?} {clair:?}"
         );
     }
 }

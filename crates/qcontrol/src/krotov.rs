@@ -309,4 +309,27 @@ mod tests {
             Err(QcontrolError::UnsupportedObjective { .. })
         ));
     }
+
+    #[test]
+    fn krotov_is_monotone_with_three_controls() {
+        let p = crate::problem::fixtures::ghz3();
+        let cfg = KrotovParams {
+            iterations: 30,
+            ..Default::default()
+        }
+        .check()
+        .unwrap();
+        let mut ens = Ensemble::sampled(&p, 0.05, 2, 3).unwrap();
+        let c0 = p.random_controls(&mut ChaCha8Rng::seed_from_u64(14));
+        let r = krotov(&mut ens, &c0, &cfg).unwrap();
+        for w in r.history.windows(2) {
+            assert!(w[1] >= w[0] - 1e-12);
+        }
+        assert!(
+            r.history.last().unwrap() > &(r.history[0] + 0.05),
+            "{:?}",
+            r.history
+        );
+        assert!((ens.value(&r.result.controls).unwrap() - r.result.value).abs() < 1e-12);
+    }
 }

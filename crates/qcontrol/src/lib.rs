@@ -6,47 +6,54 @@
 //!
 //! # The control problem
 //!
-//! The controls are the `n = 2p` durations of alternating steps, `H0` first (eq. 1, 7):
+//! A problem has `K >= 1` control Hamiltonians `H_0, ..., H_{K-1}`, applied in turn: the
+//! controls are the `T` durations `a_t` of the steps, and step `t` uses `H_{(t-1) mod K}`
+//! (for the paper's `K = 2`, `T = 2p` alternating steps, `H0` first, eq. 1, 7):
 //!
 //! ```text
-//! |psi_T> = U_n ... U_1 |psi_i>,   U_k = exp(-i t_k H_{(k-1) mod 2}),   t_k in [-5, 5].
+//! |psi_T> = U_T ... U_1 |psi_i>,   U_t = exp(-i a_t H_{(t-1) mod K}),   a_t in [-5, 5].
 //! ```
 //!
-//! A [`ControlProblem`] holds `H0`, `H1`, `|psi_i>`, an [`Objective`] and the step count;
-//! its figure of merit (higher is better, 1 is perfect) is either the fidelity
+//! A [`ControlProblem`] holds the controls, `|psi_i>`, an [`Objective`], the step count and
+//! the bounds; its figure of merit (higher is better, 1 is perfect) is either the fidelity
 //! `F = |<psi_f|psi_T>|^2` (eq. 2) or, for QAOA, the approximation ratio
-//! `R = 1 - (<psi_T|H0|psi_T> - E_min)/(E_max - E_min)` (affine in the energy, so
-//! maximising `R` minimises `<H0>`). Presets: [`ControlProblem::single_qubit`] (eq. 8-9,
-//! 20 steps), [`ControlProblem::two_qubit`] (eq. 15-17, 20 steps, our choice: the paper
-//! gives no count), [`ControlProblem::qaoa`] / [`ControlProblem::qaoa6`] (eq. 6-1..6-3).
+//! `R = 1 - (<psi_T|H|psi_T> - E_min)/(E_max - E_min)` of a cost `H` (affine in the
+//! energy, so maximising `R` minimises `<H>`). Presets (all `K = 2`):
+//! [`ControlProblem::single_qubit`] (eq. 8-9, 20 steps), [`ControlProblem::two_qubit`]
+//! (eq. 15-17, 20 steps, our choice: the paper gives no count),
+//! [`ControlProblem::spin_chain`], [`ControlProblem::qaoa`] / [`ControlProblem::qaoa6`]
+//! (eq. 6-1..6-3); any other problem through [`ControlProblemParams`].
 //!
-//! With perturbations (Section IV.A) the steps use `H_k + delta H~_k`; an [`Ensemble`]
-//! holds `M >= 1` such realisations (or the nominal one) and its **mean** figure of merit
-//! `J(t) = (1/M) sum_m J_m(t)` is what every optimiser here maximises.
+//! With perturbations (Section IV.A) the steps use `H_k + delta H~_k`, one random
+//! Hermitian `H~_k` per control ([`Perturbation`], drawn in control order from one seeded
+//! stream, so for `K = 2` in the order `H~_0`, `H~_1` of qenv's environments); an
+//! [`Ensemble`] holds `M >= 1` such realisations (or the nominal one) and its **mean**
+//! figure of merit `J(a) = (1/M) sum_m J_m(a)` is what every optimiser here maximises.
 //!
 //! # Exact gradient
 //!
-//! Write `J = <psi_T|O|psi_T>` with `O = |psi_f><psi_f|` (fidelity) or `O = H0`
-//! (energy; `R = 1 - (J - E_min)/(E_max - E_min)`). Store the forward states
-//! `|psi_k> = U_k |psi_{k-1}>` and back-propagate the co-state `|chi_n> = O|psi_T>`,
-//! `|chi_{k-1}> = U_k^dagger |chi_k>`. Since `d/dt_k exp(-i t_k H) = -i H exp(-i t_k H)`,
+//! Write `J = <psi_T|O|psi_T>` with `O = |psi_f><psi_f|` (fidelity) or `O = H` (energy;
+//! `R = 1 - (J - E_min)/(E_max - E_min)`), and `H_t` for the Hamiltonian of step `t`.
+//! Store the forward states `|psi_t> = U_t |psi_{t-1}>` and back-propagate the co-state
+//! `|chi_T> = O|psi_T>`, `|chi_{t-1}> = U_t^dagger |chi_t>`. Since
+//! `d/da_t exp(-i a_t H_t) = -i H_t exp(-i a_t H_t)`,
 //!
 //! ```text
-//! dJ/dt_k = 2 Re <psi_T|O U_n..U_{k+1} (-i H_k)|psi_k> = 2 Im <chi_k|H_k|psi_k>.
+//! dJ/da_t = 2 Re <psi_T|O U_T..U_{t+1} (-i H_t)|psi_t> = 2 Im <chi_t|H_t|psi_t>.
 //! ```
 //!
-//! One forward and one backward pass (`2n` propagator applications, `n` products
-//! `H_k psi` via `qsim::Hamiltonian::apply_into`) give all `n` components; each
-//! Hamiltonian is diagonalised once (`qsim::Propagator`), after which a step costs
-//! `O(d^2)` (dense), `O(N d)` (single-qubit sums) or `O(d)` (diagonal). No finite
+//! One forward and one backward pass (`2T` propagator applications, `T` products
+//! `H_t psi` via `qsim::Hamiltonian::apply_into`) give all `T` components, for any `K`;
+//! each control Hamiltonian is diagonalised once (`qsim::Propagator`), after which a step
+//! costs `O(d^2)` (dense), `O(N d)` (single-qubit sums) or `O(d)` (diagonal). No finite
 //! differences: [`Ensemble::value_and_gradient`] is checked against them in the tests.
 //!
 //! # Methods and their update rules
 //!
 //! * **GRAPE** ([`grape`], [`grape_ensemble`]): L-BFGS (argmin, More-Thuente line search)
 //!   on the unconstrained variables `u`, with the smooth bound reparametrisation
-//!   `t = c + r tanh(u)` (`c, r` the centre and half width of the bounds), so
-//!   `dJ/du_k = dJ/dt_k * r (1 - tanh^2 u_k)`. Durations never leave `[-5, 5]`; the price
+//!   `a = c + r tanh(u)` (`c, r` the centre and half width of the bounds), so
+//!   `dJ/du_t = dJ/da_t * r (1 - tanh^2 u_t)`. Durations never leave the bounds; the price
 //!   is slow creeping when an optimum sits on a bound. Ends with an explicit
 //!   [`OptimStatus`] (converged, iteration budget exhausted, or line search stopped).
 //! * **Ensemble-robust GRAPE** (sampling-based learning control, Chen, Dong et al. 2014):
@@ -54,21 +61,22 @@
 //!   on fresh ones with [`evaluate_open_loop`]. This open-loop robust controller is the
 //!   comparison the paper lacks for `delta > 0`.
 //! * **Clairvoyant benchmark** ([`clairvoyant_open_loop`]): GRAPE on each evaluation
-//!   perturbation alone, `max_t J(t; H + delta H~^(m))` per `m`. With `H~` known the
+//!   perturbation alone, `max_a J(a; H + delta H~^(m))` per `m`. With `H~` known the
 //!   dynamics are deterministic, so this is the most any controller, open or closed loop,
-//!   can reach on that perturbation; `E_m[max_t J] - max_t E_m[J]` is the most feedback can
+//!   can reach on that perturbation; `E_m[max_a J] - max_a E_m[J]` is the most feedback can
 //!   add to the robust open-loop optimum (estimated from below: L-BFGS is a local search).
-//! * **SGD** ([`sgd`], Zhang et al. 2019): `v ~ U(0,1)^n`,
-//!   `g = (J(t + h v) - J(t - h v)) / (2h)`, `t <- clip(t + eta g v)`, with `h = 0.01`,
+//! * **SGD** ([`sgd`], Zhang et al. 2019): `v ~ U(0,1)^T`,
+//!   `g = (J(a + h v) - J(a - h v)) / (2h)`, `a <- clip(a + eta g v)`, with `h = 0.01`,
 //!   `eta = 0.01`, 500 iterations by default.
 //! * **Krotov-style sequential update** ([`krotov`]): per sweep, back-propagate the target
-//!   `|phi_k> = U_{k+1}^dagger..U_n^dagger |psi_f>` with the current controls, then for
-//!   `k = 1..n` with the freshly propagated `|psi_{k-1}>` the fidelity as a function of
-//!   `t_k` alone is exactly `f(t) = |<phi_k|e^{-i t H_k}|psi_{k-1}>|^2`; the update
-//!   `t_k <- clip(t_k + lambda f'(t_k))`, `f'(t_k) = 2 Im(conj(a) <phi_k|H_k|psi_k>)`,
-//!   `a = <phi_k|psi_k>`, is accepted only if `f` does not decrease (otherwise `lambda` is
+//!   `|phi_t> = U_{t+1}^dagger..U_T^dagger |psi_f>` with the current controls, then for
+//!   `t = 1..T` with the freshly propagated `|psi_{t-1}>` the fidelity as a function of
+//!   `a_t` alone is exactly `f(s) = |<phi_t|e^{-i s H_t}|psi_{t-1}>|^2`; the update
+//!   `a_t <- clip(a_t + lambda f'(a_t))`, `f'(a_t) = 2 Im(conj(z) <phi_t|H_t|psi_t>)`,
+//!   `z = <phi_t|psi_t>`, is accepted only if `f` does not decrease (otherwise `lambda` is
 //!   halved), so the fidelity is monotone. Fidelity objectives only.
-//! * **TQA** ([`tqa`], Sack & Serbyn 2021): `gamma_i = ((i - 1/2)/p) dt`,
+//! * **TQA** ([`tqa`], Sack & Serbyn 2021; `K = 2` only: cost `H0` and mixer `H1`):
+//!   `gamma_i = ((i - 1/2)/p) dt`,
 //!   `beta_i = (1 - (i - 1/2)/p) dt` ([`tqa_schedule`]), a scan of `dt`, then GRAPE on
 //!   all `2p` parameters. With the paper's `H1 = -sum x_j`, `exp(-i beta H1)` at
 //!   `beta > 0` anneals from `|+>^N` (its ground state) towards the ground state of `H0`
@@ -107,7 +115,7 @@ mod protocol;
 mod sgd;
 mod tqa;
 
-pub use ensemble::{Ensemble, PerturbationPair, Stats, evaluate_open_loop, sample_perturbations};
+pub use ensemble::{Ensemble, Perturbation, Stats, evaluate_open_loop, sample_perturbations};
 pub use error::QcontrolError;
 pub use grape::{
     GrapeConfig, GrapeParams, OptimResult, OptimStatus, clairvoyant_open_loop, grape,

@@ -91,17 +91,58 @@ impl Objective {
 
 /// Unchecked description of a control problem; [`ControlProblemParams::check`] validates
 /// it into a [`ControlProblem`].
+///
+/// Three controls (`|000> -> GHZ` on a chain, 9 steps in `[-2, 2]`):
+///
+/// ```
+/// use qcontrol::{Bounds, ControlProblemParams, GrapeConfig, Objective, grape};
+/// use qsim::{C64, Hamiltonian, PauliString, PauliSum, StateVector};
+/// use rand_chacha::ChaCha8Rng;
+/// use rand_chacha::rand_core::SeedableRng;
+///
+/// # fn main() -> qcontrol::Result<()> {
+/// let sum = |terms: &[(f64, &str)]| -> qcontrol::Result<Hamiltonian> {
+///     let mut s = PauliSum::new(3)?;
+///     for &(c, label) in terms {
+///         s.push(c, PauliString::parse_sparse(label, 3)?)?;
+///     }
+///     Ok(Hamiltonian::pauli_sum(s))
+/// };
+/// let h = std::f64::consts::FRAC_1_SQRT_2;
+/// let mut ghz = vec![C64::new(0.0, 0.0); 8];
+/// (ghz[0], ghz[7]) = (C64::new(h, 0.0), C64::new(h, 0.0));
+/// let problem = ControlProblemParams {
+///     controls: vec![
+///         sum(&[(-1.0, "Z1 Z2"), (-1.0, "Z2 Z3")])?,
+///         sum(&[(-1.0, "X1"), (-1.0, "X2"), (-1.0, "X3")])?,
+///         sum(&[(0.5, "Y1 Y2"), (0.25, "Z3")])?,
+///     ],
+///     initial: StateVector::zero(3)?,
+///     objective: Objective::Fidelity { target: StateVector::from_amplitudes(ghz)? },
+///     steps: 9,
+///     bounds: Bounds { low: -2.0, high: 2.0 },
+/// }
+/// .check()?;
+/// assert_eq!(problem.n_controls(), 3);
+/// // Step 4 (0-based 3) uses control 0 again.
+/// assert_eq!(problem.control_of_step(3), 0);
+/// let start = problem.random_controls(&mut ChaCha8Rng::seed_from_u64(14));
+/// let result = grape(&problem, &start, &GrapeConfig::default())?;
+/// assert!(result.value > 0.999_999); // a start that finds the global optimum
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug)]
 pub struct ControlProblemParams {
-    /// The Hamiltonian of the odd steps (1st, 3rd, ...): durations `gamma_j`.
-    pub h0: Hamiltonian,
-    /// The Hamiltonian of the even steps: durations `beta_j`.
-    pub h1: Hamiltonian,
+    /// The `K >= 1` control Hamiltonians `H_0, ..., H_{K-1}`: step `t = 1..T` applies
+    /// `exp(-i a_t H_{(t-1) mod K})`. The paper's problems have `K = 2`: `H0` for the
+    /// odd steps (durations `gamma_j`), `H1` for the even ones (durations `beta_j`).
+    pub controls: Vec<Hamiltonian>,
     /// The initial state `|psi_i>`.
     pub initial: StateVector,
     /// What to optimise.
     pub objective: Objective,
-    /// Number of steps (`2p` in the paper; `H0` first, then alternating).
+    /// Number of steps `T` (`2p` in the paper; the controls in turn, `H_0` first).
     pub steps: usize,
     /// Legal durations (the paper's `[-5, 5]`).
     pub bounds: Bounds,
@@ -112,10 +153,28 @@ pub struct ControlProblemParams {
 pub const MAX_STEPS: usize = 1 << 21;
 
 impl ControlProblemParams {
-    /// Validates: `1 <= steps <=` [`MAX_STEPS`], all parts on the same qubit count, finite `low < high`
-    /// with a finite width,
-    /// and for an energy objective `E_max > E_min` (so `R` is defined).
+    /// Validates: at least one control ([`QcontrolError::NoControls`]), every control on
+    /// the qubit count of the first ([`QcontrolError::ControlQubitMismatch`] naming the
+    /// control), `1 <= steps <=` [`MAX_STEPS`], the initial state and the objective on
+    /// the same qubit count ([`QcontrolError::QubitMismatch`]), finite `low < high` with
+    /// a finite width, and for an energy objective `E_max > E_min` (so `R` is defined).
     pub fn check(self) -> Result<ControlProblem> {
+        let Some(first) = self.controls.first() else {
+            return Err(QcontrolError::NoControls);
+        };
+        let n = first.n_qubits();
+        if let Some((index, h)) = self
+            .controls
+            .iter()
+            .enumerate()
+            .find(|(_, h)| h.n_qubits() != n)
+        {
+            return Err(QcontrolError::ControlQubitMismatch {
+                index,
+                expected: n,
+                found: h.n_qubits(),
+            });
+        }
         if self.steps == 0 {
             return Err(QcontrolError::NoSteps);
         }
@@ -126,9 +185,7 @@ impl ControlProblemParams {
                 "at most MAX_STEPS (2^21)",
             ));
         }
-        let n = self.h0.n_qubits();
         for (what, found) in [
-            ("H1", self.h1.n_qubits()),
             ("initial state", self.initial.n_qubits()),
             ("objective", self.objective.n_qubits()),
         ] {
@@ -157,8 +214,7 @@ impl ControlProblemParams {
             }
         };
         Ok(ControlProblem {
-            h0: self.h0,
-            h1: self.h1,
+            controls: self.controls,
             initial: self.initial,
             objective: self.objective,
             steps: self.steps,
@@ -168,12 +224,11 @@ impl ControlProblemParams {
     }
 }
 
-/// A validated duration-control problem: `|psi_T> = U_n ... U_1 |psi_i>` with
-/// `U_k = exp(-i t_k H_{(k-1) mod 2})` (eq. 1), `t_k` in [`Bounds`].
+/// A validated duration-control problem: `|psi_T> = U_T ... U_1 |psi_i>` with
+/// `U_t = exp(-i a_t H_{(t-1) mod K})` (eq. 1 for `K = 2`), `a_t` in [`Bounds`].
 #[derive(Clone, Debug)]
 pub struct ControlProblem {
-    h0: Hamiltonian,
-    h1: Hamiltonian,
+    controls: Vec<Hamiltonian>,
     initial: StateVector,
     objective: Objective,
     steps: usize,
@@ -191,8 +246,7 @@ impl ControlProblem {
             qsim::C64::new(std::f64::consts::SQRT_2 * s, 0.0),
         ])?;
         ControlProblemParams {
-            h0: models::single_qubit_h0(),
-            h1: models::single_qubit_h1(),
+            controls: vec![models::single_qubit_h0(), models::single_qubit_h1()],
             initial: StateVector::zero(1)?,
             objective: Objective::Fidelity { target },
             steps: 20,
@@ -215,8 +269,7 @@ impl ControlProblem {
         let h1 = models::transverse_field(n_qubits)?;
         let target = sum_of(&h0, &h1)?.ground_state()?.state;
         ControlProblemParams {
-            h0,
-            h1,
+            controls: vec![h0, h1],
             initial: StateVector::plus(n_qubits)?,
             objective: Objective::Fidelity { target },
             steps,
@@ -231,10 +284,9 @@ impl ControlProblem {
     pub fn qaoa(n_qubits: usize, weights: &[f64], p: usize) -> Result<Self> {
         let h0 = models::weighted_zz(n_qubits, weights)?;
         ControlProblemParams {
-            h1: models::transverse_field(n_qubits)?,
-            initial: StateVector::plus(n_qubits)?,
             objective: Objective::Energy { h: h0.clone() },
-            h0,
+            controls: vec![h0, models::transverse_field(n_qubits)?],
+            initial: StateVector::plus(n_qubits)?,
             // Saturates instead of overflowing; check() rejects anything above MAX_STEPS.
             steps: p.saturating_mul(2),
             bounds: Bounds::default(),
@@ -248,23 +300,25 @@ impl ControlProblem {
         Self::qaoa(6, &qaoa_weights(6, QAOA6_INSTANCE_SEED), p)
     }
 
-    /// `H0`.
-    pub fn h0(&self) -> &Hamiltonian {
-        &self.h0
+    /// The control Hamiltonians `H_0, ..., H_{K-1}` (`K >= 1`), in step order.
+    pub fn controls(&self) -> &[Hamiltonian] {
+        &self.controls
     }
 
-    /// `H1`.
-    pub fn h1(&self) -> &Hamiltonian {
-        &self.h1
+    /// The number of control Hamiltonians `K` (always `>= 1`).
+    pub fn n_controls(&self) -> usize {
+        self.controls.len()
     }
 
-    /// The Hamiltonian of step `k` (0-based): `H0` for even `k`, `H1` for odd `k`.
+    /// The index `k mod K` of the control Hamiltonian of step `k` (0-based).
+    pub fn control_of_step(&self, k: usize) -> usize {
+        k % self.controls.len()
+    }
+
+    /// The Hamiltonian of step `k` (0-based): `H_{k mod K}` (for `K = 2`: `H0` for even
+    /// `k`, `H1` for odd `k`).
     pub fn hamiltonian_of_step(&self, k: usize) -> &Hamiltonian {
-        if k.is_multiple_of(2) {
-            &self.h0
-        } else {
-            &self.h1
-        }
+        &self.controls[self.control_of_step(k)]
     }
 
     /// `|psi_i>`.
@@ -289,7 +343,12 @@ impl ControlProblem {
 
     /// Number of qubits.
     pub fn n_qubits(&self) -> usize {
-        self.h0.n_qubits()
+        self.controls[0].n_qubits()
+    }
+
+    /// Hilbert-space dimension `2^N`.
+    pub fn dim(&self) -> usize {
+        self.controls[0].dim()
     }
 
     /// `E_min`, `E_max` of the energy objective (`None` for fidelity).
@@ -330,13 +389,15 @@ impl ControlProblem {
     /// The final state `|psi_T>` of the unperturbed problem under `controls`.
     pub fn final_state(&self, controls: &[f64]) -> Result<StateVector> {
         self.check_controls(controls)?;
-        let mut props = [
-            qsim::Propagator::new(&self.h0)?,
-            qsim::Propagator::new(&self.h1)?,
-        ];
+        let mut props = self
+            .controls
+            .iter()
+            .map(qsim::Propagator::new)
+            .collect::<qsim::Result<Vec<_>>>()?;
         let mut psi = self.initial.clone();
+        let k_controls = props.len();
         for (k, &t) in controls.iter().enumerate() {
-            props[k % 2].apply(t, &mut psi)?;
+            props[k % k_controls].apply(t, &mut psi)?;
         }
         Ok(psi)
     }
@@ -395,6 +456,53 @@ pub fn qaoa_weights(n_qubits: usize, instance_seed: u64) -> Vec<f64> {
     models::random_weights(n_qubits, &mut rng)
 }
 
+/// Test fixtures shared by the unit tests of several modules.
+#[cfg(test)]
+pub(crate) mod fixtures {
+    use super::*;
+    use qsim::{C64, PauliString};
+
+    /// `sum_i c_i P_i` on `n` qubits from sparse labels.
+    pub(crate) fn pauli_sum(n: usize, terms: &[(f64, &str)]) -> Hamiltonian {
+        let mut s = PauliSum::new(n).unwrap();
+        for &(c, label) in terms {
+            s.push(c, PauliString::parse_sparse(label, n).unwrap())
+                .unwrap();
+        }
+        Hamiltonian::pauli_sum(s)
+    }
+
+    /// Three controls (issue 28's example): `H_0 = -Z1 Z2 - Z2 Z3`, `H_1 = -X1 - X2 - X3`,
+    /// `H_2 = 0.5 Y1 Y2 + 0.25 Z3`, `|000> -> (|000> + |111>)/sqrt2`, 9 steps, `[-2, 2]`.
+    pub(crate) fn ghz3_params() -> ControlProblemParams {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let mut amps = vec![C64::new(0.0, 0.0); 8];
+        amps[0] = C64::new(h, 0.0);
+        amps[7] = C64::new(h, 0.0);
+        ControlProblemParams {
+            controls: vec![
+                pauli_sum(3, &[(-1.0, "Z1 Z2"), (-1.0, "Z2 Z3")]),
+                pauli_sum(3, &[(-1.0, "X1"), (-1.0, "X2"), (-1.0, "X3")]),
+                pauli_sum(3, &[(0.5, "Y1 Y2"), (0.25, "Z3")]),
+            ],
+            initial: StateVector::zero(3).unwrap(),
+            objective: Objective::Fidelity {
+                target: StateVector::from_amplitudes(amps).unwrap(),
+            },
+            steps: 9,
+            bounds: Bounds {
+                low: -2.0,
+                high: 2.0,
+            },
+        }
+    }
+
+    /// [`ghz3_params`], checked.
+    pub(crate) fn ghz3() -> ControlProblem {
+        ghz3_params().check().unwrap()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -404,8 +512,7 @@ mod tests {
         let mut p = ControlProblem::single_qubit().unwrap();
         p.steps = 0;
         let params = ControlProblemParams {
-            h0: p.h0.clone(),
-            h1: p.h1.clone(),
+            controls: p.controls.clone(),
             initial: p.initial.clone(),
             objective: p.objective.clone(),
             steps: 0,
@@ -434,8 +541,7 @@ mod tests {
     fn bad_bounds_mismatched_qubits_and_flat_spectra_are_errors() {
         let p = ControlProblem::single_qubit().unwrap();
         let base = ControlProblemParams {
-            h0: p.h0.clone(),
-            h1: p.h1.clone(),
+            controls: p.controls.clone(),
             initial: p.initial.clone(),
             objective: p.objective.clone(),
             steps: 4,
@@ -523,5 +629,82 @@ mod tests {
         let b = p.spectrum().unwrap();
         let r = p.evaluate(&[0.0; 10]).unwrap();
         assert!((r - (1.0 - (0.0 - b.min) / (b.max - b.min))).abs() < 1e-12);
+    }
+
+    #[test]
+    fn controls_are_validated_by_index() {
+        let mut p = fixtures::ghz3_params();
+        p.controls.clear();
+        assert!(matches!(p.check(), Err(QcontrolError::NoControls)));
+        let mut p = fixtures::ghz3_params();
+        p.controls[2] = models::transverse_field(2).unwrap();
+        assert_eq!(
+            p.check().unwrap_err(),
+            QcontrolError::ControlQubitMismatch {
+                index: 2,
+                expected: 3,
+                found: 2
+            }
+        );
+        let mut p = fixtures::ghz3_params();
+        p.initial = StateVector::zero(2).unwrap();
+        assert!(matches!(
+            p.check(),
+            Err(QcontrolError::QubitMismatch {
+                what: "initial state",
+                expected: 3,
+                found: 2
+            })
+        ));
+    }
+
+    #[test]
+    fn steps_cycle_through_the_controls() {
+        let p = fixtures::ghz3();
+        assert_eq!((p.n_controls(), p.n_qubits(), p.dim()), (3, 3, 8));
+        let order: Vec<usize> = (0..7).map(|k| p.control_of_step(k)).collect();
+        assert_eq!(order, [0, 1, 2, 0, 1, 2, 0]);
+        for k in 0..7 {
+            assert!(std::ptr::eq(p.hamiltonian_of_step(k), &p.controls()[k % 3]));
+        }
+    }
+
+    #[test]
+    fn three_controls_match_an_independent_propagation() {
+        // Independent NumPy/SciPy computation (run for this test):
+        //   H = [-ZZI - IZZ, -XII - IXI - IIX, 0.5 YYI + 0.25 IIZ] (np.kron, qubit 1
+        //   leftmost), s = e_0; for k, t in enumerate(a): s = expm(-1j t H[k % 3]) s
+        //   with a_k = 0.1 (k + 1) - 0.45, k = 0..8; F = |<GHZ|s>|^2
+        //   -> 0.42020311213555683
+        let p = fixtures::ghz3();
+        let a: Vec<f64> = (0..9).map(|k| 0.1 * (k + 1) as f64 - 0.45).collect();
+        let f = p.evaluate(&a).unwrap();
+        assert!((f - 0.42020311213555683).abs() < 1e-12, "{f}");
+    }
+
+    #[test]
+    fn one_control_is_one_step_of_the_total_duration() {
+        // With K = 1 every step uses the same H, so the steps commute and compose:
+        // U_T ... U_1 = exp(-i (sum_t a_t) H).
+        let base = ControlProblem::single_qubit().unwrap();
+        let make = |steps| {
+            ControlProblemParams {
+                controls: vec![models::single_qubit_h0()],
+                initial: base.initial().clone(),
+                objective: base.objective().clone(),
+                steps,
+                bounds: Bounds::default(),
+            }
+            .check()
+            .unwrap()
+        };
+        let a = [0.7, -1.9, 2.4, 0.05, -3.3];
+        let total: f64 = a.iter().sum();
+        let many = make(5).evaluate(&a).unwrap();
+        let one = make(1).evaluate(&[total]).unwrap();
+        assert!((many - one).abs() < 1e-12, "{many} vs {one}");
+        // ... and differs from the two-control problem at the same durations.
+        let c: Vec<f64> = (0..20).map(|k| 0.3 + 0.1 * k as f64).collect();
+        assert!((base.evaluate(&c).unwrap() - make(20).evaluate(&c).unwrap()).abs() > 1e-3);
     }
 }

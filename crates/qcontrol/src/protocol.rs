@@ -388,4 +388,67 @@ mod tests {
         }
         assert_eq!(r.method, "krotov");
     }
+
+    #[test]
+    fn the_protocol_runs_every_method_on_three_controls() {
+        let p = crate::problem::fixtures::ghz3();
+        let cfg = ProtocolParams {
+            runs: 3,
+            eval_delta: 0.05,
+            eval_samples: 10,
+            ..Default::default()
+        }
+        .check()
+        .unwrap();
+        let short = GrapeParams {
+            max_iters: 50,
+            ..Default::default()
+        }
+        .check()
+        .unwrap();
+        let methods = [
+            Method::Grape(short.clone()),
+            Method::RobustGrape {
+                config: short,
+                ensemble: EnsembleSpec {
+                    delta: 0.05,
+                    members: 2,
+                    seed: 4,
+                },
+            },
+            Method::Sgd(
+                crate::SgdParams {
+                    iterations: 50,
+                    ..Default::default()
+                }
+                .check()
+                .unwrap(),
+            ),
+            Method::Krotov(
+                crate::KrotovParams {
+                    iterations: 10,
+                    ..Default::default()
+                }
+                .check()
+                .unwrap(),
+            ),
+        ];
+        for m in &methods {
+            let r = run_baseline(&p, m, &cfg).unwrap();
+            assert_eq!(r.outcomes.len(), 3);
+            for o in &r.outcomes {
+                // Scored on the same 10 fresh perturbations as evaluate_open_loop draws.
+                let direct = crate::evaluate_open_loop(
+                    &p,
+                    &o.result.controls,
+                    0.05,
+                    10,
+                    cfg.params().eval_seed,
+                )
+                .unwrap();
+                assert!((direct.mean - o.value).abs() < 1e-12, "{}", r.method);
+                assert_eq!(o.result.controls.len(), 9);
+            }
+        }
+    }
 }

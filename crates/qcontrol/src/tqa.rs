@@ -151,8 +151,18 @@ pub struct TqaResult {
 
 /// TQA: scan `dt` over the grid with the schedule of [`tqa_schedule`], keep the best, then
 /// optimise all `2p` durations with GRAPE/L-BFGS on the nominal problem. The problem must
-/// have an even step count `2p`; every schedule of the grid must lie inside the bounds.
+/// have exactly two control Hamiltonians, the cost `H0` and the mixer `H1`
+/// ([`QcontrolError::ControlHamiltonianCount`] otherwise: the schedule interpolates
+/// between two Hamiltonians), and an even step count `2p`; every schedule of the grid
+/// must lie inside the bounds.
 pub fn tqa(problem: &ControlProblem, config: &TqaConfig) -> Result<TqaResult> {
+    if problem.n_controls() != 2 {
+        return Err(QcontrolError::ControlHamiltonianCount {
+            method: "tqa",
+            expected: 2,
+            found: problem.n_controls(),
+        });
+    }
     let steps = problem.steps();
     if !steps.is_multiple_of(2) {
         return Err(QcontrolError::OddSteps { steps });
@@ -293,8 +303,10 @@ mod tests {
     #[test]
     fn odd_steps_are_rejected() {
         let prob = crate::problem::ControlProblemParams {
-            h0: qsim::models::weighted_zz(3, &[0.2, 0.5, 0.9]).unwrap(),
-            h1: qsim::models::transverse_field(3).unwrap(),
+            controls: vec![
+                qsim::models::weighted_zz(3, &[0.2, 0.5, 0.9]).unwrap(),
+                qsim::models::transverse_field(3).unwrap(),
+            ],
             initial: qsim::StateVector::plus(3).unwrap(),
             objective: Objective::Energy {
                 h: qsim::models::weighted_zz(3, &[0.2, 0.5, 0.9]).unwrap(),
@@ -307,6 +319,33 @@ mod tests {
         assert!(matches!(
             tqa(&prob, &TqaConfig::default()),
             Err(QcontrolError::OddSteps { steps: 3 })
+        ));
+    }
+
+    #[test]
+    fn tqa_needs_exactly_two_controls() {
+        let three = crate::problem::fixtures::ghz3();
+        assert_eq!(
+            tqa(&three, &TqaConfig::default()).unwrap_err(),
+            QcontrolError::ControlHamiltonianCount {
+                method: "tqa",
+                expected: 2,
+                found: 3
+            }
+        );
+        let h = qsim::models::weighted_zz(3, &[0.2, 0.5, 0.9]).unwrap();
+        let one = crate::problem::ControlProblemParams {
+            controls: vec![h.clone()],
+            initial: qsim::StateVector::plus(3).unwrap(),
+            objective: Objective::Energy { h },
+            steps: 4,
+            bounds: Default::default(),
+        }
+        .check()
+        .unwrap();
+        assert!(matches!(
+            tqa(&one, &TqaConfig::default()),
+            Err(QcontrolError::ControlHamiltonianCount { found: 1, .. })
         ));
     }
 }
