@@ -39,6 +39,7 @@ fn ghz3() -> qcontrol::Result<ControlProblem> {
             low: -2.0,
             high: 2.0,
         },
+        decoherence: None,
     }
     .check()
 }

@@ -1,10 +1,13 @@
 //! Exact forward/backward propagation, gradients and perturbation ensembles.
 
-use qsim::{C64, Hamiltonian, HermitianMatrix, Propagator, StateVector};
+use qsim::{
+    C64, Decoherence, DensityMatrix, Hamiltonian, HermitianMatrix, LindbladPropagator, Propagator,
+    StateVector,
+};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
-use crate::problem::{ControlProblem, Objective};
+use crate::problem::{ControlProblem, Objective, trace_product};
 use crate::{QcontrolError, Result};
 
 /// One draw of the paper's perturbations `H~_0, ..., H~_{K-1}`, one per control
@@ -51,20 +54,39 @@ pub fn sample_perturbations(
 }
 
 /// One realisation of the dynamics: the (possibly perturbed) control Hamiltonians and
-/// their propagators, each diagonalised once.
+/// their propagators, each diagonalised once: unitary ones for a closed problem
+/// (`lindblad` empty), Lindblad ones for an open problem (`props` empty).
 #[derive(Clone, Debug)]
 struct System {
     h: Vec<Hamiltonian>,
     props: Vec<Propagator>,
+    lindblad: Vec<LindbladPropagator>,
 }
 
 impl System {
-    fn new(h: Vec<Hamiltonian>) -> Result<Self> {
-        let props = h
-            .iter()
-            .map(Propagator::new)
-            .collect::<qsim::Result<Vec<_>>>()?;
-        Ok(Self { h, props })
+    fn new(h: Vec<Hamiltonian>, decoherence: Option<&Decoherence>) -> Result<Self> {
+        let (props, lindblad) = match decoherence {
+            None => (
+                h.iter()
+                    .map(Propagator::new)
+                    .collect::<qsim::Result<Vec<_>>>()?,
+                Vec::new(),
+            ),
+            Some(dec) => {
+                let lindblad = h
+                    .iter()
+                    .map(|h| {
+                        let mut p = LindbladPropagator::new(h, dec)?;
+                        // Prepared now, not on the first negative duration: no allocation
+                        // in the optimisers' loops, and clones of the ensemble share it.
+                        p.prepare_negative()?;
+                        Ok(p)
+                    })
+                    .collect::<qsim::Result<Vec<_>>>()?;
+                (Vec::new(), lindblad)
+            }
+        };
+        Ok(Self { h, props, lindblad })
     }
 }
 
@@ -76,12 +98,54 @@ pub(crate) fn braket(a: &[C64], b: &[C64]) -> C64 {
 /// Buffers reused across evaluations so the hot loop never allocates.
 #[derive(Clone, Debug)]
 struct Workspace {
-    /// `states[k]` is `|psi_k>`, the state after `k` steps (`states[0] = |psi_i>`).
+    /// `states[k]` is `|psi_k>`, the state after `k` steps (`states[0] = |psi_i>`);
+    /// closed problems only (empty for open ones).
     states: Vec<StateVector>,
     /// The back-propagated co-state (normalised; its scale is kept separately).
     chi: StateVector,
     /// `H_k |psi_k>`.
     hpsi: Vec<C64>,
+    /// The density-matrix buffers of an open problem.
+    open: Option<OpenWorkspace>,
+}
+
+/// Buffers of the open-system forward and backward passes (row-major `d x d` matrices).
+#[derive(Clone, Debug)]
+struct OpenWorkspace {
+    /// `rhos[k]` is `rho_k`, the state after `k` steps (`rhos[0] = |psi_i><psi_i|`).
+    rhos: Vec<DensityMatrix>,
+    /// The objective operator `O`: `|psi_f><psi_f|` (fidelity) or the cost `H` (energy).
+    objective: Vec<C64>,
+    /// The back-propagated operator `O_k` (Heisenberg picture).
+    op: Vec<C64>,
+    /// `d rho_k / d a_k`.
+    der: Vec<C64>,
+}
+
+impl OpenWorkspace {
+    fn new(problem: &ControlProblem) -> Result<Self> {
+        let d = problem.dim();
+        let objective = match problem.objective() {
+            Objective::Fidelity { target } => {
+                let phi = target.amplitudes();
+                let mut o = vec![C64::new(0.0, 0.0); d * d];
+                for (i, row) in o.chunks_exact_mut(d).enumerate() {
+                    for (x, pj) in row.iter_mut().zip(phi) {
+                        *x = phi[i] * pj.conj();
+                    }
+                }
+                o
+            }
+            Objective::Energy { h } => h.to_dense()?.as_matrix().to_row_major(),
+        };
+        let rho0 = DensityMatrix::from_pure(problem.initial())?;
+        Ok(Self {
+            rhos: vec![rho0; problem.steps() + 1],
+            op: objective.clone(),
+            der: objective.clone(),
+            objective,
+        })
+    }
 }
 
 /// A set of `M >= 1` realisations of a [`ControlProblem`] (the nominal one, or `M`
@@ -101,7 +165,7 @@ pub struct Ensemble {
 impl Ensemble {
     /// The unperturbed problem alone (`M = 1`, `delta = 0`).
     pub fn nominal(problem: &ControlProblem) -> Result<Self> {
-        let sys = System::new(problem.controls().to_vec())?;
+        let sys = System::new(problem.controls().to_vec(), problem.decoherence())?;
         Self::from_systems(problem, 0.0, vec![sys])
     }
 
@@ -154,7 +218,7 @@ impl Ensemble {
                     .zip(&pp.controls)
                     .map(|(h, ht)| h.perturbed(delta, ht))
                     .collect::<qsim::Result<Vec<_>>>()?;
-                System::new(h)
+                System::new(h, problem.decoherence())
             })
             .collect::<Result<Vec<_>>>()?;
         Self::from_systems(problem, delta, systems)
@@ -162,10 +226,16 @@ impl Ensemble {
 
     fn from_systems(problem: &ControlProblem, delta: f64, systems: Vec<System>) -> Result<Self> {
         let init = problem.initial().clone();
+        let (states, open) = if problem.is_open() {
+            (Vec::new(), Some(OpenWorkspace::new(problem)?))
+        } else {
+            (vec![init.clone(); problem.steps() + 1], None)
+        };
         let ws = Workspace {
-            states: vec![init.clone(); problem.steps() + 1],
+            states,
             chi: init,
             hpsi: vec![C64::new(0.0, 0.0); problem.dim()],
+            open,
         };
         Ok(Self {
             problem: problem.clone(),
@@ -200,6 +270,11 @@ impl Ensemble {
         self.problem.check_controls(controls)?;
         let mut out = Vec::with_capacity(self.systems.len());
         for m in 0..self.systems.len() {
+            if self.problem.is_open() {
+                self.forward_open(m, controls)?;
+                out.push(self.open_value()?.0);
+                continue;
+            }
             self.forward(m, controls)?;
             out.push(
                 self.problem
@@ -229,7 +304,11 @@ impl Ensemble {
         grad.iter_mut().for_each(|g| *g = 0.0);
         let mut total = 0.0;
         for m in 0..self.systems.len() {
-            total += self.member_gradient(m, controls, grad)?;
+            total += if self.problem.is_open() {
+                self.member_gradient_open(m, controls, grad)?
+            } else {
+                self.member_gradient(m, controls, grad)?
+            };
         }
         let inv = 1.0 / self.systems.len() as f64;
         grad.iter_mut().for_each(|g| *g *= inv);
@@ -317,6 +396,88 @@ impl Ensemble {
         Ok(value)
     }
 
+    /// Open problems: fills `rhos` for member `m`, `rho_k = Phi_{a_k}(rho_{k-1})`.
+    fn forward_open(&mut self, m: usize, controls: &[f64]) -> Result<()> {
+        let sys = &mut self.systems[m];
+        let n_controls = sys.lindblad.len();
+        let ws = self
+            .ws
+            .open
+            .as_mut()
+            .ok_or(QcontrolError::OpenSystemUnsupported {
+                method: "closed-system workspace",
+            })?;
+        // rhos[0] = |psi_i><psi_i| is set once, at construction.
+        for (k, &t) in controls.iter().enumerate() {
+            let (done, rest) = ws.rhos.split_at_mut(k + 1);
+            rest[0].copy_from(&done[k])?;
+            sys.lindblad[k % n_controls].apply(t, &mut rest[0])?;
+        }
+        Ok(())
+    }
+
+    /// Open problems, after [`Self::forward_open`]: the figure of merit of `rho_T` and
+    /// `dJ/dTr(O rho_T)` (1 for fidelity, `-1/(E_max - E_min)` for the ratio `R`).
+    fn open_value(&self) -> Result<(f64, f64)> {
+        let ws = self
+            .ws
+            .open
+            .as_ref()
+            .ok_or(QcontrolError::OpenSystemUnsupported {
+                method: "closed-system workspace",
+            })?;
+        let rho = &ws.rhos[ws.rhos.len() - 1];
+        let j = trace_product(&ws.objective, rho.entries(), rho.dim());
+        match self.problem.objective() {
+            Objective::Fidelity { .. } => Ok((j, 1.0)),
+            Objective::Energy { .. } => {
+                let b = self
+                    .problem
+                    .spectrum()
+                    .ok_or(QcontrolError::FlatSpectrum { energy: 0.0 })?;
+                Ok((qsim::approximation_ratio(j, b), -1.0 / (b.max - b.min)))
+            }
+        }
+    }
+
+    /// Adds member `m`'s gradient of its open-system figure of merit to `grad`; returns
+    /// its value.
+    ///
+    /// With `J = Tr(O rho_T)`, `O_T = O` and `O_{k-1} = Phi_{a_k}^dagger(O_k)` (the
+    /// Heisenberg picture of step `k`), `dJ/da_k = Tr(O_k d rho_k/da_k)`, where
+    /// `d rho_k/da_k = -i [H_k, rho_k] + sign(a_k) D(rho_k)` is the step's generator at
+    /// its end state (it commutes with the step's exponential).
+    fn member_gradient_open(
+        &mut self,
+        m: usize,
+        controls: &[f64],
+        grad: &mut [f64],
+    ) -> Result<f64> {
+        self.forward_open(m, controls)?;
+        let (value, coef) = self.open_value()?;
+        let n = controls.len();
+        let sys = &mut self.systems[m];
+        let n_controls = sys.lindblad.len();
+        let ws = self
+            .ws
+            .open
+            .as_mut()
+            .ok_or(QcontrolError::OpenSystemUnsupported {
+                method: "closed-system workspace",
+            })?;
+        let d = ws.rhos[0].dim();
+        ws.op.copy_from_slice(&ws.objective);
+        for k in (0..n).rev() {
+            let prop = &mut sys.lindblad[k % n_controls];
+            prop.derivative(controls[k], &ws.rhos[k + 1], &mut ws.der)?;
+            grad[k] += coef * trace_product(&ws.op, &ws.der, d);
+            if k > 0 {
+                prop.apply_adjoint(controls[k], &mut ws.op)?;
+            }
+        }
+        Ok(value)
+    }
+
     /// Krotov support: for member `m`, the unscaled co-states `phi_k = U_{k+1}^dagger ...
     /// U_n^dagger |target>` for `k = 0..n` (`phi_n = target`), written into `out`.
     pub(crate) fn costates_into(
@@ -331,6 +492,9 @@ impl Ensemble {
                 objective: "energy",
             });
         };
+        if self.problem.is_open() {
+            return Err(QcontrolError::OpenSystemUnsupported { method: "krotov" });
+        }
         let n = controls.len();
         out[n].copy_from(target)?;
         let sys = &mut self.systems[m];
@@ -594,6 +758,7 @@ mod tests {
             objective: base.objective().clone(),
             steps: 6,
             bounds: base.bounds(),
+            decoherence: None,
         }
         .check()
         .unwrap();

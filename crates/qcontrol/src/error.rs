@@ -142,6 +142,13 @@ pub enum QcontrolError {
         /// The objective kind.
         objective: &'static str,
     },
+    /// A method (or accessor) that needs pure states was called on an open problem
+    /// (one with decoherence, whose states are density matrices).
+    #[error("{method} needs a closed problem: with decoherence the states are mixed")]
+    OpenSystemUnsupported {
+        /// The method.
+        method: &'static str,
+    },
     /// The optimiser library reported an error that is not a line-search stop.
     #[error("optimiser failed: {reason}")]
     Optimizer {

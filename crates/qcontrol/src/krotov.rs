@@ -97,7 +97,9 @@ pub struct KrotovResult {
 }
 
 /// Krotov-style sequential optimisation of the mean fidelity of `ensemble` (fidelity
-/// objectives only). Each sweep back-propagates the target with the current controls,
+/// objectives of closed problems only: [`QcontrolError::UnsupportedObjective`] for an
+/// energy objective, [`QcontrolError::OpenSystemUnsupported`] with decoherence, where the
+/// per-step fidelity is no longer the overlap of two pure states). Each sweep back-propagates the target with the current controls,
 /// `|phi_k> = U_{k+1}^dagger ... U_n^dagger |target>`, then walks forward: with the
 /// freshly propagated `|psi_{k-1}>` (earlier controls already updated) the fidelity as a
 /// function of `t_k` alone is exactly `f(t) = |<phi_k| e^{-i t H_k} |psi_{k-1}>|^2`, so
@@ -115,6 +117,9 @@ pub fn krotov(
             method: "krotov",
             objective: "energy",
         });
+    }
+    if problem.is_open() {
+        return Err(QcontrolError::OpenSystemUnsupported { method: "krotov" });
     }
     problem.check_initial_controls(initial)?;
     let p = &config.params;
@@ -331,5 +336,19 @@ mod tests {
             r.history
         );
         assert!((ens.value(&r.result.controls).unwrap() - r.result.value).abs() < 1e-12);
+    }
+
+    #[test]
+    fn krotov_rejects_open_problems() {
+        let dec = qsim::Decoherence::uniform(1, qsim::CoherenceTimes::new(20.0, 10.0)).unwrap();
+        let p = ControlProblem::single_qubit()
+            .unwrap()
+            .with_decoherence(Some(dec))
+            .unwrap();
+        let mut ens = Ensemble::nominal(&p).unwrap();
+        assert_eq!(
+            krotov(&mut ens, &[0.1; 20], &KrotovConfig::default()).unwrap_err(),
+            QcontrolError::OpenSystemUnsupported { method: "krotov" }
+        );
     }
 }

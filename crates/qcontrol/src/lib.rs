@@ -48,6 +48,68 @@
 //! costs `O(d^2)` (dense), `O(N d)` (single-qubit sums) or `O(d)` (diagonal). No finite
 //! differences: [`Ensemble::value_and_gradient`] is checked against them in the tests.
 //!
+//! # Open systems (T1/T2 decoherence)
+//!
+//! With [`ControlProblemParams::decoherence`] set (or [`ControlProblem::with_decoherence`])
+//! the qubits relax and dephase while the controls act (`qsim::Decoherence`: per qubit
+//! `j`, amplitude damping `L = sqrt(1/T1) |0><1|_j` and dephasing
+//! `L = sqrt(gamma_phi/2) Z_j`, `gamma_phi = 1/T2 - 1/(2 T1)`). The state is a density
+//! matrix, `rho_0 = |psi_i><psi_i|`, and step `t` of duration `a_t` evolves the Lindblad
+//! equation `d rho/ds = -i [sign(a_t) H_t, rho] + sum_L (L rho L^+ - {L^+ L, rho}/2)`
+//! for the time `|a_t|` (the sign flips the control, decoherence acts for `|a_t|`):
+//!
+//! ```text
+//! rho_t = Phi_t(rho_{t-1}),   Phi_t = exp(|a_t| L_t),   L_t = L_{sign(a_t) H_t},
+//! ```
+//!
+//! exactly, by `qsim::LindbladPropagator` (each control's generator diagonalised once
+//! per sign). The figures of merit are the fidelity `F = <psi_f|rho_T|psi_f>` and the
+//! energy `Tr(H rho_T)` (approximation ratio as above), both `J = Tr(O rho_T)` with the
+//! same `O`. `decoherence: None` is the closed system, with exactly the closed code paths
+//! and numbers.
+//!
+//! **Gradient.** Back-propagate `O` in the Heisenberg picture, `O_T = O`,
+//! `O_{t-1} = Phi_t^dagger(O_t)` (`qsim::LindbladPropagator::apply_adjoint`), so that
+//! `J = Tr(O_t rho_t)` for every `t`. Since `d Phi_t/da_t = sign(a_t) L_t Phi_t` and
+//! `L_t` commutes with `Phi_t`,
+//!
+//! ```text
+//! dJ/da_t = Tr(O_t d rho_t/da_t),   d rho_t/da_t = -i [H_t, rho_t] + sign(a_t) D(rho_t),
+//! ```
+//!
+//! with `D` the dissipator (`qsim::LindbladPropagator::derivative`). One forward pass
+//! (`T` steps), one backward pass (`T` adjoint steps, `T` derivatives, each `O(8^N)`) and
+//! `T` traces; checked against central finite differences to `1e-6` relative in the
+//! tests. `J` has a kink at `a_t = 0` (decoherence acts for `|a_t|`), where the gradient
+//! is the right derivative (`a_t = +0.0`). Measured on the 20-step two-qubit preset
+//! (crate README): about 3x the cost of the closed gradient with dense (perturbed)
+//! Hamiltonians and 7x that of the closed fast paths (diagonal and one-body controls).
+//!
+//! **What the optimum means.** Decoherence cannot be undone by the controls: every step
+//! of duration `|a_t|` costs, so the best figure of merit is a **ceiling below 1** set by
+//! the coherence times and the time the transfer needs. For `|0> -> |1>` with the single
+//! control `H = -X` and `T1 = 10`, the best is the shortest pi pulse (`sum |a_t| ~ pi/2`)
+//! at `F = 0.9432`, rising to `0.9941` at `T1 = 100` and `0.99941` at `T1 = 1000`
+//! (tests, against SciPy). The clairvoyant benchmark ([`clairvoyant_open_loop`]) with
+//! decoherence optimises each perturbed *open* system: since the controls act on `rho`
+//! deterministically and observing expectation values has no back-action in this model,
+//! it still bounds every causal controller on that perturbation, and now sits below 1
+//! even where the closed one reaches it.
+//!
+//! **The open landscape.** Two features trap local searches. (i) Long sequences
+//! decohere towards the maximally mixed state, whose fidelity `1/d` can exceed that of a
+//! poor start: from the paper's uniform starts in `[-5, 5]` (total durations of tens of
+//! `T2`) L-BFGS climbs onto that plateau and stays (one-qubit preset, `T1 = 20`,
+//! `T2 = 10`: `F ~ 0.55` from random starts, `0.95` from short ones). (ii) `a_t = 0` is a
+//! corner: decoherence costs `|a_t|` to first order, while the coherent gain can start
+//! at second order, so doing nothing can be a local optimum (two-qubit preset at the same
+//! times: `F = 0.98507`, `|++>` itself, where the closed optimum needs a total duration
+//! of about 5 and loses more than it gains). Start open-system GRAPE from short controls
+//! (and from a closed optimum with a short total duration), and read every GRAPE number
+//! as a lower estimate of the open optimum. Krotov is closed-only
+//! ([`QcontrolError::OpenSystemUnsupported`]); SGD, TQA and the protocol work on open
+//! problems.
+//!
 //! # Methods and their update rules
 //!
 //! * **GRAPE** ([`grape`], [`grape_ensemble`]): L-BFGS (argmin, More-Thuente line search)

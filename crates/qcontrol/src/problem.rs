@@ -1,6 +1,9 @@
 //! The control problem (paper eq. 1, 7) and its presets (Section IV).
 
-use qsim::{Hamiltonian, PauliSum, SpectrumBounds, StateVector, models};
+use qsim::{
+    C64, Decoherence, DensityMatrix, Hamiltonian, LindbladPropagator, PauliSum, SpectrumBounds,
+    StateVector, models,
+};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
@@ -121,6 +124,7 @@ impl Objective {
 ///     objective: Objective::Fidelity { target: StateVector::from_amplitudes(ghz)? },
 ///     steps: 9,
 ///     bounds: Bounds { low: -2.0, high: 2.0 },
+///     decoherence: None,
 /// }
 /// .check()?;
 /// assert_eq!(problem.n_controls(), 3);
@@ -146,6 +150,10 @@ pub struct ControlProblemParams {
     pub steps: usize,
     /// Legal durations (the paper's `[-5, 5]`).
     pub bounds: Bounds,
+    /// T1/T2 decoherence during the steps (an open system: the state becomes a density
+    /// matrix evolved by the Lindblad equation, see the crate docs), or `None` for the
+    /// closed system of the paper.
+    pub decoherence: Option<Decoherence>,
 }
 
 /// Largest step count a [`ControlProblem`] accepts (`p <= MAX_STEPS / 2` for QAOA and
@@ -158,6 +166,8 @@ impl ControlProblemParams {
     /// control), `1 <= steps <=` [`MAX_STEPS`], the initial state and the objective on
     /// the same qubit count ([`QcontrolError::QubitMismatch`]), finite `low < high` with
     /// a finite width, and for an energy objective `E_max > E_min` (so `R` is defined).
+    /// Decoherence must be on the same qubit count (`what: "decoherence"`) and at most
+    /// [`qsim::MAX_LINDBLAD_QUBITS`] qubits ([`qsim::QsimError::TooManyQubits`]).
     pub fn check(self) -> Result<ControlProblem> {
         let Some(first) = self.controls.first() else {
             return Err(QcontrolError::NoControls);
@@ -185,9 +195,11 @@ impl ControlProblemParams {
                 "at most MAX_STEPS (2^21)",
             ));
         }
+        let decoherence_qubits = self.decoherence.as_ref().map_or(n, Decoherence::n_qubits);
         for (what, found) in [
             ("initial state", self.initial.n_qubits()),
             ("objective", self.objective.n_qubits()),
+            ("decoherence", decoherence_qubits),
         ] {
             if found != n {
                 return Err(QcontrolError::QubitMismatch {
@@ -196,6 +208,13 @@ impl ControlProblemParams {
                     found,
                 });
             }
+        }
+        if self.decoherence.is_some() && n > qsim::MAX_LINDBLAD_QUBITS {
+            return Err(qsim::QsimError::TooManyQubits {
+                requested: n,
+                max: qsim::MAX_LINDBLAD_QUBITS,
+            }
+            .into());
         }
         let Bounds { low, high } = self.bounds;
         // A finite width too, so uniform draws `low + (high - low) u` stay finite.
@@ -219,6 +238,7 @@ impl ControlProblemParams {
             objective: self.objective,
             steps: self.steps,
             bounds: self.bounds,
+            decoherence: self.decoherence,
             spectrum,
         })
     }
@@ -233,6 +253,7 @@ pub struct ControlProblem {
     objective: Objective,
     steps: usize,
     bounds: Bounds,
+    decoherence: Option<Decoherence>,
     spectrum: Option<SpectrumBounds>,
 }
 
@@ -251,6 +272,7 @@ impl ControlProblem {
             objective: Objective::Fidelity { target },
             steps: 20,
             bounds: Bounds::default(),
+            decoherence: None,
         }
         .check()
     }
@@ -274,6 +296,7 @@ impl ControlProblem {
             objective: Objective::Fidelity { target },
             steps,
             bounds: Bounds::default(),
+            decoherence: None,
         }
         .check()
     }
@@ -290,6 +313,7 @@ impl ControlProblem {
             // Saturates instead of overflowing; check() rejects anything above MAX_STEPS.
             steps: p.saturating_mul(2),
             bounds: Bounds::default(),
+            decoherence: None,
         }
         .check()
     }
@@ -298,6 +322,67 @@ impl ControlProblem {
     /// (weights from [`qaoa_weights`], the same draw as qenv's `qaoa6` preset).
     pub fn qaoa6(p: usize) -> Result<Self> {
         Self::qaoa(6, &qaoa_weights(6, QAOA6_INSTANCE_SEED), p)
+    }
+
+    /// The same problem with T1/T2 `decoherence` (an open system; `None`: closed), checked
+    /// as [`ControlProblemParams::check`] checks it.
+    ///
+    /// ```
+    /// use qcontrol::{Bounds, ControlProblemParams, GrapeConfig, Objective, grape};
+    /// use qsim::{CoherenceTimes, Decoherence, StateVector, models};
+    ///
+    /// # fn main() -> qcontrol::Result<()> {
+    /// // |0> -> |1> with the single control H = -X in 3 steps: reachable when closed ...
+    /// let closed = ControlProblemParams {
+    ///     controls: vec![models::transverse_field(1)?],
+    ///     initial: StateVector::zero(1)?,
+    ///     objective: Objective::Fidelity { target: StateVector::basis(1, 1)? },
+    ///     steps: 3,
+    ///     bounds: Bounds::default(),
+    ///     decoherence: None,
+    /// }
+    /// .check()?;
+    /// let cfg = GrapeConfig::default();
+    /// assert!(grape(&closed, &[0.5; 3], &cfg)?.value > 1.0 - 1e-10);
+    /// // ... but with T1 = 10 relaxation acts during the pi pulse: a ceiling below 1.
+    /// let t1 = Decoherence::uniform(1, CoherenceTimes { t1: Some(10.0), t2: None })?;
+    /// let open = closed.with_decoherence(Some(t1))?;
+    /// let best = grape(&open, &[0.5; 3], &cfg)?;
+    /// assert!((best.value - 0.943249430135661).abs() < 1e-8); // SciPy, tests/open_systems.rs
+    /// assert!(open.final_density(&best.controls)?.purity() < 1.0);
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn with_decoherence(self, decoherence: Option<Decoherence>) -> Result<Self> {
+        ControlProblemParams {
+            decoherence,
+            ..self.into_params()
+        }
+        .check()
+    }
+
+    /// The unchecked description of this problem (to change a part and check again).
+    pub fn into_params(self) -> ControlProblemParams {
+        ControlProblemParams {
+            controls: self.controls,
+            initial: self.initial,
+            objective: self.objective,
+            steps: self.steps,
+            bounds: self.bounds,
+            decoherence: self.decoherence,
+        }
+    }
+
+    /// The decoherence of an open problem (`None`: closed).
+    pub fn decoherence(&self) -> Option<&Decoherence> {
+        self.decoherence.as_ref()
+    }
+
+    /// Whether the problem has decoherence (its states are density matrices). A
+    /// [`Decoherence`] with all rates zero still counts as open: it takes the
+    /// density-matrix code path, with the closed system's numbers up to rounding.
+    pub fn is_open(&self) -> bool {
+        self.decoherence.is_some()
     }
 
     /// The control Hamiltonians `H_0, ..., H_{K-1}` (`K >= 1`), in step order.
@@ -386,8 +471,15 @@ impl ControlProblem {
         Ok(())
     }
 
-    /// The final state `|psi_T>` of the unperturbed problem under `controls`.
+    /// The final state `|psi_T>` of the unperturbed closed problem under `controls`;
+    /// [`QcontrolError::OpenSystemUnsupported`] for an open problem, whose final state is
+    /// mixed ([`ControlProblem::final_density`]).
     pub fn final_state(&self, controls: &[f64]) -> Result<StateVector> {
+        if self.is_open() {
+            return Err(QcontrolError::OpenSystemUnsupported {
+                method: "final_state",
+            });
+        }
         self.check_controls(controls)?;
         let mut props = self
             .controls
@@ -400,6 +492,41 @@ impl ControlProblem {
             props[k % k_controls].apply(t, &mut psi)?;
         }
         Ok(psi)
+    }
+
+    /// The final state `rho_T` of the unperturbed problem under `controls`: for an open
+    /// problem `rho_t = exp(|a_t| L_{sign(a_t) H_t}) rho_{t-1}` from
+    /// `rho_0 = |psi_i><psi_i|` ([`qsim::LindbladPropagator`]), for a closed one
+    /// `|psi_T><psi_T|`.
+    pub fn final_density(&self, controls: &[f64]) -> Result<DensityMatrix> {
+        let Some(dec) = &self.decoherence else {
+            return Ok(DensityMatrix::from_pure(&self.final_state(controls)?)?);
+        };
+        self.check_controls(controls)?;
+        let mut props = self
+            .controls
+            .iter()
+            .map(|h| LindbladPropagator::new(h, dec))
+            .collect::<qsim::Result<Vec<_>>>()?;
+        let mut rho = DensityMatrix::from_pure(&self.initial)?;
+        let k_controls = props.len();
+        for (k, &t) in controls.iter().enumerate() {
+            props[k % k_controls].apply(t, &mut rho)?;
+        }
+        Ok(rho)
+    }
+
+    /// The figure of merit of a mixed final state: the fidelity `<psi_f|rho|psi_f>` with
+    /// the target, or the approximation ratio `R` of the energy `Tr(H rho)`.
+    pub fn figure_of_merit_mixed(&self, rho: &DensityMatrix) -> Result<f64> {
+        match (&self.objective, self.spectrum) {
+            (Objective::Fidelity { target }, _) => Ok(rho.fidelity(target)?),
+            (Objective::Energy { h }, Some(b)) => {
+                Ok(qsim::approximation_ratio(mixed_expectation(h, rho)?, b))
+            }
+            // check() stores the spectrum for every energy objective.
+            (Objective::Energy { .. }, None) => unreachable!("energy objective has a spectrum"),
+        }
     }
 
     /// The figure of merit of a final state: the fidelity with the target, or the
@@ -415,8 +542,12 @@ impl ControlProblem {
         }
     }
 
-    /// Figure of merit of the unperturbed problem under `controls`.
+    /// Figure of merit of the unperturbed problem under `controls` (of `rho_T` for an open
+    /// problem).
     pub fn evaluate(&self, controls: &[f64]) -> Result<f64> {
+        if self.is_open() {
+            return self.figure_of_merit_mixed(&self.final_density(controls)?);
+        }
         self.figure_of_merit(&self.final_state(controls)?)
     }
 
@@ -428,6 +559,47 @@ impl ControlProblem {
             .map(|_| b.low + (b.high - b.low) * rng.random::<f64>())
             .collect()
     }
+}
+
+/// `Tr(h rho)`: per Pauli term, on the diagonal, or densely.
+pub(crate) fn mixed_expectation(h: &Hamiltonian, rho: &DensityMatrix) -> Result<f64> {
+    if h.n_qubits() != rho.n_qubits() {
+        return Err(qsim::QsimError::DimensionMismatch {
+            expected: h.dim(),
+            found: rho.dim(),
+        }
+        .into());
+    }
+    if let Some(s) = h.as_pauli_sum() {
+        return s.terms().iter().try_fold(0.0, |acc, t| {
+            Ok(acc + t.coeff * rho.expectation(&t.string)?)
+        });
+    }
+    let d = rho.dim();
+    let r = rho.entries();
+    if let Some(diag) = h.diagonal_entries() {
+        return Ok(diag
+            .iter()
+            .enumerate()
+            .map(|(b, e)| e * r[b * d + b].re)
+            .sum());
+    }
+    let m = h.to_dense()?.as_matrix().to_row_major();
+    Ok(trace_product(&m, r, d))
+}
+
+/// `Re Tr(A B) = Re sum_ij A_ij B_ji` for row-major `d x d` matrices (real when both are
+/// Hermitian).
+pub(crate) fn trace_product(a: &[C64], b: &[C64], d: usize) -> f64 {
+    let mut s = 0.0;
+    for i in 0..d {
+        let row = &a[i * d..(i + 1) * d];
+        for (j, x) in row.iter().enumerate() {
+            let y = b[j * d + i];
+            s += x.re * y.re - x.im * y.im;
+        }
+    }
+    s
 }
 
 /// `h0 + h1` as a Pauli sum when both are Pauli sums, else densely.
@@ -494,6 +666,7 @@ pub(crate) mod fixtures {
                 low: -2.0,
                 high: 2.0,
             },
+            decoherence: None,
         }
     }
 
@@ -517,6 +690,7 @@ mod tests {
             objective: p.objective.clone(),
             steps: 0,
             bounds: Bounds::default(),
+            decoherence: None,
         };
         assert!(matches!(params.check(), Err(QcontrolError::NoSteps)));
         assert!(matches!(
@@ -549,6 +723,7 @@ mod tests {
                 low: 1.0,
                 high: 1.0,
             },
+            decoherence: None,
         };
         assert!(matches!(
             base.clone().check(),
@@ -671,7 +846,7 @@ mod tests {
 
     #[test]
     fn three_controls_match_an_independent_propagation() {
-        // Independent NumPy/SciPy computation (run for this test):
+        // Independent NumPy/SciPy computation, tests/reference/ghz3_reference.py:
         //   H = [-ZZI - IZZ, -XII - IXI - IIX, 0.5 YYI + 0.25 IIZ] (np.kron, qubit 1
         //   leftmost), s = e_0; for k, t in enumerate(a): s = expm(-1j t H[k % 3]) s
         //   with a_k = 0.1 (k + 1) - 0.45, k = 0..8; F = |<GHZ|s>|^2
@@ -694,6 +869,7 @@ mod tests {
                 objective: base.objective().clone(),
                 steps,
                 bounds: Bounds::default(),
+                decoherence: None,
             }
             .check()
             .unwrap()

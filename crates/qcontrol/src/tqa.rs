@@ -141,7 +141,8 @@ pub struct TqaResult {
     pub initial_value: f64,
     /// The L-BFGS stage from that schedule (`value` is the final ratio `R`).
     pub optimized: OptimResult,
-    /// `<H0>` at the optimum (energy objectives; `None` for fidelity).
+    /// `<H0>` at the optimum (`Tr(H0 rho_T)` with decoherence; energy objectives only,
+    /// `None` for fidelity).
     pub energy: Option<f64>,
     /// The optimised coefficients `gamma_1, beta_1, ...` (= `optimized.controls`).
     pub coefficients: Vec<f64>,
@@ -185,6 +186,10 @@ pub fn tqa(problem: &ControlProblem, config: &TqaConfig) -> Result<TqaResult> {
     let (best_pt, start) = best.ok_or(QcontrolError::Empty { what: "dt_grid" })?;
     let optimized = grape_ensemble(&mut ens, &start, &config.grape)?;
     let energy = match problem.objective() {
+        Objective::Energy { h } if problem.is_open() => Some(crate::problem::mixed_expectation(
+            h,
+            &problem.final_density(&optimized.controls)?,
+        )?),
         Objective::Energy { h } => Some(h.expectation(&problem.final_state(&optimized.controls)?)?),
         Objective::Fidelity { .. } => None,
     };
@@ -313,6 +318,7 @@ mod tests {
             },
             steps: 3,
             bounds: Default::default(),
+            decoherence: None,
         }
         .check()
         .unwrap();
@@ -340,6 +346,7 @@ mod tests {
             objective: Objective::Energy { h },
             steps: 4,
             bounds: Default::default(),
+            decoherence: None,
         }
         .check()
         .unwrap();

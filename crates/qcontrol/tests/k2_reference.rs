@@ -105,6 +105,7 @@ fn problems() -> Result<[ControlProblem; 4]> {
         },
         steps: 20,
         bounds: Bounds::default(),
+        decoherence: None,
     }
     .check()?;
     let chain = |n: usize, steps: usize| -> Result<ControlProblem> {
@@ -117,6 +118,7 @@ fn problems() -> Result<[ControlProblem; 4]> {
             objective: Objective::Fidelity { target },
             steps,
             bounds: Bounds::default(),
+            decoherence: None,
         }
         .check()
     };
@@ -128,6 +130,7 @@ fn problems() -> Result<[ControlProblem; 4]> {
         objective: Objective::Energy { h: cost },
         steps: 6,
         bounds: Bounds::default(),
+        decoherence: None,
     }
     .check()?;
     Ok([one, chain(2, 20)?, chain(3, 8)?, qaoa4])
