@@ -153,7 +153,9 @@ impl OpenWorkspace {
 /// exact gradient the optimisers use. Sampling-based learning control (Chen et al. 2014)
 /// maximises this mean over a sampled ensemble. Only the dynamics are perturbed: the
 /// objective (the target state, or the cost `h` and its `E_min`, `E_max`) stays nominal,
-/// as in the paper's privileged evaluation.
+/// as in the paper's privileged evaluation. For an open problem every member is the
+/// perturbed open system (the same decoherence on each), evolved as a density matrix
+/// with the open-system gradient of the crate docs.
 #[derive(Clone, Debug)]
 pub struct Ensemble {
     problem: ControlProblem,
@@ -169,8 +171,8 @@ impl Ensemble {
         Self::from_systems(problem, 0.0, vec![sys])
     }
 
-    /// `members` perturbations drawn with [`sample_perturbations`]`(dim, members, seed)`
-    /// at strength `delta >= 0`.
+    /// `members` perturbations drawn with
+    /// [`sample_perturbations`]`(dim, K, members, seed)` at strength `delta >= 0`.
     pub fn sampled(
         problem: &ControlProblem,
         delta: f64,
@@ -571,7 +573,8 @@ impl Stats {
 
 /// Open-loop evaluation: the figure of merit of fixed `controls` on `n` fresh
 /// perturbations `H_k + delta H~_k` drawn from `ChaCha8Rng::seed_from_u64(seed)`
-/// ([`sample_perturbations`]: `H~_0, ..., H~_{K-1}` per sample). `delta = 0` gives `n` copies of the nominal value.
+/// ([`sample_perturbations`]: `H~_0, ..., H~_{K-1}` per sample), with the problem's
+/// decoherence if it has any. `delta = 0` gives `n` copies of the nominal value.
 pub fn evaluate_open_loop(
     problem: &ControlProblem,
     controls: &[f64],

@@ -371,6 +371,12 @@ pub fn grape_ensemble(
 /// bound from below (exactly where one of the local optima is the global one): pass the
 /// robust optimum and a few more starts. Runs in parallel over perturbations with rayon,
 /// deterministically.
+///
+/// With decoherence each member is the perturbed open system: its optimum is a ceiling
+/// below 1 (the controls cannot undo relaxation and dephasing), and it still bounds every
+/// causal controller because the density matrix evolves deterministically under the
+/// known model (observing expectation values has no back-action here). Start from short
+/// controls on open problems (crate docs, "The open landscape").
 pub fn clairvoyant_open_loop(
     problem: &ControlProblem,
     starts: &[Vec<f64>],

@@ -83,7 +83,7 @@
 //! tests. `J` has a kink at `a_t = 0` (decoherence acts for `|a_t|`), where the gradient
 //! is the right derivative (`a_t = +0.0`). Measured on the 20-step two-qubit preset
 //! (crate README): about 3x the cost of the closed gradient with dense (perturbed)
-//! Hamiltonians and 7x that of the closed fast paths (diagonal and one-body controls).
+//! Hamiltonians and 6-7x that of the closed fast paths (diagonal and one-body controls).
 //!
 //! **What the optimum means.** Decoherence cannot be undone by the controls: every step
 //! of duration `|a_t|` costs, so the best figure of merit is a **ceiling below 1** set by

@@ -13,7 +13,7 @@ use crate::sgd::{SgdConfig, sgd};
 use crate::{QcontrolError, Result};
 
 /// A sampled training ensemble: `members` perturbations at strength `delta`, drawn with
-/// [`crate::sample_perturbations`]`(dim, members, seed)`.
+/// [`crate::sample_perturbations`]`(dim, K, members, seed)` (`K` the problem's control count).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct EnsembleSpec {
