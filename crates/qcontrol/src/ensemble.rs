@@ -1,57 +1,92 @@
 //! Exact forward/backward propagation, gradients and perturbation ensembles.
 
-use qsim::{C64, Hamiltonian, HermitianMatrix, Propagator, StateVector};
+use qsim::{
+    C64, Decoherence, DensityMatrix, Hamiltonian, HermitianMatrix, LindbladPropagator, Propagator,
+    StateVector,
+};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
-use crate::problem::{ControlProblem, Objective};
+use crate::problem::{ControlProblem, Objective, trace_product};
 use crate::{QcontrolError, Result};
 
-/// One draw of the paper's perturbation pair `(H~_0, H~_1)` (Section IV.A recipe:
-/// diagonal `U(0,1)`, upper-triangle real and imaginary parts `U(0,1)`, lower triangle
-/// conjugate).
+/// One draw of the paper's perturbations `H~_0, ..., H~_{K-1}`, one per control
+/// Hamiltonian (Section IV.A recipe: diagonal `U(0,1)`, upper-triangle real and imaginary
+/// parts `U(0,1)`, lower triangle conjugate).
 #[derive(Clone, Debug)]
-pub struct PerturbationPair {
-    /// `H~_0`, added to `H0` as `H0 + delta H~_0`.
-    pub h0: HermitianMatrix,
-    /// `H~_1`, added to `H1` as `H1 + delta H~_1`.
-    pub h1: HermitianMatrix,
+pub struct Perturbation {
+    /// `H~_k`, added to control `k` as `H_k + delta H~_k`, in control order.
+    pub controls: Vec<HermitianMatrix>,
 }
 
-impl PerturbationPair {
-    /// Draws `H~_0` then `H~_1` from `rng` (the order qenv's environments use).
+impl Perturbation {
+    /// Draws `H~_0`, then `H~_1`, ..., `H~_{K-1}` from `rng` (`K = n_controls`; for
+    /// `K = 2` the order qenv's environments use).
     ///
     /// Fails (with [`qsim::QsimError::TooManyQubits`]) if `dim > 2^MAX_DENSE_QUBITS`
     /// ([`qsim::MAX_DENSE_QUBITS`]).
-    pub fn random<R: rand::Rng + ?Sized>(dim: usize, rng: &mut R) -> Result<Self> {
-        let h0 = HermitianMatrix::random_perturbation(dim, rng)?;
-        let h1 = HermitianMatrix::random_perturbation(dim, rng)?;
-        Ok(Self { h0, h1 })
+    pub fn random<R: rand::Rng + ?Sized>(
+        dim: usize,
+        n_controls: usize,
+        rng: &mut R,
+    ) -> Result<Self> {
+        let controls = (0..n_controls)
+            .map(|_| HermitianMatrix::random_perturbation(dim, rng))
+            .collect::<qsim::Result<Vec<_>>>()?;
+        Ok(Self { controls })
     }
 }
 
-/// `n` perturbation pairs from one `ChaCha8Rng::seed_from_u64(seed)` stream.
+/// `n` perturbations of `n_controls` matrices each, from one
+/// `ChaCha8Rng::seed_from_u64(seed)` stream (member by member, each in control order).
 ///
-/// Fails as [`PerturbationPair::random`] does.
-pub fn sample_perturbations(dim: usize, n: usize, seed: u64) -> Result<Vec<PerturbationPair>> {
+/// Fails as [`Perturbation::random`] does.
+pub fn sample_perturbations(
+    dim: usize,
+    n_controls: usize,
+    n: usize,
+    seed: u64,
+) -> Result<Vec<Perturbation>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
-        .map(|_| PerturbationPair::random(dim, &mut rng))
+        .map(|_| Perturbation::random(dim, n_controls, &mut rng))
         .collect()
 }
 
-/// One realisation of the dynamics: the (possibly perturbed) `H0`, `H1` and their
-/// propagators, each diagonalised once.
+/// One realisation of the dynamics: the (possibly perturbed) control Hamiltonians and
+/// their propagators, each diagonalised once: unitary ones for a closed problem
+/// (`lindblad` empty), Lindblad ones for an open problem (`props` empty).
 #[derive(Clone, Debug)]
 struct System {
-    h: [Hamiltonian; 2],
-    props: [Propagator; 2],
+    h: Vec<Hamiltonian>,
+    props: Vec<Propagator>,
+    lindblad: Vec<LindbladPropagator>,
 }
 
 impl System {
-    fn new(h0: Hamiltonian, h1: Hamiltonian) -> Result<Self> {
-        let props = [Propagator::new(&h0)?, Propagator::new(&h1)?];
-        Ok(Self { h: [h0, h1], props })
+    fn new(h: Vec<Hamiltonian>, decoherence: Option<&Decoherence>) -> Result<Self> {
+        let (props, lindblad) = match decoherence {
+            None => (
+                h.iter()
+                    .map(Propagator::new)
+                    .collect::<qsim::Result<Vec<_>>>()?,
+                Vec::new(),
+            ),
+            Some(dec) => {
+                let lindblad = h
+                    .iter()
+                    .map(|h| {
+                        let mut p = LindbladPropagator::new(h, dec)?;
+                        // Prepared now, not on the first negative duration: no allocation
+                        // in the optimisers' loops, and clones of the ensemble share it.
+                        p.prepare_negative()?;
+                        Ok(p)
+                    })
+                    .collect::<qsim::Result<Vec<_>>>()?;
+                (Vec::new(), lindblad)
+            }
+        };
+        Ok(Self { h, props, lindblad })
     }
 }
 
@@ -63,12 +98,54 @@ pub(crate) fn braket(a: &[C64], b: &[C64]) -> C64 {
 /// Buffers reused across evaluations so the hot loop never allocates.
 #[derive(Clone, Debug)]
 struct Workspace {
-    /// `states[k]` is `|psi_k>`, the state after `k` steps (`states[0] = |psi_i>`).
+    /// `states[k]` is `|psi_k>`, the state after `k` steps (`states[0] = |psi_i>`);
+    /// closed problems only (empty for open ones).
     states: Vec<StateVector>,
     /// The back-propagated co-state (normalised; its scale is kept separately).
     chi: StateVector,
     /// `H_k |psi_k>`.
     hpsi: Vec<C64>,
+    /// The density-matrix buffers of an open problem.
+    open: Option<OpenWorkspace>,
+}
+
+/// Buffers of the open-system forward and backward passes (row-major `d x d` matrices).
+#[derive(Clone, Debug)]
+struct OpenWorkspace {
+    /// `rhos[k]` is `rho_k`, the state after `k` steps (`rhos[0] = |psi_i><psi_i|`).
+    rhos: Vec<DensityMatrix>,
+    /// The objective operator `O`: `|psi_f><psi_f|` (fidelity) or the cost `H` (energy).
+    objective: Vec<C64>,
+    /// The back-propagated operator `O_k` (Heisenberg picture).
+    op: Vec<C64>,
+    /// `d rho_k / d a_k`.
+    der: Vec<C64>,
+}
+
+impl OpenWorkspace {
+    fn new(problem: &ControlProblem) -> Result<Self> {
+        let d = problem.dim();
+        let objective = match problem.objective() {
+            Objective::Fidelity { target } => {
+                let phi = target.amplitudes();
+                let mut o = vec![C64::new(0.0, 0.0); d * d];
+                for (i, row) in o.chunks_exact_mut(d).enumerate() {
+                    for (x, pj) in row.iter_mut().zip(phi) {
+                        *x = phi[i] * pj.conj();
+                    }
+                }
+                o
+            }
+            Objective::Energy { h } => h.to_dense()?.as_matrix().to_row_major(),
+        };
+        let rho0 = DensityMatrix::from_pure(problem.initial())?;
+        Ok(Self {
+            rhos: vec![rho0; problem.steps() + 1],
+            op: objective.clone(),
+            der: objective.clone(),
+            objective,
+        })
+    }
 }
 
 /// A set of `M >= 1` realisations of a [`ControlProblem`] (the nominal one, or `M`
@@ -76,7 +153,9 @@ struct Workspace {
 /// exact gradient the optimisers use. Sampling-based learning control (Chen et al. 2014)
 /// maximises this mean over a sampled ensemble. Only the dynamics are perturbed: the
 /// objective (the target state, or the cost `h` and its `E_min`, `E_max`) stays nominal,
-/// as in the paper's privileged evaluation.
+/// as in the paper's privileged evaluation. For an open problem every member is the
+/// perturbed open system (the same decoherence on each), evolved as a density matrix
+/// with the open-system gradient of the crate docs.
 #[derive(Clone, Debug)]
 pub struct Ensemble {
     problem: ControlProblem,
@@ -88,40 +167,60 @@ pub struct Ensemble {
 impl Ensemble {
     /// The unperturbed problem alone (`M = 1`, `delta = 0`).
     pub fn nominal(problem: &ControlProblem) -> Result<Self> {
-        let sys = System::new(problem.h0().clone(), problem.h1().clone())?;
+        let sys = System::new(problem.controls().to_vec(), problem.decoherence())?;
         Self::from_systems(problem, 0.0, vec![sys])
     }
 
-    /// `members` perturbations drawn with [`sample_perturbations`]`(dim, members, seed)`
-    /// at strength `delta >= 0`.
+    /// `members` perturbations drawn with
+    /// [`sample_perturbations`]`(dim, K, members, seed)` at strength `delta >= 0`.
     pub fn sampled(
         problem: &ControlProblem,
         delta: f64,
         members: usize,
         seed: u64,
     ) -> Result<Self> {
-        let dim = problem.h0().dim();
-        Self::from_perturbations(problem, delta, &sample_perturbations(dim, members, seed)?)
+        let (dim, k) = (problem.dim(), problem.n_controls());
+        Self::from_perturbations(
+            problem,
+            delta,
+            &sample_perturbations(dim, k, members, seed)?,
+        )
     }
 
-    /// One member per perturbation pair, `H_k + delta H~_k`.
+    /// One member per perturbation, `H_k + delta H~_k` for every control `k`; each
+    /// perturbation must hold one matrix per control ([`QcontrolError::PerturbationCount`]).
     pub fn from_perturbations(
         problem: &ControlProblem,
         delta: f64,
-        perturbations: &[PerturbationPair],
+        perturbations: &[Perturbation],
     ) -> Result<Self> {
         if perturbations.is_empty() {
             return Err(QcontrolError::Empty {
                 what: "perturbation ensemble",
             });
         }
+        let k = problem.n_controls();
+        if let Some((member, pp)) = perturbations
+            .iter()
+            .enumerate()
+            .find(|(_, pp)| pp.controls.len() != k)
+        {
+            return Err(QcontrolError::PerturbationCount {
+                member,
+                expected: k,
+                found: pp.controls.len(),
+            });
+        }
         let systems = perturbations
             .iter()
             .map(|pp| {
-                System::new(
-                    problem.h0().perturbed(delta, &pp.h0)?,
-                    problem.h1().perturbed(delta, &pp.h1)?,
-                )
+                let h = problem
+                    .controls()
+                    .iter()
+                    .zip(&pp.controls)
+                    .map(|(h, ht)| h.perturbed(delta, ht))
+                    .collect::<qsim::Result<Vec<_>>>()?;
+                System::new(h, problem.decoherence())
             })
             .collect::<Result<Vec<_>>>()?;
         Self::from_systems(problem, delta, systems)
@@ -129,10 +228,16 @@ impl Ensemble {
 
     fn from_systems(problem: &ControlProblem, delta: f64, systems: Vec<System>) -> Result<Self> {
         let init = problem.initial().clone();
+        let (states, open) = if problem.is_open() {
+            (Vec::new(), Some(OpenWorkspace::new(problem)?))
+        } else {
+            (vec![init.clone(); problem.steps() + 1], None)
+        };
         let ws = Workspace {
-            states: vec![init.clone(); problem.steps() + 1],
+            states,
             chi: init,
-            hpsi: vec![C64::new(0.0, 0.0); problem.h0().dim()],
+            hpsi: vec![C64::new(0.0, 0.0); problem.dim()],
+            open,
         };
         Ok(Self {
             problem: problem.clone(),
@@ -167,6 +272,11 @@ impl Ensemble {
         self.problem.check_controls(controls)?;
         let mut out = Vec::with_capacity(self.systems.len());
         for m in 0..self.systems.len() {
+            if self.problem.is_open() {
+                self.forward_open(m, controls)?;
+                out.push(self.open_value()?.0);
+                continue;
+            }
             self.forward(m, controls)?;
             out.push(
                 self.problem
@@ -196,7 +306,11 @@ impl Ensemble {
         grad.iter_mut().for_each(|g| *g = 0.0);
         let mut total = 0.0;
         for m in 0..self.systems.len() {
-            total += self.member_gradient(m, controls, grad)?;
+            total += if self.problem.is_open() {
+                self.member_gradient_open(m, controls, grad)?
+            } else {
+                self.member_gradient(m, controls, grad)?
+            };
         }
         let inv = 1.0 / self.systems.len() as f64;
         grad.iter_mut().for_each(|g| *g *= inv);
@@ -213,12 +327,13 @@ impl Ensemble {
     /// Fills `ws.states` for member `m`.
     fn forward(&mut self, m: usize, controls: &[f64]) -> Result<()> {
         let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
         let states = &mut self.ws.states;
         states[0].copy_from(self.problem.initial())?;
         for (k, &t) in controls.iter().enumerate() {
             let (done, rest) = states.split_at_mut(k + 1);
             rest[0].copy_from(&done[k])?;
-            sys.props[k % 2].apply(t, &mut rest[0])?;
+            sys.props[k % n_controls].apply(t, &mut rest[0])?;
         }
         Ok(())
     }
@@ -269,14 +384,97 @@ impl Ensemble {
             }
         };
         let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
         for k in (0..n).rev() {
-            let hk = &sys.h[k % 2];
+            let hk = &sys.h[k % n_controls];
             hk.apply_into(&self.ws.states[k + 1], &mut self.ws.hpsi)?;
             let z = coef * braket(self.ws.chi.amplitudes(), &self.ws.hpsi);
             grad[k] += 2.0 * z.im;
             if k > 0 {
                 // chi_{k-1} = U_k^dagger chi_k = exp(+i t_k H_k) chi_k.
-                sys.props[k % 2].apply(-controls[k], &mut self.ws.chi)?;
+                sys.props[k % n_controls].apply(-controls[k], &mut self.ws.chi)?;
+            }
+        }
+        Ok(value)
+    }
+
+    /// Open problems: fills `rhos` for member `m`, `rho_k = Phi_{a_k}(rho_{k-1})`.
+    fn forward_open(&mut self, m: usize, controls: &[f64]) -> Result<()> {
+        let sys = &mut self.systems[m];
+        let n_controls = sys.lindblad.len();
+        let ws = self
+            .ws
+            .open
+            .as_mut()
+            .ok_or(QcontrolError::OpenSystemUnsupported {
+                method: "closed-system workspace",
+            })?;
+        // rhos[0] = |psi_i><psi_i| is set once, at construction.
+        for (k, &t) in controls.iter().enumerate() {
+            let (done, rest) = ws.rhos.split_at_mut(k + 1);
+            rest[0].copy_from(&done[k])?;
+            sys.lindblad[k % n_controls].apply(t, &mut rest[0])?;
+        }
+        Ok(())
+    }
+
+    /// Open problems, after [`Self::forward_open`]: the figure of merit of `rho_T` and
+    /// `dJ/dTr(O rho_T)` (1 for fidelity, `-1/(E_max - E_min)` for the ratio `R`).
+    fn open_value(&self) -> Result<(f64, f64)> {
+        let ws = self
+            .ws
+            .open
+            .as_ref()
+            .ok_or(QcontrolError::OpenSystemUnsupported {
+                method: "closed-system workspace",
+            })?;
+        let rho = &ws.rhos[ws.rhos.len() - 1];
+        let j = trace_product(&ws.objective, rho.entries(), rho.dim());
+        match self.problem.objective() {
+            Objective::Fidelity { .. } => Ok((j, 1.0)),
+            Objective::Energy { .. } => {
+                let b = self
+                    .problem
+                    .spectrum()
+                    .ok_or(QcontrolError::FlatSpectrum { energy: 0.0 })?;
+                Ok((qsim::approximation_ratio(j, b), -1.0 / (b.max - b.min)))
+            }
+        }
+    }
+
+    /// Adds member `m`'s gradient of its open-system figure of merit to `grad`; returns
+    /// its value.
+    ///
+    /// With `J = Tr(O rho_T)`, `O_T = O` and `O_{k-1} = Phi_{a_k}^dagger(O_k)` (the
+    /// Heisenberg picture of step `k`), `dJ/da_k = Tr(O_k d rho_k/da_k)`, where
+    /// `d rho_k/da_k = -i [H_k, rho_k] + sign(a_k) D(rho_k)` is the step's generator at
+    /// its end state (it commutes with the step's exponential).
+    fn member_gradient_open(
+        &mut self,
+        m: usize,
+        controls: &[f64],
+        grad: &mut [f64],
+    ) -> Result<f64> {
+        self.forward_open(m, controls)?;
+        let (value, coef) = self.open_value()?;
+        let n = controls.len();
+        let sys = &mut self.systems[m];
+        let n_controls = sys.lindblad.len();
+        let ws = self
+            .ws
+            .open
+            .as_mut()
+            .ok_or(QcontrolError::OpenSystemUnsupported {
+                method: "closed-system workspace",
+            })?;
+        let d = ws.rhos[0].dim();
+        ws.op.copy_from_slice(&ws.objective);
+        for k in (0..n).rev() {
+            let prop = &mut sys.lindblad[k % n_controls];
+            prop.derivative(controls[k], &ws.rhos[k + 1], &mut ws.der)?;
+            grad[k] += coef * trace_product(&ws.op, &ws.der, d);
+            if k > 0 {
+                prop.apply_adjoint(controls[k], &mut ws.op)?;
             }
         }
         Ok(value)
@@ -296,13 +494,17 @@ impl Ensemble {
                 objective: "energy",
             });
         };
+        if self.problem.is_open() {
+            return Err(QcontrolError::OpenSystemUnsupported { method: "krotov" });
+        }
         let n = controls.len();
         out[n].copy_from(target)?;
         let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
         for k in (1..=n).rev() {
             let (lo, hi) = out.split_at_mut(k);
             lo[k - 1].copy_from(&hi[0])?;
-            sys.props[(k - 1) % 2].apply(-controls[k - 1], &mut lo[k - 1])?;
+            sys.props[(k - 1) % n_controls].apply(-controls[k - 1], &mut lo[k - 1])?;
         }
         Ok(())
     }
@@ -315,7 +517,9 @@ impl Ensemble {
         t: f64,
         state: &mut StateVector,
     ) -> Result<()> {
-        Ok(self.systems[m].props[k % 2].apply(t, state)?)
+        let sys = &mut self.systems[m];
+        let n_controls = sys.props.len();
+        Ok(sys.props[k % n_controls].apply(t, state)?)
     }
 
     /// Krotov support: `<phi|H_k|psi>` for member `m`, step `k`.
@@ -326,7 +530,8 @@ impl Ensemble {
         phi: &StateVector,
         psi: &StateVector,
     ) -> Result<C64> {
-        self.systems[m].h[k % 2].apply_into(psi, &mut self.ws.hpsi)?;
+        let sys = &self.systems[m];
+        sys.h[k % sys.h.len()].apply_into(psi, &mut self.ws.hpsi)?;
         Ok(braket(phi.amplitudes(), &self.ws.hpsi))
     }
 }
@@ -368,7 +573,8 @@ impl Stats {
 
 /// Open-loop evaluation: the figure of merit of fixed `controls` on `n` fresh
 /// perturbations `H_k + delta H~_k` drawn from `ChaCha8Rng::seed_from_u64(seed)`
-/// (`H~_0` then `H~_1` per sample). `delta = 0` gives `n` copies of the nominal value.
+/// ([`sample_perturbations`]: `H~_0, ..., H~_{K-1}` per sample), with the problem's
+/// decoherence if it has any. `delta = 0` gives `n` copies of the nominal value.
 pub fn evaluate_open_loop(
     problem: &ControlProblem,
     controls: &[f64],
@@ -529,16 +735,74 @@ mod tests {
     fn huge_perturbations_are_typed_errors() {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         assert!(matches!(
-            PerturbationPair::random(1 << 20, &mut rng),
+            Perturbation::random(1 << 20, 2, &mut rng),
             Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits {
                 requested: 20,
                 ..
             }))
         ));
         assert!(matches!(
-            sample_perturbations(usize::MAX, 2, 0),
+            sample_perturbations(usize::MAX, 2, 2, 0),
             Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits { .. }))
         ));
-        assert_eq!(sample_perturbations(4, 3, 0).unwrap().len(), 3);
+        assert_eq!(sample_perturbations(4, 2, 3, 0).unwrap().len(), 3);
+    }
+
+    #[test]
+    fn three_and_one_control_gradients_match_finite_differences() {
+        let p = crate::problem::fixtures::ghz3();
+        check_gradient(&mut Ensemble::nominal(&p).unwrap(), 31);
+        check_gradient(&mut Ensemble::sampled(&p, 0.1, 2, 32).unwrap(), 33);
+        // One control on one qubit, the one-qubit preset's start and target.
+        let base = ControlProblem::single_qubit().unwrap();
+        let one = crate::ControlProblemParams {
+            controls: vec![qsim::models::single_qubit_h0()],
+            initial: base.initial().clone(),
+            objective: base.objective().clone(),
+            steps: 6,
+            bounds: base.bounds(),
+            decoherence: None,
+        }
+        .check()
+        .unwrap();
+        check_gradient(&mut Ensemble::sampled(&one, 0.3, 2, 34).unwrap(), 35);
+    }
+
+    #[test]
+    fn perturbations_come_one_per_control_in_stream_order() {
+        // Member m's matrices are draws K m, ..., K m + K - 1 of the stream: for K = 2 the
+        // old H~_0-then-H~_1 order, for K = 3 three consecutive draws.
+        let mut rng = ChaCha8Rng::seed_from_u64(40);
+        let manual: Vec<HermitianMatrix> = (0..6)
+            .map(|_| HermitianMatrix::random_perturbation(8, &mut rng).unwrap())
+            .collect();
+        let three = sample_perturbations(8, 3, 2, 40).unwrap();
+        let two = sample_perturbations(8, 2, 3, 40).unwrap();
+        for (i, m) in manual.iter().enumerate() {
+            assert_eq!(three[i / 3].controls[i % 3].as_matrix(), m.as_matrix());
+            assert_eq!(two[i / 2].controls[i % 2].as_matrix(), m.as_matrix());
+        }
+        // A perturbation with the wrong number of matrices is refused by index.
+        let p = crate::problem::fixtures::ghz3();
+        let err =
+            Ensemble::from_perturbations(&p, 0.1, &[three[0].clone(), two[1].clone()]).unwrap_err();
+        assert_eq!(
+            err,
+            QcontrolError::PerturbationCount {
+                member: 1,
+                expected: 3,
+                found: 2
+            }
+        );
+    }
+
+    #[test]
+    fn three_control_open_loop_at_zero_delta_is_nominal() {
+        let p = crate::problem::fixtures::ghz3();
+        let c: Vec<f64> = (0..9).map(|k| 0.2 * k as f64 - 0.8).collect();
+        let s = evaluate_open_loop(&p, &c, 0.0, 4, 3).unwrap();
+        assert!((s.mean - p.evaluate(&c).unwrap()).abs() < 1e-12 && s.std < 1e-12);
+        let s = evaluate_open_loop(&p, &c, 0.3, 20, 3).unwrap();
+        assert!(s.std > 1e-3 && s.n == 20, "{s:?}");
     }
 }
