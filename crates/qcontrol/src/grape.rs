@@ -614,7 +614,7 @@ mod tests {
         // Issue 28's 3-control GHZ problem (9 steps in [-2, 2]). F = 1 is reachable (an
         // independent SciPy L-BFGS-B multistart, tests/reference/ghz3_reference.py,
         // finds it from 12 of 60 starts, at durations of +-pi/2, +-pi/4 and free ones),
-        // but the landscape has local optima (0.878 among them): `cargo run --example ghz3 -- 60` lists the seeded starts,
+        // but the landscape has local optima (0.878 among them): `cargo run --example ghz3_grape -- 60` lists the seeded starts,
         // of which seeds 14 and 52 reach F > 1 - 1e-12 here. Best of the first 16:
         let p = crate::problem::fixtures::ghz3();
         let cfg = GrapeConfig::default();

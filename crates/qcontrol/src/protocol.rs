@@ -198,12 +198,21 @@ pub fn run_baseline(
         }
         _ => Ensemble::nominal(problem)?,
     };
+    // With decoherence, starts spread over the whole box mostly climb onto a plateau near
+    // the maximally mixed state (long sequences decohere); each run of an open problem
+    // starts from its random controls shrunk to a tenth of the box around its centre, so
+    // the search begins among short sequences (closed problems run exactly as before).
+    let shrink = problem.is_open();
     let results = (0..pp.runs)
         .into_par_iter()
         .map(|run| {
             let mut rng = ChaCha8Rng::seed_from_u64(pp.seed);
             rng.set_stream(run as u64);
-            let initial = problem.random_controls(&mut rng);
+            let mut initial = problem.random_controls(&mut rng);
+            if shrink {
+                let c = problem.bounds().center();
+                initial.iter_mut().for_each(|t| *t = c + 0.1 * (*t - c));
+            }
             let mut ens = train.clone();
             match method {
                 Method::Grape(c) | Method::RobustGrape { config: c, .. } => {

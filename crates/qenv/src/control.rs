@@ -1,12 +1,15 @@
 //! The control environment of eq. 1 and 7.
 
-use qsim::{C64, Hamiltonian, Propagator, PropagatorKind, StateVector};
+use qsim::{
+    C64, Decoherence, DensityMatrix, Hamiltonian, LindbladPropagator, Propagator, PropagatorKind,
+    StateVector,
+};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
 use crate::env::{Env, EnvSpec, Privileged, Step, StepInfo};
-use crate::observation::Measurement;
+use crate::observation::{Measurement, StateRef};
 use crate::params::{BoundsPolicy, EnvConfig, Perturbations, StateSource, draw_perturbations};
 use crate::reward::RewardInput;
 use crate::{QenvError, Result};
@@ -33,22 +36,66 @@ enum Phase {
     Ended,
 }
 
-/// One propagator per control.
-fn nominal_propagators(controls: &[Hamiltonian]) -> Result<Vec<Propagator>> {
-    controls.iter().map(|h| Ok(Propagator::new(h)?)).collect()
+/// The true state and the evolution of the steps: a pure state with unitary propagators
+/// (the paper's closed system), or a density matrix with Lindblad propagators.
+enum Physics {
+    Closed {
+        state: StateVector,
+        /// One per control.
+        props: Vec<Propagator>,
+    },
+    Open {
+        rho: DensityMatrix,
+        /// One per control.
+        props: Vec<LindbladPropagator>,
+    },
 }
 
-/// One propagator per control for `H_k + d H~_k`.
-fn perturbed_propagators(
+/// The true state, pure or mixed, for the observation model.
+fn state_ref(physics: &Physics) -> StateRef<'_> {
+    match physics {
+        Physics::Closed { state, .. } => StateRef::Pure(state),
+        Physics::Open { rho, .. } => StateRef::Mixed(rho),
+    }
+}
+
+/// One propagator per control, unitary or with decoherence, for the given Hamiltonians.
+fn physics_for(
+    hamiltonians: &[Hamiltonian],
+    decoherence: Option<&Decoherence>,
+    state: &StateVector,
+) -> Result<Physics> {
+    Ok(match decoherence {
+        None => Physics::Closed {
+            state: state.clone(),
+            props: nominal_propagators(hamiltonians)?,
+        },
+        Some(dec) => Physics::Open {
+            rho: DensityMatrix::from_pure(state)?,
+            props: hamiltonians
+                .iter()
+                .map(|h| Ok(LindbladPropagator::new(h, dec)?))
+                .collect::<Result<_>>()?,
+        },
+    })
+}
+
+/// The Hamiltonians `H_k + d H~_k` of one perturbation draw.
+fn perturbed(
     controls: &[Hamiltonian],
     delta: f64,
     perturbations: &Perturbations,
-) -> Result<Vec<Propagator>> {
+) -> Result<Vec<Hamiltonian>> {
     controls
         .iter()
         .zip(perturbations)
-        .map(|(h, p)| Ok(Propagator::new(&h.perturbed(delta, p)?)?))
+        .map(|(h, p)| Ok(h.perturbed(delta, p)?))
         .collect()
+}
+
+/// One propagator per control.
+fn nominal_propagators(controls: &[Hamiltonian]) -> Result<Vec<Propagator>> {
+    controls.iter().map(|h| Ok(Propagator::new(h)?)).collect()
 }
 
 /// The paper's control environment, for any number of controls.
@@ -68,13 +115,11 @@ fn perturbed_propagators(
 /// random initial/target states, and observation noise.
 pub struct ControlEnv {
     config: EnvConfig,
-    /// One per control.
-    props: Vec<Propagator>,
+    physics: Physics,
     /// True when the propagators are redrawn at every reset (fresh perturbation, `d > 0`).
     fresh: bool,
     /// The perturbation strength of the current trajectory.
     strength: f64,
-    state: StateVector,
     target: Option<StateVector>,
     target_obs: Vec<f64>,
     t: usize,
@@ -124,23 +169,23 @@ impl ControlEnv {
     /// Hamiltonian allows; perturbed ones for a fixed perturbation).
     pub fn new(config: EnvConfig) -> Result<Self> {
         let delta = config.params.delta;
-        let props = match (&config.fixed_perturbation, delta > 0.0) {
-            (Some(fixed), true) => perturbed_propagators(&config.controls, delta, fixed)?,
-            // d = 0: skip the perturbation. Fresh d > 0: placeholder until reset.
-            _ => nominal_propagators(&config.controls)?,
-        };
-        let fresh = delta > 0.0 && config.fixed_perturbation.is_none();
         let n = config.n_qubits();
         let state = match &config.initial {
             StateSource::Fixed { state } => state.clone(),
             _ => StateVector::zero(n)?,
         };
+        let hamiltonians = match (&config.fixed_perturbation, delta > 0.0) {
+            (Some(fixed), true) => perturbed(&config.controls, delta, fixed)?,
+            // d = 0: skip the perturbation. Fresh d > 0: placeholder until reset.
+            _ => config.controls.clone(),
+        };
+        let physics = physics_for(&hamiltonians, config.decoherence.as_ref(), &state)?;
+        let fresh = delta > 0.0 && config.fixed_perturbation.is_none();
         let m = config.observation.len();
         Ok(Self {
-            props,
+            physics,
             fresh,
             strength: delta,
-            state,
             target: None,
             target_obs: Vec::new(),
             t: 0,
@@ -164,9 +209,22 @@ impl ControlEnv {
         &self.config
     }
 
-    /// **Privileged:** the true state `|psi_t>`. For evaluation, logging and tests only.
-    pub fn state(&self) -> &qsim::StateVector {
-        &self.state
+    /// **Privileged:** the true state `|psi_t>` of a closed system (`None` with
+    /// decoherence: see [`ControlEnv::density`]). For evaluation, logging and tests only.
+    pub fn state(&self) -> Option<&StateVector> {
+        match &self.physics {
+            Physics::Closed { state, .. } => Some(state),
+            Physics::Open { .. } => None,
+        }
+    }
+
+    /// **Privileged:** the true density matrix `rho_t` of a system with decoherence
+    /// (`None` for a closed system: see [`ControlEnv::state`]).
+    pub fn density(&self) -> Option<&DensityMatrix> {
+        match &self.physics {
+            Physics::Open { rho, .. } => Some(rho),
+            Physics::Closed { .. } => None,
+        }
     }
 
     /// **Privileged:** the target state of the current trajectory, if the task has one.
@@ -201,9 +259,12 @@ impl ControlEnv {
     }
 
     /// The propagator kind in use for each control (at `d = 0`, qsim's fast paths where
-    /// possible).
+    /// possible); empty with decoherence, whose steps are Lindblad propagators.
     pub fn propagator_kinds(&self) -> Vec<PropagatorKind> {
-        self.props.iter().map(Propagator::kind).collect()
+        match &self.physics {
+            Physics::Closed { props, .. } => props.iter().map(Propagator::kind).collect(),
+            Physics::Open { .. } => Vec::new(),
+        }
     }
 
     /// **Privileged:** the perturbation strength `d` of the current trajectory: `delta`,
@@ -221,25 +282,29 @@ impl ControlEnv {
         }
         // Dimensions agree by construction, so these qsim calls cannot fail; `ok()` keeps
         // the library panic-free regardless.
-        let fidelity = self
-            .target
-            .as_ref()
-            .and_then(|t| qsim::fidelity(&self.state, t).ok());
+        let fidelity = self.target.as_ref().and_then(|t| match &self.physics {
+            Physics::Closed { state, .. } => qsim::fidelity(state, t).ok(),
+            Physics::Open { rho, .. } => rho.fidelity(t).ok(),
+        });
         let (energy, approximation_ratio) = match self.config.energy_bounds {
             Some(bounds) => {
-                let e = self
-                    .config
-                    .cost
-                    .as_ref()
-                    .and_then(|h| h.expectation(&self.state).ok());
+                let e = self.config.cost.as_ref().and_then(|h| match &self.physics {
+                    Physics::Closed { state, .. } => h.expectation(state).ok(),
+                    Physics::Open { rho, .. } => h.expectation_mixed(rho).ok(),
+                });
                 (e, e.map(|e| qsim::approximation_ratio(e, bounds)))
             }
             None => (None, None),
+        };
+        let purity = match &self.physics {
+            Physics::Closed { .. } => None,
+            Physics::Open { rho, .. } => Some(rho.purity()),
         };
         Privileged {
             fidelity,
             energy,
             approximation_ratio,
+            purity,
         }
     }
 
@@ -292,17 +357,30 @@ impl ControlEnv {
         let mut shots: u64 = 0;
         if last && model.final_measurement().full_before() && model.n_real() < model.len() {
             // The last reward uses every coordinate of o_t too: measure them now.
-            shots = model.measure(&self.state, true, &mut self.obs_rng, &mut self.before)?;
+            shots = model.measure(
+                state_ref(&self.physics),
+                true,
+                &mut self.obs_rng,
+                &mut self.before,
+            )?;
         } else {
             self.before.clone_from(&self.current);
         }
-        let k = self.props.len();
-        let prop = &mut self.props[self.t % k];
         let duration = self.config.params.applied_duration(self.t, a);
-        prop.apply(duration, &mut self.state)?;
+        match &mut self.physics {
+            Physics::Closed { state, props } => {
+                let k = props.len();
+                props[self.t % k].apply(duration, state)?;
+            }
+            Physics::Open { rho, props } => {
+                let k = props.len();
+                props[self.t % k].apply(duration, rho)?;
+            }
+        }
         self.applied = [duration];
+        let model = &self.config.observation;
         shots = shots.saturating_add(model.measure(
-            &self.state,
+            state_ref(&self.physics),
             full,
             &mut self.obs_rng,
             &mut self.after,
@@ -350,7 +428,7 @@ impl Env for ControlEnv {
         let n = config.n_qubits();
         // Everything is computed into locals first, so an error leaves `self` unchanged.
         let mut strength = config.params.delta;
-        let props = if self.fresh {
+        let hamiltonians = if self.fresh {
             let mut rng = stream_rng(seed, STREAM_PERTURBATION);
             let dim = config.controls[0].dim();
             let drawn = draw_perturbations(dim, config.controls.len(), &mut rng)?;
@@ -367,7 +445,7 @@ impl Env for ControlEnv {
                 };
                 strength = low + (config.params.delta - low) * x;
             }
-            Some(perturbed_propagators(&config.controls, strength, &drawn)?)
+            Some(perturbed(&config.controls, strength, &drawn)?)
         } else {
             None
         };
@@ -384,15 +462,30 @@ impl Env for ControlEnv {
         }
         let mut obs_rng = stream_rng(seed, STREAM_OBSERVATION);
         let mut current = Measurement::default();
+        let physics = match hamiltonians {
+            Some(hs) => Some(physics_for(&hs, config.decoherence.as_ref(), &state)?),
+            None => None,
+        };
+        let rho = match (&physics, &self.physics) {
+            (Some(_), _) | (None, Physics::Closed { .. }) => None,
+            (None, Physics::Open { .. }) => Some(DensityMatrix::from_pure(&state)?),
+        };
+        let state_ref = match (&physics, &rho) {
+            (Some(Physics::Open { rho, .. }), _) | (None, Some(rho)) => StateRef::Mixed(rho),
+            _ => StateRef::Pure(&state),
+        };
         let shots = config
             .observation
-            .measure(&state, false, &mut obs_rng, &mut current)?;
+            .measure(state_ref, false, &mut obs_rng, &mut current)?;
         let observation = config.observation.observation(&current, &target_obs);
-        if let Some(props) = props {
-            self.props = props;
+        // Nothing can fail from here on: commit.
+        match (physics, rho, &mut self.physics) {
+            (Some(p), _, slot) => *slot = p,
+            (None, Some(r), Physics::Open { rho, .. }) => *rho = r,
+            (None, _, Physics::Closed { state: s, .. }) => *s = state,
+            (None, None, Physics::Open { .. }) => {}
         }
         self.strength = strength;
-        self.state = state;
         self.target = target;
         self.target_obs = target_obs;
         self.obs_rng = obs_rng;

@@ -61,7 +61,7 @@ fn one_qubit_d0_reproduces_analytic_rotations_observations_and_rewards() {
         let hx = if k % 2 == 0 { 2.0 } else { -2.0 };
         psi = rotate(psi, a, 0.0, hx, 0.0, -0.5);
         let step = e.step(&[a]).unwrap();
-        let amps = e.state().amplitudes();
+        let amps = e.state().unwrap().amplitudes();
         assert!((amps[0] - psi[0]).norm() < 1e-10 && (amps[1] - psi[1]).norm() < 1e-10);
         let o = bloch_xz(psi);
         assert!((step.observation[0] as f64 - o[0]).abs() < 1e-6);
@@ -145,7 +145,7 @@ fn perturbed_one_qubit_matches_analytic_rotation_with_given_perturbation() {
         let hx = if k % 2 == 0 { 2.0 } else { -2.0 };
         psi = rotate(psi, a, d * 0.6, hx + d * 0.2, d * -0.7, -0.5 + d * -0.3);
         e.step(&[a]).unwrap();
-        let f = fidelity2(psi, e.state().amplitudes());
+        let f = fidelity2(psi, e.state().unwrap().amplitudes());
         assert!((f - 1.0).abs() < 1e-10, "step {k}: {f}");
     }
 }
@@ -247,6 +247,7 @@ fn qaoa_energy_from_the_zz_observations_equals_dense_h0() {
             let step = e.step(&[a]).unwrap();
             let dense: f64 = e
                 .state()
+                .unwrap()
                 .amplitudes()
                 .iter()
                 .zip(&diag)
@@ -310,18 +311,18 @@ fn final_measurement_decides_what_the_qaoa_return_telescopes_to() {
         for seed in 0..5 {
             e.reset(seed).unwrap();
             counted.reset(seed).unwrap();
-            let first = zz_expectations(6, e.state().amplitudes());
+            let first = zz_expectations(6, e.state().unwrap().amplitudes());
             let mut total = 0.0;
             let mut penultimate = Vec::new();
             for t in 0..10 {
                 if t == 9 {
-                    penultimate = zz_expectations(6, e.state().amplitudes());
+                    penultimate = zz_expectations(6, e.state().unwrap().amplitudes());
                 }
                 let a = ACTIONS[(3 * t + seed as usize) % 20];
                 total += e.step(&[a]).unwrap().reward;
                 shots.push(counted.step(&[a]).unwrap().info.shots_this_step);
             }
-            let last = zz_expectations(6, e.state().amplitudes());
+            let last = zz_expectations(6, e.state().unwrap().amplitudes());
             let telescoped = energy(&first, &|r| r) - energy(&last, &|_| true);
             let expected = match fm {
                 FinalMeasurement::FullAfter => telescoped,
@@ -364,11 +365,11 @@ fn qaoa6_masked_observations_and_rewards() {
         for seed in 0..200 {
             e.reset(seed).unwrap();
             for t in 0..10 {
-                let before = zz_expectations(6, e.state().amplitudes());
+                let before = zz_expectations(6, e.state().unwrap().amplitudes());
                 let e_before = e.privileged().energy.unwrap();
                 let a = ACTIONS[(t + seed as usize) % 20];
                 let step = e.step(&[a]).unwrap();
-                let after = zz_expectations(6, e.state().amplitudes());
+                let after = zz_expectations(6, e.state().unwrap().amplitudes());
                 let e9 = |v: &[f64]| -> f64 {
                     v.iter()
                         .zip(&w)
@@ -503,7 +504,7 @@ fn run_episode(e: &mut ControlEnv, seed: u64) -> (Vec<Vec<f32>>, Vec<f64>, Vec<C
         obs.push(step.observation);
         rewards.push(step.reward);
     }
-    (obs, rewards, e.state().amplitudes().to_vec())
+    (obs, rewards, e.state().unwrap().amplitudes().to_vec())
 }
 
 #[test]
@@ -612,7 +613,7 @@ fn random_states_per_trajectory_for_the_generalisation_test() {
     let mut seen = Vec::new();
     for seed in 0..20 {
         e.reset(seed).unwrap();
-        let psi = e.state().amplitudes().to_vec();
+        let psi = e.state().unwrap().amplitudes().to_vec();
         let target = e.target().unwrap().amplitudes().to_vec();
         for z in psi.iter().chain(&target) {
             // eq. 10-11: alpha ~ U(0,1), beta = sqrt(1 - alpha^2): real, non-negative.
@@ -637,7 +638,7 @@ fn spin_chain_at_ten_qubits() {
         let step = e.step(&[a]).unwrap();
         let f = step.info.privileged.fidelity.unwrap();
         assert!((0.0..=1.0 + 1e-12).contains(&f));
-        assert!((e.state().norm() - 1.0).abs() < 1e-10);
+        assert!((e.state().unwrap().norm() - 1.0).abs() < 1e-10);
     }
 }
 
@@ -646,7 +647,7 @@ fn bad_actions_are_typed_errors_and_leave_the_env_usable() {
     let mut e = env(&presets::single_qubit(0.0));
     assert_eq!(e.step(&[0.1]).unwrap_err(), QenvError::NotReset);
     e.reset(0).unwrap();
-    let before = e.state().clone();
+    let before = e.state().cloned();
     assert!(matches!(
         e.step(&[f64::NAN]),
         Err(QenvError::NonFiniteAction { index: 0, .. })
@@ -666,7 +667,7 @@ fn bad_actions_are_typed_errors_and_leave_the_env_usable() {
         e.step(&[1.0, 2.0]),
         Err(QenvError::ActionLength { .. })
     ));
-    assert_eq!(e.state(), &before);
+    assert_eq!(e.state(), before.as_ref());
     assert_eq!(e.t(), 0);
     for _ in 0..20 {
         e.step(&[0.2]).unwrap();
@@ -979,7 +980,7 @@ fn batch_bad_input_leaves_every_env_unchanged() {
         Err(QenvError::BatchLength { .. })
     ));
     batch.reset(&[1, 2, 3]).unwrap();
-    let states: Vec<_> = batch.envs().iter().map(|e| e.state().clone()).collect();
+    let states: Vec<_> = batch.envs().iter().map(|e| e.state().cloned()).collect();
     let bad = vec![vec![0.1], vec![f64::NAN], vec![0.3]];
     assert!(matches!(
         batch.step(&bad),
@@ -990,7 +991,7 @@ fn batch_bad_input_leaves_every_env_unchanged() {
         Err(QenvError::BatchLength { .. })
     ));
     for (e, s) in batch.envs().iter().zip(&states) {
-        assert_eq!(e.state(), s);
+        assert_eq!(e.state(), s.as_ref());
         assert_eq!(e.t(), 0);
     }
     assert!(matches!(
@@ -1097,7 +1098,7 @@ mod properties {
                 prop_assert!(step.observation.iter().all(|o| (-1.0..=1.0).contains(o)));
                 let f = step.info.privileged.fidelity.unwrap();
                 prop_assert!((-1e-12..=1.0 + 1e-12).contains(&f));
-                prop_assert!((e.state().norm() - 1.0).abs() < 1e-10);
+                prop_assert!((e.state().unwrap().norm() - 1.0).abs() < 1e-10);
             }
             let d_end = dist(&e.last_measurement().values.clone());
             prop_assert!((total - sigma * (d0 - d_end)).abs() < 1e-8);
@@ -1167,7 +1168,10 @@ fn action_offsets_shift_every_duration() {
         assert_eq!(s1.observation, s2.observation, "step {k}");
         assert_eq!(s1.reward, s2.reward, "step {k}");
     }
-    assert_eq!(with.state().amplitudes(), without.state().amplitudes());
+    assert_eq!(
+        with.state().unwrap().amplitudes(),
+        without.state().unwrap().amplitudes()
+    );
     // Zero actions play the reference schedule itself (here against the analytic rotation).
     let mut one = presets::single_qubit(0.0);
     one.steps = 2;
@@ -1185,7 +1189,7 @@ fn action_offsets_shift_every_duration() {
         0.0,
         -0.5,
     );
-    let got = e.state().amplitudes();
+    let got = e.state().unwrap().amplitudes();
     assert!((fidelity2(psi, got) - 1.0).abs() < 1e-12);
     // A scale s with offset O: action a steps like action s a with offset O.
     let mut scaled = presets::single_qubit(0.3);

@@ -35,6 +35,13 @@ pub struct Privileged {
     pub energy: Option<f64>,
     /// `R = 1 - (E - E_min)/(E_max - E_min)` of that energy (QAOA tasks).
     pub approximation_ratio: Option<f64>,
+    /// Purity `Tr(rho^2)` of the true state with decoherence (`None` for a closed system,
+    /// whose state is pure).
+    #[cfg_attr(
+        feature = "serde",
+        serde(default, skip_serializing_if = "Option::is_none")
+    )]
+    pub purity: Option<f64>,
 }
 
 /// The environment interface: `rl-core`'s Gymnasium-shaped [`rl_core::Env`].

@@ -133,6 +133,14 @@ impl ObservationParams {
     }
 }
 
+/// The true state an observation is taken of: pure (closed systems) or a density matrix
+/// (with decoherence).
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum StateRef<'a> {
+    Pure(&'a StateVector),
+    Mixed(&'a qsim::DensityMatrix),
+}
+
 /// What was measured on one state: exactly the numbers the agent is shown (before the
 /// cast to `f32`), and which of them are real measurements.
 #[derive(Clone, Debug, PartialEq, Default)]
@@ -308,11 +316,17 @@ impl ObservationModel {
         Ok(())
     }
 
-    /// Measure `state`: real coordinates (all of them when `full`) are estimated,
-    /// the others filled with `U(-1, 1)` noise. Returns the shots spent.
+    /// Exact expectations of all observables on a density matrix.
+    pub fn exact_mixed(&self, rho: &qsim::DensityMatrix, out: &mut [f64]) -> Result<()> {
+        rho.expectations(&self.strings, out)?;
+        Ok(())
+    }
+
+    /// Measure `state` (pure or mixed): real coordinates (all of them when `full`) are
+    /// estimated, the others filled with `U(-1, 1)` noise. Returns the shots spent.
     pub(crate) fn measure(
         &self,
-        state: &StateVector,
+        state: StateRef<'_>,
         full: bool,
         rng: &mut ChaCha8Rng,
         out: &mut Measurement,
@@ -321,7 +335,11 @@ impl ObservationModel {
         out.values.resize(m, 0.0);
         out.real.clear();
         out.real.extend(self.real.iter().map(|&r| r || full));
-        self.exact(state, &mut out.values)?;
+        match state {
+            StateRef::Pure(psi) => self.exact(psi, &mut out.values)?,
+            // Shots sample the mixed state's outcome probabilities: (1 + <P>)/2 for +1.
+            StateRef::Mixed(rho) => self.exact_mixed(rho, &mut out.values)?,
+        }
         let mut shots_spent: u64 = 0;
         for i in 0..m {
             if !out.real[i] {

@@ -314,6 +314,13 @@ pub struct EnvParams {
     /// QAOA cost `H0`); `None`: none.
     #[cfg_attr(feature = "serde", serde(default))]
     pub cost: Option<HamiltonianSpec>,
+    /// T1/T2 decoherence while the controls act (beyond the paper): empty (the default) is
+    /// the paper's closed system, one entry applies to every qubit, `N` entries are per
+    /// qubit. A step of duration `a` then evolves the density matrix under the Lindblad
+    /// equation with `sign(a) H_k(d)` for the time `|a|` (see `qsim::LindbladPropagator`);
+    /// at most [`qsim::MAX_LINDBLAD_QUBITS`] qubits.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub decoherence: Vec<qsim::CoherenceTimes>,
 }
 
 /// Where an initial or target state comes from, after checking.
@@ -356,6 +363,8 @@ pub struct EnvConfig {
     pub(crate) observation: ObservationModel,
     pub(crate) reward: Arc<dyn RewardModel>,
     pub(crate) energy_bounds: Option<SpectrumBounds>,
+    /// Checked decoherence; `None` for a closed system.
+    pub(crate) decoherence: Option<qsim::Decoherence>,
 }
 
 fn check_sigma(sigma: f64) -> Result<()> {
@@ -554,6 +563,18 @@ impl EnvParams {
             Some(h) => Some(h.spectrum_bounds()?),
             None => None,
         };
+        let decoherence = match self.decoherence.len() {
+            0 => None,
+            1 => Some(qsim::Decoherence::uniform(n, self.decoherence[0])?),
+            _ => Some(qsim::Decoherence::per_qubit(n, &self.decoherence)?),
+        }
+        .filter(|d| !d.is_closed());
+        if decoherence.is_some() && n > qsim::MAX_LINDBLAD_QUBITS {
+            return Err(QenvError::InvalidQubitCount {
+                n_qubits: n,
+                max: qsim::MAX_LINDBLAD_QUBITS,
+            });
+        }
         let spec = EnvSpec {
             obs_dim: observation.obs_dim(),
             act_dim: 1,
@@ -572,6 +593,7 @@ impl EnvParams {
             observation,
             reward,
             energy_bounds,
+            decoherence,
         })
     }
 
@@ -697,6 +719,11 @@ impl EnvConfig {
             StateSource::Fixed { state } => Some(state),
             _ => None,
         }
+    }
+
+    /// The checked decoherence, `None` for a closed system.
+    pub fn decoherence(&self) -> Option<&qsim::Decoherence> {
+        self.decoherence.as_ref()
     }
 
     /// Replace the reward model by your own.

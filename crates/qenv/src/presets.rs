@@ -89,6 +89,7 @@ fn base(
         action_offset: Vec::new(),
         action_scale: 1.0,
         cost: None,
+        decoherence: Vec::new(),
     }
 }
 

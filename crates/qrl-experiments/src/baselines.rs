@@ -173,8 +173,14 @@ pub struct RobustTqa {
 }
 
 /// The control problem an `[env]` section describes, as the model-based methods see it
-/// (full state, known nominal Hamiltonians).
+/// (full state, known nominal Hamiltonians, and the decoherence of `env.t1`, `env.t2`).
 pub fn control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem> {
+    let problem = closed_control_problem(section)?;
+    let env = crate::envs::env_config(section)?;
+    Ok(problem.with_decoherence(env.decoherence().cloned())?)
+}
+
+fn closed_control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem> {
     if section.random_states {
         return Err(ExperimentError::invalid(
             "env.random_states",
@@ -208,13 +214,42 @@ pub fn control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem>
                 section.p.unwrap_or(5),
             )?
         }
-        EnvPreset::Custom => {
+        EnvPreset::Custom => custom_problem(section)?,
+    })
+}
+
+/// A custom problem as the model-based methods see it: its controls, fixed initial state,
+/// target (or cost), steps and action bounds.
+fn custom_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem> {
+    let env = crate::envs::env_config(section)?;
+    let initial = env.fixed_initial().cloned().ok_or_else(|| {
+        ExperimentError::invalid("env.initial", "the baselines need a fixed initial state")
+    })?;
+    let objective = match (env.fixed_target(), env.cost()) {
+        (Some(target), _) => qcontrol::Objective::Fidelity {
+            target: target.clone(),
+        },
+        (None, Some(h)) => qcontrol::Objective::Energy { h: h.clone() },
+        (None, None) => {
             return Err(ExperimentError::invalid(
-                "env.preset",
-                "the model-based baselines do not take custom problems yet",
+                "env.target",
+                "the baselines need a fixed target state or a cost",
             ));
         }
-    })
+    };
+    let spec = env.spec();
+    Ok(qcontrol::ControlProblemParams {
+        controls: env.controls().to_vec(),
+        initial,
+        objective,
+        steps: spec.horizon,
+        bounds: qcontrol::Bounds {
+            low: spec.action_low[0],
+            high: spec.action_high[0],
+        },
+        decoherence: None,
+    }
+    .check()?)
 }
 
 /// Runs a baseline on the problem of `config`'s `[env]` section.

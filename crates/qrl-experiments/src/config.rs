@@ -25,6 +25,31 @@ pub enum EnvPreset {
     Custom,
 }
 
+/// A coherence time in a configuration: one value for every qubit, or one per qubit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum TimesField {
+    /// The same time for every qubit.
+    All(f64),
+    /// One time per qubit, qubit 1 first.
+    PerQubit(Vec<f64>),
+}
+
+impl TimesField {
+    /// The time of each of `n` qubits, or an error naming `key` for a list of another
+    /// length.
+    pub fn per_qubit(&self, key: &str, n: usize) -> Result<Vec<f64>> {
+        match self {
+            Self::All(t) => Ok(vec![*t; n]),
+            Self::PerQubit(v) if v.len() == n => Ok(v.clone()),
+            Self::PerQubit(v) => Err(ExperimentError::invalid(
+                key,
+                format!("{} values for {n} qubits", v.len()),
+            )),
+        }
+    }
+}
+
 /// An initial or target state in a configuration: a label (`"010"`, `"+-0"`: see
 /// `qsim::StateVector::from_label`) or amplitudes `[[re, im], ...]` (normalised when
 /// loaded).
@@ -67,6 +92,16 @@ pub struct EnvSection {
     /// problems give `steps`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub p: Option<usize>,
+    /// Relaxation time `T1` of amplitude damping while the controls act (beyond the paper),
+    /// in the units of the durations: one value for every qubit or a list per qubit.
+    /// Absent, with `t2` absent too: the paper's closed system. With `t2` alone: pure
+    /// dephasing only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t1: Option<TimesField>,
+    /// Coherence time `T2` (`T2 <= 2 T1`); absent with `t1` given: `T2 = 2 T1`, no pure
+    /// dephasing. Dephasing at `gamma_phi = 1/T2 - 1/(2 T1)` (qsim's model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t2: Option<TimesField>,
     /// (`custom`) Steps per trajectory `T`: step `t` applies control `(t - 1) mod K`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub steps: Option<usize>,

@@ -238,6 +238,7 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
         action_offset: Vec::new(),
         action_scale: 1.0,
         cost,
+        decoherence: Vec::new(),
     })
 }
 

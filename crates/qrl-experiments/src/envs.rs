@@ -188,6 +188,7 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     if let Some(scale) = section.action_scale {
         params.action_scale = scale;
     }
+    params.decoherence = decoherence(section, params.n_qubits)?;
     Ok(params)
 }
 
@@ -222,6 +223,36 @@ fn check_keys_apply(section: &EnvSection) -> Result<()> {
         return not_here("env.instance_seed", "qaoa");
     }
     Ok(())
+}
+
+/// The per-qubit coherence times of `env.t1` and `env.t2` (empty when neither is set),
+/// checked the way qsim checks them, with the error naming the key.
+fn decoherence(section: &EnvSection, n: usize) -> Result<Vec<qsim::CoherenceTimes>> {
+    if section.t1.is_none() && section.t2.is_none() {
+        return Ok(Vec::new());
+    }
+    let t1 = match &section.t1 {
+        Some(t) => Some(t.per_qubit("env.t1", n)?),
+        None => None,
+    };
+    let t2 = match &section.t2 {
+        Some(t) => Some(t.per_qubit("env.t2", n)?),
+        None => None,
+    };
+    let times: Vec<qsim::CoherenceTimes> = (0..n)
+        .map(|q| qsim::CoherenceTimes {
+            t1: t1.as_ref().map(|v| v[q]),
+            t2: t2.as_ref().map(|v| v[q]),
+        })
+        .collect();
+    if let Err(e) = qsim::Decoherence::per_qubit(n, &times) {
+        let key = match e {
+            qsim::QsimError::InvalidCoherenceTime { name: "T1", .. } => "env.t1",
+            _ => "env.t2",
+        };
+        return Err(ExperimentError::invalid(key, e.to_string()));
+    }
+    Ok(times)
 }
 
 /// The checked environment configuration a section describes.

@@ -18,6 +18,9 @@ pub struct FinalMetrics {
     pub energy: Option<f64>,
     /// `1 - (E - E_min)/(E_max - E_min)` of that energy.
     pub approximation_ratio: Option<f64>,
+    /// Purity `Tr(rho^2)` of the final state, reported with decoherence (`env.t1`, `env.t2`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub purity: Option<f64>,
 }
 
 /// What a rollout produced.
@@ -117,6 +120,7 @@ pub fn rollout(
             fidelity: p.fidelity,
             energy: p.energy,
             approximation_ratio: p.approximation_ratio,
+            purity: p.purity,
         },
         shots: env.shots_total(),
     })

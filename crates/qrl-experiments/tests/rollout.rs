@@ -12,7 +12,8 @@ fn close(a: f64, b: f64, tol: f64, what: &str) {
 
 #[test]
 fn the_ghz_problem_rolls_out_as_numpy_computes_it() {
-    let config = presets::load("ghz3", &["env.delta=0".to_owned()]).unwrap();
+    let set = ["env.delta=0".to_owned(), "env.steps=9".to_owned()];
+    let config = presets::load("ghz3", &set).unwrap();
     let actions = [0.3, 0.5, 0.1, 0.2, -0.4, 0.1, 0.3, 0.2, -1.7];
     let r = rollout::rollout(&config, &actions, 7, false).unwrap();
     // From custom_rollout.py ("ghz3").
@@ -199,6 +200,8 @@ fn rollout_prints_one_json_object_and_refuses_bad_actions() {
         "rollout",
         "--preset",
         "ghz3",
+        "--set",
+        "env.steps=9",
         "--actions",
         "0.3,0.5,0.1,0.2,-0.4,0.1,0.3,0.2,-1.7",
         "--seed",
@@ -216,6 +219,8 @@ fn rollout_prints_one_json_object_and_refuses_bad_actions() {
         "rollout",
         "--preset",
         "ghz3",
+        "--set",
+        "env.steps=9",
         "--actions",
         "0.3,0.5,0.1,0.2,-0.4,0.1,0.3,0.2,-1.7",
         "--seed",
@@ -223,25 +228,33 @@ fn rollout_prints_one_json_object_and_refuses_bad_actions() {
     ]);
     let v2: serde_json::Value = serde_json::from_slice(&o2.stdout).unwrap();
     assert_ne!(v["final"]["fidelity"], v2["final"]["fidelity"]);
-    let base = ["rollout", "--preset", "ghz3", "--actions"];
-    let with = |a: &'static str| [base[0], base[1], base[2], base[3], a];
+    let base = [
+        "rollout",
+        "--preset",
+        "ghz3",
+        "--set",
+        "env.steps=9",
+        "--actions",
+    ];
+    let with = |a: &'static str| [base[0], base[1], base[2], base[3], base[4], base[5], a];
     fails_naming(&with("0.1,0.2"), "9 steps");
     fails_naming(&with("0.1,0.2,x,0,0,0,0,0,0"), "entry 3");
     fails_naming(&with("0.1,0.2,3,0,0,0,0,0,0"), "outside the bounds");
-    let clipped = qrl(&[
-        base[0],
-        base[1],
-        base[2],
-        base[3],
-        "0.1,0.2,3,0,0,0,0,0,0",
-        "--clip",
-    ]);
-    assert!(clipped.status.success());
+    let mut clip = base.to_vec();
+    clip.extend(["0.1,0.2,3,0,0,0,0,0,0", "--clip"]);
+    let clipped = qrl(&clip);
+    assert!(
+        clipped.status.success(),
+        "{}",
+        String::from_utf8_lossy(&clipped.stderr)
+    );
     // Shots are counted, the first observation included: 5 observables x (1 + 9) x 100.
     let o = qrl(&[
         "rollout",
         "--preset",
         "ghz3",
+        "--set",
+        "env.steps=9",
         "--set",
         "env.shots=100",
         "--actions",

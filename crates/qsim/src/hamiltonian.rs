@@ -150,6 +150,43 @@ impl Hamiltonian {
         })
     }
 
+    /// `Tr(H rho)` for a density matrix of the same qubit count (the energy of a mixed
+    /// state).
+    ///
+    /// # Errors
+    /// [`QsimError::DimensionMismatch`] for another qubit count.
+    pub fn expectation_mixed(&self, rho: &crate::DensityMatrix) -> Result<f64> {
+        let d = self.dim();
+        if rho.dim() != d {
+            return Err(QsimError::DimensionMismatch {
+                expected: d,
+                found: rho.dim(),
+            });
+        }
+        let r = rho.entries();
+        Ok(match &self.repr {
+            Repr::Diagonal(v) => (0..d).map(|i| v[i] * r[i * d + i].re).sum(),
+            Repr::PauliSum(s) => {
+                let mut e = 0.0;
+                for t in s.terms() {
+                    e += t.coeff * rho.expectation(&t.string)?;
+                }
+                e
+            }
+            Repr::Dense(m) => {
+                // Tr(H rho) = sum_ij H_ij rho_ji; both Hermitian, so the sum is real.
+                let m = m.as_matrix();
+                let mut e = 0.0;
+                for i in 0..d {
+                    for j in 0..d {
+                        e += (m.get(i, j) * r[j * d + i]).re;
+                    }
+                }
+                e
+            }
+        })
+    }
+
     /// `out = H psi` without allocating (e.g. for gradients); `out.len()` must be `2^N`.
     pub fn apply_into(&self, state: &StateVector, out: &mut [C64]) -> Result<()> {
         self.check_state(state)?;
@@ -344,6 +381,36 @@ mod tests {
             .unwrap();
         s.push(0.25, PauliString::identity(n).unwrap()).unwrap();
         s
+    }
+
+    #[test]
+    fn mixed_energy_agrees_with_pure_on_pure_states_and_is_linear() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let a = StateVector::haar_random(2, &mut rng).unwrap();
+        let b = StateVector::haar_random(2, &mut rng).unwrap();
+        let h_sum = crate::models::ising_chain(2, 0.7).unwrap();
+        let pert = crate::HermitianMatrix::random_perturbation(4, &mut rng).unwrap();
+        let h_dense = crate::models::transverse_field(2)
+            .unwrap()
+            .perturbed(0.3, &pert)
+            .unwrap();
+        let h_diag = Hamiltonian::diagonal(2, vec![0.1, -0.4, 2.0, 0.5]).unwrap();
+        for h in [&h_sum, &h_dense, &h_diag] {
+            let ra = crate::DensityMatrix::from_pure(&a).unwrap();
+            let e = h.expectation_mixed(&ra).unwrap();
+            assert!((e - h.expectation(&a).unwrap()).abs() < 1e-12);
+            // rho = (|a><a| + |b><b|)/2: the mean of the two energies.
+            let rb = crate::DensityMatrix::from_pure(&b).unwrap();
+            let mix: Vec<crate::C64> = ra
+                .entries()
+                .iter()
+                .zip(rb.entries())
+                .map(|(x, y)| (x + y) * 0.5)
+                .collect();
+            let rho = crate::DensityMatrix::from_row_major(mix).unwrap();
+            let want = 0.5 * (h.expectation(&a).unwrap() + h.expectation(&b).unwrap());
+            assert!((h.expectation_mixed(&rho).unwrap() - want).abs() < 1e-12);
+        }
     }
 
     #[test]

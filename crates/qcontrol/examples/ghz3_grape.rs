@@ -2,7 +2,7 @@
 //! chain with `H_0 = -Z1 Z2 - Z2 Z3`, `H_1 = -X1 - X2 - X3`, `H_2 = 0.5 Y1 Y2 + 0.25 Z3`,
 //! step `t` applying `exp(-i a_t H_{(t-1) mod 3})`, 9 steps, durations in `[-2, 2]`.
 //!
-//! `cargo run -p qcontrol --release --example ghz3 [-- STARTS]` (default 8 seeded
+//! `cargo run -p qcontrol --release --example ghz3_grape [-- STARTS]` (default 8 seeded
 //! starts, seeds 0..STARTS; well under a second).
 
 use qcontrol::{Bounds, ControlProblem, ControlProblemParams, GrapeConfig, Objective, grape};
