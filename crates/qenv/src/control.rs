@@ -1,18 +1,15 @@
 //! The control environment of eq. 1 and 7.
 
-use qsim::{
-    C64, Decoherence, DensityMatrix, Hamiltonian, LindbladPropagator, Propagator, PropagatorKind,
-    StateVector,
-};
-use rand::Rng;
+use qsim::{C64, DensityMatrix, PropagatorKind, StateVector};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
+use crate::backend::{Backend, QsimBackend};
 use crate::env::{Env, EnvSpec, Privileged, Step, StepInfo};
-use crate::observation::{Measurement, StateRef};
-use crate::params::{BoundsPolicy, EnvConfig, Perturbations, StateSource, draw_perturbations};
+use crate::observation::{MeasureCost, Measurement};
+use crate::params::{BoundsPolicy, EnvConfig, StateSource};
 use crate::reward::RewardInput;
-use crate::{QenvError, Result};
+use crate::{BackendErrorKind, QenvError, Result};
 
 /// ChaCha stream of the perturbation `H~_0, H~_1`.
 pub(crate) const STREAM_PERTURBATION: u64 = 0;
@@ -36,68 +33,6 @@ enum Phase {
     Ended,
 }
 
-/// The true state and the evolution of the steps: a pure state with unitary propagators
-/// (the paper's closed system), or a density matrix with Lindblad propagators.
-enum Physics {
-    Closed {
-        state: StateVector,
-        /// One per control.
-        props: Vec<Propagator>,
-    },
-    Open {
-        rho: DensityMatrix,
-        /// One per control.
-        props: Vec<LindbladPropagator>,
-    },
-}
-
-/// The true state, pure or mixed, for the observation model.
-fn state_ref(physics: &Physics) -> StateRef<'_> {
-    match physics {
-        Physics::Closed { state, .. } => StateRef::Pure(state),
-        Physics::Open { rho, .. } => StateRef::Mixed(rho),
-    }
-}
-
-/// One propagator per control, unitary or with decoherence, for the given Hamiltonians.
-fn physics_for(
-    hamiltonians: &[Hamiltonian],
-    decoherence: Option<&Decoherence>,
-    state: &StateVector,
-) -> Result<Physics> {
-    Ok(match decoherence {
-        None => Physics::Closed {
-            state: state.clone(),
-            props: nominal_propagators(hamiltonians)?,
-        },
-        Some(dec) => Physics::Open {
-            rho: DensityMatrix::from_pure(state)?,
-            props: hamiltonians
-                .iter()
-                .map(|h| Ok(LindbladPropagator::new(h, dec)?))
-                .collect::<Result<_>>()?,
-        },
-    })
-}
-
-/// The Hamiltonians `H_k + d H~_k` of one perturbation draw.
-fn perturbed(
-    controls: &[Hamiltonian],
-    delta: f64,
-    perturbations: &Perturbations,
-) -> Result<Vec<Hamiltonian>> {
-    controls
-        .iter()
-        .zip(perturbations)
-        .map(|(h, p)| Ok(h.perturbed(delta, p)?))
-        .collect()
-}
-
-/// One propagator per control.
-fn nominal_propagators(controls: &[Hamiltonian]) -> Result<Vec<Propagator>> {
-    controls.iter().map(|h| Ok(Propagator::new(h)?)).collect()
-}
-
 /// The paper's control environment, for any number of controls.
 ///
 /// Step `t = 1, ..., T` applies `|psi_t> = exp(-i a_t (H_k + d H~_k)) |psi_{t-1}>` with
@@ -111,15 +46,19 @@ fn nominal_propagators(controls: &[Hamiltonian]) -> Result<Vec<Propagator>> {
 /// out-of-range values are clipped or rejected by the [`BoundsPolicy`]; NaN and infinite
 /// values are always rejected.
 ///
-/// Randomness: `reset(seed)` seeds three independent ChaCha8 streams: the perturbation,
-/// random initial/target states, and observation noise.
-pub struct ControlEnv {
+/// Randomness: `reset(seed)` seeds three independent ChaCha8 streams: the perturbation
+/// (drawn by the backend), random initial/target states, and observation noise.
+///
+/// The physics goes through a [`Backend`]: [`QsimBackend`], the in-process simulator, by
+/// default; [`ControlEnv::with_backend`] puts another one (a device) behind the same
+/// observations and rewards.
+pub struct ControlEnv<B: Backend = QsimBackend> {
     config: EnvConfig,
-    physics: Physics,
-    /// True when the propagators are redrawn at every reset (fresh perturbation, `d > 0`).
-    fresh: bool,
-    /// The perturbation strength of the current trajectory.
-    strength: f64,
+    backend: B,
+    /// The perturbation strength of the current trajectory, when the backend knows it.
+    strength: Option<f64>,
+    /// The privileged metrics after the last reset or step.
+    privileged: Privileged,
     target: Option<StateVector>,
     target_obs: Vec<f64>,
     t: usize,
@@ -130,11 +69,13 @@ pub struct ControlEnv {
     after: Measurement,
     shots_total: u64,
     shots_episode: u64,
+    circuits_total: u64,
+    circuits_episode: u64,
     /// The duration the last step applied (offset and scale included).
     applied: [f64; 1],
 }
 
-impl std::fmt::Debug for ControlEnv {
+impl<B: Backend> std::fmt::Debug for ControlEnv<B> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ControlEnv")
             .field("n_qubits", &self.config.n_qubits())
@@ -164,28 +105,87 @@ fn draw_state(source: &StateSource, n: usize, rng: &mut ChaCha8Rng) -> Result<St
 }
 
 impl ControlEnv {
-    /// An environment for a checked configuration. Builds the propagators that do not
-    /// change between trajectories (nominal ones at `d = 0`, qsim's fast paths where the
-    /// Hamiltonian allows; perturbed ones for a fixed perturbation).
+    /// An environment for a checked configuration, on the in-process simulator
+    /// ([`QsimBackend::new`]).
     pub fn new(config: EnvConfig) -> Result<Self> {
-        let delta = config.params.delta;
-        let n = config.n_qubits();
-        let state = match &config.initial {
-            StateSource::Fixed { state } => state.clone(),
-            _ => StateVector::zero(n)?,
+        let backend = QsimBackend::new(&config)?;
+        ControlEnv::with_backend(config, backend)
+    }
+
+    /// **Privileged:** the true state `|psi_t>` of a closed system (`None` with
+    /// decoherence: see [`ControlEnv::density`]). For evaluation, logging and tests only.
+    pub fn state(&self) -> Option<&StateVector> {
+        self.backend.state()
+    }
+
+    /// **Privileged:** the true density matrix `rho_t` of a system with decoherence
+    /// (`None` for a closed system: see [`ControlEnv::state`]).
+    pub fn density(&self) -> Option<&DensityMatrix> {
+        self.backend.density()
+    }
+
+    /// The propagator kind in use for each control (at `d = 0`, qsim's fast paths where
+    /// possible); empty with decoherence, whose steps are Lindblad propagators.
+    pub fn propagator_kinds(&self) -> Vec<PropagatorKind> {
+        self.backend.propagator_kinds()
+    }
+
+    /// **Privileged:** the perturbation strength `d` of the current trajectory: `delta`,
+    /// or the strength drawn at the last reset when [`crate::EnvParams::delta_low`] sets a
+    /// spread. For evaluation, logging and tests only.
+    pub fn strength(&self) -> f64 {
+        self.backend.strength()
+    }
+}
+
+impl<B: Backend> ControlEnv<B> {
+    /// An environment for a checked configuration with `backend` behind it, whose qubit
+    /// and control counts must be the configuration's.
+    ///
+    /// # Errors
+    /// [`QenvError::Backend`] naming the backend and what does not match.
+    pub fn with_backend(config: EnvConfig, backend: B) -> Result<Self> {
+        let info = backend.info();
+        let mismatch = |what: &str, env: usize, dev: usize| {
+            Err(QenvError::Backend {
+                backend: info.name.clone(),
+                kind: BackendErrorKind::Mismatch,
+                message: format!("it has {dev} {what}, the problem {env}"),
+            })
         };
-        let hamiltonians = match (&config.fixed_perturbation, delta > 0.0) {
-            (Some(fixed), true) => perturbed(&config.controls, delta, fixed)?,
-            // d = 0: skip the perturbation. Fresh d > 0: placeholder until reset.
-            _ => config.controls.clone(),
-        };
-        let physics = physics_for(&hamiltonians, config.decoherence.as_ref(), &state)?;
-        let fresh = delta > 0.0 && config.fixed_perturbation.is_none();
+        if info.n_qubits != config.n_qubits() {
+            return mismatch("qubits", config.n_qubits(), info.n_qubits);
+        }
+        if info.n_controls != config.controls.len() {
+            return mismatch("controls", config.controls.len(), info.n_controls);
+        }
+        if !info.exact && config.observation.estimator() == crate::Estimator::Exact {
+            return Err(QenvError::Backend {
+                backend: info.name.clone(),
+                kind: BackendErrorKind::Mismatch,
+                message: "it estimates observables from shots only: set a finite number of shots"
+                    .to_owned(),
+            });
+        }
+        let unmeasurable = info.observables.as_ref().and_then(|measurable| {
+            config
+                .observation
+                .strings()
+                .iter()
+                .find(|p| !measurable.contains(p))
+        });
+        if let Some(p) = unmeasurable {
+            return Err(QenvError::Backend {
+                backend: info.name.clone(),
+                kind: BackendErrorKind::Mismatch,
+                message: format!("it cannot measure the observable {p}"),
+            });
+        }
         let m = config.observation.len();
         Ok(Self {
-            physics,
-            fresh,
-            strength: delta,
+            backend,
+            strength: Some(config.params.delta),
+            privileged: Privileged::default(),
             target: None,
             target_obs: Vec::new(),
             t: 0,
@@ -199,6 +199,8 @@ impl ControlEnv {
             after: Measurement::default(),
             shots_total: 0,
             shots_episode: 0,
+            circuits_total: 0,
+            circuits_episode: 0,
             applied: [0.0],
             config,
         })
@@ -209,22 +211,14 @@ impl ControlEnv {
         &self.config
     }
 
-    /// **Privileged:** the true state `|psi_t>` of a closed system (`None` with
-    /// decoherence: see [`ControlEnv::density`]). For evaluation, logging and tests only.
-    pub fn state(&self) -> Option<&StateVector> {
-        match &self.physics {
-            Physics::Closed { state, .. } => Some(state),
-            Physics::Open { .. } => None,
-        }
+    /// The backend.
+    pub fn backend(&self) -> &B {
+        &self.backend
     }
 
-    /// **Privileged:** the true density matrix `rho_t` of a system with decoherence
-    /// (`None` for a closed system: see [`ControlEnv::state`]).
-    pub fn density(&self) -> Option<&DensityMatrix> {
-        match &self.physics {
-            Physics::Open { rho, .. } => Some(rho),
-            Physics::Closed { .. } => None,
-        }
+    /// The perturbation strength of the current trajectory, when the backend reports it.
+    pub fn episode_strength(&self) -> Option<f64> {
+        self.strength
     }
 
     /// **Privileged:** the target state of the current trajectory, if the task has one.
@@ -258,59 +252,42 @@ impl ControlEnv {
         self.shots_episode
     }
 
-    /// The propagator kind in use for each control (at `d = 0`, qsim's fast paths where
-    /// possible); empty with decoherence, whose steps are Lindblad propagators.
-    pub fn propagator_kinds(&self) -> Vec<PropagatorKind> {
-        match &self.physics {
-            Physics::Closed { props, .. } => props.iter().map(Propagator::kind).collect(),
-            Physics::Open { .. } => Vec::new(),
-        }
-    }
-
-    /// **Privileged:** the perturbation strength `d` of the current trajectory: `delta`,
-    /// or the strength drawn at the last reset when [`crate::EnvParams::delta_low`] sets a
-    /// spread. For evaluation, logging and tests only.
-    pub fn strength(&self) -> f64 {
-        self.strength
-    }
-
     /// Privileged metrics of the current true state: fidelity to the target (state
-    /// transfer) or `<H0>` and the approximation ratio (QAOA). Evaluation and logging only.
+    /// transfer) or `<H0>` and the approximation ratio (QAOA), and the purity with
+    /// decoherence, as the backend reports them (all `None` from a backend that does not
+    /// know them). Evaluation and logging only.
     pub fn privileged(&self) -> Privileged {
-        if self.phase == Phase::NotReset {
-            return Privileged::default();
+        self.privileged.clone()
+    }
+
+    /// The privileged metrics from the backend, if it reports them.
+    fn fetch_privileged(&mut self) -> Result<Privileged> {
+        if !self.backend.info().privileged {
+            return Ok(Privileged::default());
         }
-        // Dimensions agree by construction, so these qsim calls cannot fail; `ok()` keeps
-        // the library panic-free regardless.
-        let fidelity = self.target.as_ref().and_then(|t| match &self.physics {
-            Physics::Closed { state, .. } => qsim::fidelity(state, t).ok(),
-            Physics::Open { rho, .. } => rho.fidelity(t).ok(),
-        });
-        let (energy, approximation_ratio) = match self.config.energy_bounds {
-            Some(bounds) => {
-                let e = self.config.cost.as_ref().and_then(|h| match &self.physics {
-                    Physics::Closed { state, .. } => h.expectation(state).ok(),
-                    Physics::Open { rho, .. } => h.expectation_mixed(rho).ok(),
-                });
-                (e, e.map(|e| qsim::approximation_ratio(e, bounds)))
-            }
-            None => (None, None),
+        let cost = match (&self.config.cost, self.config.energy_bounds) {
+            (Some(h), Some(b)) => Some((h, b)),
+            _ => None,
         };
-        let purity = match &self.physics {
-            Physics::Closed { .. } => None,
-            Physics::Open { rho, .. } => Some(rho.purity()),
-        };
-        Privileged {
-            fidelity,
-            energy,
-            approximation_ratio,
-            purity,
-        }
+        self.backend.privileged(self.target.as_ref(), cost)
     }
 
     /// Measurement shots spent since the environment was created.
     pub fn shots_total(&self) -> u64 {
         self.shots_total
+    }
+
+    /// Circuits run in the current episode: state preparations, each followed by the
+    /// replay of the steps so far and a measurement (one per estimated observable on the
+    /// in-process simulator with shots; what a device reports otherwise; 0 for exact
+    /// observations).
+    pub fn circuits_episode(&self) -> u64 {
+        self.circuits_episode
+    }
+
+    /// Circuits run since the environment was created.
+    pub fn circuits_total(&self) -> u64 {
+        self.circuits_total
     }
 
     /// Validate an action without touching the environment; returns the duration to apply.
@@ -354,37 +331,25 @@ impl ControlEnv {
         let last = t_next == horizon;
         let model = &self.config.observation;
         let full = last && model.final_measurement().full_after();
-        let mut shots: u64 = 0;
+        let mut cost = MeasureCost::default();
         if last && model.final_measurement().full_before() && model.n_real() < model.len() {
             // The last reward uses every coordinate of o_t too: measure them now.
-            shots = model.measure(
-                state_ref(&self.physics),
-                true,
-                &mut self.obs_rng,
-                &mut self.before,
-            )?;
+            cost = model.measure(&mut self.backend, true, &mut self.obs_rng, &mut self.before)?;
         } else {
             self.before.clone_from(&self.current);
         }
         let duration = self.config.params.applied_duration(self.t, a);
-        match &mut self.physics {
-            Physics::Closed { state, props } => {
-                let k = props.len();
-                props[self.t % k].apply(duration, state)?;
-            }
-            Physics::Open { rho, props } => {
-                let k = props.len();
-                props[self.t % k].apply(duration, rho)?;
-            }
-        }
+        let k = self.config.controls.len();
+        self.backend.apply(self.t % k, duration)?;
         self.applied = [duration];
         let model = &self.config.observation;
-        shots = shots.saturating_add(model.measure(
-            state_ref(&self.physics),
+        cost = cost.plus(model.measure(
+            &mut self.backend,
             full,
             &mut self.obs_rng,
             &mut self.after,
         )?);
+        let shots = cost.shots;
         let reward = self.config.reward.reward(&RewardInput {
             before: &self.before,
             after: &self.after,
@@ -400,6 +365,10 @@ impl ControlEnv {
         // Counters saturate rather than overflow (u64 shots are user input).
         self.shots_episode = self.shots_episode.saturating_add(shots);
         self.shots_total = self.shots_total.saturating_add(shots);
+        self.circuits_episode = self.circuits_episode.saturating_add(cost.circuits);
+        self.circuits_total = self.circuits_total.saturating_add(cost.circuits);
+        self.privileged = self.fetch_privileged()?;
+        let model = &self.config.observation;
         Ok(Step {
             observation: model.observation(&self.current, &self.target_obs),
             reward,
@@ -409,13 +378,15 @@ impl ControlEnv {
                 t: t_next,
                 shots_this_step: shots,
                 shots_episode: self.shots_episode,
-                privileged: self.privileged(),
+                circuits_this_step: cost.circuits,
+                circuits_episode: self.circuits_episode,
+                privileged: self.privileged.clone(),
             },
         })
     }
 }
 
-impl Env for ControlEnv {
+impl<B: Backend> Env for ControlEnv<B> {
     type Info = StepInfo;
     type Error = QenvError;
 
@@ -426,29 +397,6 @@ impl Env for ControlEnv {
     fn reset(&mut self, seed: u64) -> Result<Vec<f32>> {
         let config = &self.config;
         let n = config.n_qubits();
-        // Everything is computed into locals first, so an error leaves `self` unchanged.
-        let mut strength = config.params.delta;
-        let hamiltonians = if self.fresh {
-            let mut rng = stream_rng(seed, STREAM_PERTURBATION);
-            let dim = config.controls[0].dim();
-            let drawn = draw_perturbations(dim, config.controls.len(), &mut rng)?;
-            // Drawn after the perturbations, so a seed's perturbations do not depend on the
-            // spread.
-            if let Some(low) = config.params.delta_low {
-                let u = rng.random::<f64>();
-                // Power 1 keeps `u` itself: a uniform spread's draws stay bit for bit.
-                let power = config.params.delta_power;
-                let x = if power == 1.0 {
-                    u
-                } else {
-                    u.powf(power.recip())
-                };
-                strength = low + (config.params.delta - low) * x;
-            }
-            Some(perturbed(&config.controls, strength, &drawn)?)
-        } else {
-            None
-        };
         let mut rng = stream_rng(seed, STREAM_STATES);
         let state = draw_state(&config.initial, n, &mut rng)?;
         let target = match &config.target {
@@ -462,29 +410,12 @@ impl Env for ControlEnv {
         }
         let mut obs_rng = stream_rng(seed, STREAM_OBSERVATION);
         let mut current = Measurement::default();
-        let physics = match hamiltonians {
-            Some(hs) => Some(physics_for(&hs, config.decoherence.as_ref(), &state)?),
-            None => None,
-        };
-        let rho = match (&physics, &self.physics) {
-            (Some(_), _) | (None, Physics::Closed { .. }) => None,
-            (None, Physics::Open { .. }) => Some(DensityMatrix::from_pure(&state)?),
-        };
-        let state_ref = match (&physics, &rho) {
-            (Some(Physics::Open { rho, .. }), _) | (None, Some(rho)) => StateRef::Mixed(rho),
-            _ => StateRef::Pure(&state),
-        };
-        let shots = config
-            .observation
-            .measure(state_ref, false, &mut obs_rng, &mut current)?;
+        let strength = self.backend.start_episode(seed, &state)?;
+        let cost =
+            config
+                .observation
+                .measure(&mut self.backend, false, &mut obs_rng, &mut current)?;
         let observation = config.observation.observation(&current, &target_obs);
-        // Nothing can fail from here on: commit.
-        match (physics, rho, &mut self.physics) {
-            (Some(p), _, slot) => *slot = p,
-            (None, Some(r), Physics::Open { rho, .. }) => *rho = r,
-            (None, _, Physics::Closed { state: s, .. }) => *s = state,
-            (None, None, Physics::Open { .. }) => {}
-        }
         self.strength = strength;
         self.target = target;
         self.target_obs = target_obs;
@@ -492,8 +423,11 @@ impl Env for ControlEnv {
         self.current = current;
         self.t = 0;
         self.phase = Phase::Running;
-        self.shots_episode = shots;
-        self.shots_total = self.shots_total.saturating_add(shots);
+        self.shots_episode = cost.shots;
+        self.shots_total = self.shots_total.saturating_add(cost.shots);
+        self.circuits_episode = cost.circuits;
+        self.circuits_total = self.circuits_total.saturating_add(cost.circuits);
+        self.privileged = self.fetch_privileged()?;
         Ok(observation)
     }
 

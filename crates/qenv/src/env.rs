@@ -17,6 +17,10 @@ pub struct StepInfo {
     pub shots_this_step: u64,
     /// Shots spent in this episode so far, the first observation at `reset` included.
     pub shots_episode: u64,
+    /// Circuits (preparation, replay of the steps so far, measurement) run in this step.
+    pub circuits_this_step: u64,
+    /// Circuits run in this episode so far, those of `reset` included.
+    pub circuits_episode: u64,
     /// Evaluation-only metrics of the true state after this step.
     pub privileged: Privileged,
 }

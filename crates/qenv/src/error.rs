@@ -154,6 +154,16 @@ pub enum QenvError {
         /// The rejected count.
         steps: usize,
     },
+    /// The backend behind the environment (a device) failed or refused a request; names it.
+    #[error("backend `{backend}` ({kind}): {message}")]
+    Backend {
+        /// The backend's name (`qsim`, or the device's).
+        backend: String,
+        /// What kind of failure it was.
+        kind: BackendErrorKind,
+        /// What went wrong, in the backend's words where it said.
+        message: String,
+    },
     /// No control Hamiltonian was given.
     #[error("at least one control Hamiltonian is needed")]
     NoControls,
@@ -207,3 +217,35 @@ pub enum QenvError {
 
 /// Result type of the crate.
 pub type Result<T> = std::result::Result<T, QenvError>;
+
+/// What kind of failure a [`QenvError::Backend`] is, for callers that react differently
+/// (retry a timeout, give up on a mismatch).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum BackendErrorKind {
+    /// The backend does not fit the problem (qubits, controls, observables, estimator).
+    Mismatch,
+    /// The backend could not be started or spoken to (spawn, pipe errors).
+    Io,
+    /// The backend's reply broke the protocol (not JSON, missing fields, wrong lengths).
+    Protocol,
+    /// The backend reported an error of its own.
+    Device,
+    /// The backend did not answer in time.
+    Timeout,
+    /// The backend exited.
+    Exited,
+}
+
+impl std::fmt::Display for BackendErrorKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Mismatch => "does not fit the problem",
+            Self::Io => "i/o error",
+            Self::Protocol => "protocol error",
+            Self::Device => "device error",
+            Self::Timeout => "timed out",
+            Self::Exited => "exited",
+        })
+    }
+}

@@ -114,6 +114,7 @@
 //!
 //! Many trajectories at once: [`BatchEnv`] (rayon; results depend on the seeds only).
 
+mod backend;
 mod batch;
 mod control;
 mod env;
@@ -123,16 +124,18 @@ mod params;
 pub mod presets;
 pub mod reward;
 
+pub use backend::{Backend, BackendInfo, QsimBackend, Readout};
 pub use batch::BatchEnv;
 pub use control::ControlEnv;
 pub use env::{Env, EnvSpec, Privileged, Step, StepInfo};
-pub use error::{QenvError, Result};
+pub use error::{BackendErrorKind, QenvError, Result};
 pub use observation::{
     Estimator, FinalMeasurement, MAX_SHOTS, Mask, Measurement, ObservationModel, ObservationParams,
 };
 pub use params::{
-    BoundsPolicy, EnvConfig, EnvParams, HamiltonianSpec, MAX_DELTA, MAX_DENSE_QUBITS, MAX_STEPS,
-    MatrixSpec, PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
+    BoundsPolicy, EnvConfig, EnvParams, EpisodePerturbation, HamiltonianSpec, MAX_DELTA,
+    MAX_DENSE_QUBITS, MAX_STEPS, MatrixSpec, PauliTermSpec, PerturbationMode, RewardParams,
+    StateSpec,
 };
 pub use presets::TwoQubitObservables;
 pub use reward::{ObservedEnergyReward, RewardInput, RewardModel, StateTransferReward};

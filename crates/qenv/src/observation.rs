@@ -21,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Binomial, Distribution};
 
+use crate::backend::{Backend, Readout};
 use crate::{QenvError, Result};
 
 /// Which observed coordinates are real measurements; the others are `U(-1, 1)` noise.
@@ -133,12 +134,22 @@ impl ObservationParams {
     }
 }
 
-/// The true state an observation is taken of: pure (closed systems) or a density matrix
-/// (with decoherence).
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum StateRef<'a> {
-    Pure(&'a StateVector),
-    Mixed(&'a qsim::DensityMatrix),
+/// What one measurement cost: shots, and circuits (state preparations, each followed by
+/// the replay of the episode's steps and a measurement).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct MeasureCost {
+    pub(crate) shots: u64,
+    pub(crate) circuits: u64,
+}
+
+impl MeasureCost {
+    /// Both counts added, saturating.
+    pub(crate) fn plus(self, other: Self) -> Self {
+        Self {
+            shots: self.shots.saturating_add(other.shots),
+            circuits: self.circuits.saturating_add(other.circuits),
+        }
+    }
 }
 
 /// What was measured on one state: exactly the numbers the agent is shown (before the
@@ -322,31 +333,54 @@ impl ObservationModel {
         Ok(())
     }
 
-    /// Measure `state` (pure or mixed): real coordinates (all of them when `full`) are
-    /// estimated, the others filled with `U(-1, 1)` noise. Returns the shots spent.
+    /// Measures through `backend`: real coordinates (all of them when `full`) are estimated,
+    /// the others filled with `U(-1, 1)` noise. Returns what it cost.
+    ///
+    /// Only the real coordinates are requested from the backend, with this model's shots. A
+    /// simulator answers with exact expectations, which this model turns into finite-shot
+    /// estimates (with readout error) itself; a device answers with estimates from its own
+    /// shots, which are used as they are.
     pub(crate) fn measure(
         &self,
-        state: StateRef<'_>,
+        backend: &mut dyn Backend,
         full: bool,
         rng: &mut ChaCha8Rng,
         out: &mut Measurement,
-    ) -> Result<u64> {
+    ) -> Result<MeasureCost> {
         let m = self.len();
         out.values.resize(m, 0.0);
         out.real.clear();
         out.real.extend(self.real.iter().map(|&r| r || full));
-        match state {
-            StateRef::Pure(psi) => self.exact(psi, &mut out.values)?,
-            // Shots sample the mixed state's outcome probabilities: (1 + <P>)/2 for +1.
-            StateRef::Mixed(rho) => self.exact_mixed(rho, &mut out.values)?,
-        }
-        let mut shots_spent: u64 = 0;
+        let shots = match self.estimator {
+            Estimator::Exact => None,
+            Estimator::Shots { shots, .. } => Some(shots),
+        };
+        let n_real = out.real.iter().filter(|&&r| r).count();
+        let readout = if n_real == m {
+            backend.measure(&self.strings, shots, &mut out.values)?
+        } else {
+            let which: Vec<PauliString> = (0..m)
+                .filter(|&i| out.real[i])
+                .map(|i| self.strings[i].clone())
+                .collect();
+            let mut values = vec![0.0; n_real];
+            let readout = backend.measure(&which, shots, &mut values)?;
+            for (i, v) in (0..m).filter(|&i| out.real[i]).zip(values) {
+                out.values[i] = v;
+            }
+            readout
+        };
+        let mut cost = match readout {
+            Readout::Estimated { shots, circuits } => MeasureCost { shots, circuits },
+            Readout::Exact => MeasureCost::default(),
+        };
+        let sample_here = readout == Readout::Exact;
         for i in 0..m {
             if !out.real[i] {
                 out.values[i] = rng.random_range(-1.0..1.0);
                 continue;
             }
-            if let Estimator::Shots { shots, .. } = self.estimator {
+            if let (true, Estimator::Shots { shots, .. }) = (sample_here, self.estimator) {
                 let mean = self.readout_factor[i] * out.values[i];
                 // Rounding can push (1 + <P>)/2 a hair outside [0, 1]; Binomial rejects that.
                 let p_plus = (0.5 * (1.0 + mean)).clamp(0.0, 1.0);
@@ -357,10 +391,12 @@ impl ObservationModel {
                     })?
                     .sample(rng);
                 out.values[i] = (2.0 * k as f64 - shots as f64) / shots as f64;
-                shots_spent = shots_spent.saturating_add(shots);
+                cost.shots = cost.shots.saturating_add(shots);
+                // Each estimate is its own preparation and measurement.
+                cost.circuits += 1;
             }
         }
-        Ok(shots_spent)
+        Ok(cost)
     }
 
     /// The observation vector shown to the agent: the measurement, then `o*` if

@@ -337,6 +337,16 @@ pub(crate) enum StateSource {
 /// The perturbations `H~_k`, one per control.
 pub(crate) type Perturbations = Vec<HermitianMatrix>;
 
+/// The hidden perturbation of one episode ([`EnvConfig::episode_perturbation`]): control
+/// `k` runs as `H_k + strength * matrices[k]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodePerturbation {
+    /// The strength `d` of this episode (drawn from a spread when there is one).
+    pub strength: f64,
+    /// One Hermitian matrix `H~_k` per control.
+    pub matrices: Vec<HermitianMatrix>,
+}
+
 /// Draws one perturbation per control, in control order, from `rng` (for two controls the
 /// paper's pair `H~_0, H~_1`).
 pub(crate) fn draw_perturbations(
@@ -724,6 +734,44 @@ impl EnvConfig {
     /// The checked decoherence, `None` for a closed system.
     pub fn decoherence(&self) -> Option<&qsim::Decoherence> {
         self.decoherence.as_ref()
+    }
+
+    /// The hidden perturbation the in-process simulator runs episode seed `seed` at: the
+    /// strength `d` and one matrix `H~_k` per control (`H_k + d H~_k`). `None` at `d = 0`
+    /// (nothing to perturb). A fixed perturbation gives its matrices for every seed; a fresh
+    /// one draws them from stream 0 of ChaCha8 seeded with `seed`, one per control in order,
+    /// then the strength of a spread ([`EnvParams::delta_low`]).
+    ///
+    /// **Privileged.** For simulator devices that must run the same episodes (conformance
+    /// tests) and for analysis; an agent never sees it.
+    pub fn episode_perturbation(&self, seed: u64) -> Result<Option<EpisodePerturbation>> {
+        let delta = self.params.delta;
+        if delta <= 0.0 {
+            return Ok(None);
+        }
+        if let Some(fixed) = &self.fixed_perturbation {
+            return Ok(Some(EpisodePerturbation {
+                strength: delta,
+                matrices: fixed.clone(),
+            }));
+        }
+        let mut rng = crate::control::stream_rng(seed, crate::control::STREAM_PERTURBATION);
+        let dim = self.controls[0].dim();
+        let matrices = draw_perturbations(dim, self.controls.len(), &mut rng)?;
+        let mut strength = delta;
+        // Drawn after the perturbations, so a seed's perturbations do not depend on the
+        // spread.
+        if let Some(low) = self.params.delta_low {
+            let u = rand::Rng::random::<f64>(&mut rng);
+            // Power 1 keeps `u` itself: a uniform spread's draws stay bit for bit.
+            let x = if self.params.delta_power == 1.0 {
+                u
+            } else {
+                u.powf(self.params.delta_power.recip())
+            };
+            strength = low + (delta - low) * x;
+        }
+        Ok(Some(EpisodePerturbation { strength, matrices }))
     }
 
     /// Replace the reward model by your own.

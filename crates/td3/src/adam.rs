@@ -61,6 +61,12 @@ impl Adam {
 
     /// One step on the gradients in `grads`; variables without a gradient are left alone.
     pub(crate) fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step_on(&[grads])
+    }
+
+    /// [`Adam::step`] with each variable's gradient taken from the first store that has one
+    /// (the twin critics' separate backward passes).
+    pub(crate) fn step_on(&mut self, stores: &[&GradStore]) -> Result<()> {
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - self.p.beta1.powi(t);
@@ -80,7 +86,7 @@ impl Adam {
             keep,
         };
         for (k, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else {
+            let Some(g) = stores.iter().find_map(|s| s.get(var.as_tensor())) else {
                 continue;
             };
             let g = if g.is_contiguous() {

@@ -117,6 +117,11 @@ pub struct Td3Params {
     /// (DDPG's final-layer initialisation, `x = 3e-3`), so that the initial policy acts at
     /// the centre of the box; 0 (the default) keeps PyTorch's `U(-1/sqrt(fan_in), ..)`.
     pub actor_out_init: f64,
+    /// Threads of one update: 2 (the default) runs the twin critics' forward and backward
+    /// passes side by side on two threads, 1 runs them one after the other. The numbers are
+    /// the same bit for bit either way; it is a matter of speed on a machine with two cores
+    /// or more.
+    pub threads: usize,
     /// Seed of the agent's random number generator (weights, noise, sampling).
     pub seed: u64,
 }
@@ -151,6 +156,7 @@ impl Default for Td3Params {
             action_penalty: 0.0,
             action_penalty_deadzone: 0.0,
             actor_out_init: 0.0,
+            threads: 2,
             seed: 0,
         }
     }
@@ -246,6 +252,9 @@ impl Td3Params {
             false,
         )?;
         non_negative("actor_out_init", self.actor_out_init)?;
+        if !(1..=2).contains(&self.threads) {
+            return Err(invalid("threads", self.threads, "1 or 2"));
+        }
         positive("n_step", self.n_step)?;
         bounded("n_step", self.n_step)?;
         if self.n_step > 1 && self.batching != Batching::Episodes {

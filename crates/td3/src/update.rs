@@ -1,6 +1,7 @@
 //! The TD3 update: TD targets, the twin critic step, the delayed actor step and Polyak
 //! averaging.
 
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use rand_distr::{Distribution, Normal};
 
@@ -8,7 +9,26 @@ use crate::agent::{Agent, UpdateStats};
 use crate::batching::{BatchTensors, Hist};
 use crate::buffer::{Batch, EpisodeBatch};
 use crate::error::{Result, Td3Error, check_len};
-use crate::nets::GradMode;
+use crate::nets::{GradMode, Net};
+
+/// Runs `a` and `b`, on two threads when `threads >= 2`; a panic in either is resumed.
+fn join<A: Send, B: Send>(
+    threads: usize,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if threads < 2 {
+        return (a(), b());
+    }
+    std::thread::scope(|s| {
+        let other = s.spawn(b);
+        let first = a();
+        let second = other
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (first, second)
+    })
+}
 
 /// `y = r + gamma (1 - terminated) min(q1, q2)`, the clipped double-Q backup.
 pub(crate) fn clipped_double_q_backup(
@@ -116,10 +136,12 @@ impl Agent {
         let m = t.memory(ta, Hist::Next, det)?;
         let a2 = ta.head(&t.next_obs, None, m.as_ref(), det)?;
         let a2 = smooth_action(&a2, noise, p.noise_clip, &self.low, &self.high)?;
-        let m = t.memory(tq1, Hist::Next, det)?;
-        let q1 = tq1.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
-        let m = t.memory(tq2, Hist::Next, det)?;
-        let q2 = tq2.head(&t.next_obs, Some(&a2), m.as_ref(), det)?;
+        let target_q = |net: &Net| -> Result<Tensor> {
+            let m = t.memory(net, Hist::Next, det)?;
+            net.head(&t.next_obs, Some(&a2), m.as_ref(), det)
+        };
+        let (q1, q2) = join(p.threads, || target_q(tq1), || target_q(tq2));
+        let (q1, q2) = (q1?, q2?);
         match episodes {
             Some(eb) if p.n_step > 1 => {
                 let v = q1.minimum(&q2)?.flatten_all()?.to_vec1::<f32>()?;
@@ -182,11 +204,19 @@ impl Agent {
 
         let [actor, q1n, q2n] = &self.nets;
         let track = GradMode::Track;
-        let m1 = t.memory(q1n, Hist::Current, track)?;
-        let q1 = q1n.head(&t.obs, Some(&t.action), m1.as_ref(), track)?;
-        let m2 = t.memory(q2n, Hist::Current, track)?;
-        let q2 = q2n.head(&t.obs, Some(&t.action), m2.as_ref(), track)?;
-        let loss = ((&q1 - &y)?.sqr()?.mean_all()? + (&q2 - &y)?.sqr()?.mean_all()?)?;
+        // Each critic's loss and gradients on its own: the critics share no weights, so the
+        // gradients of `L_1 + L_2` are those of `L_1` for the first and of `L_2` for the
+        // second, bit for bit, and the two can run side by side.
+        let critic = |net: &Net| -> Result<(Tensor, Tensor, GradStore)> {
+            let m = t.memory(net, Hist::Current, track)?;
+            let q = net.head(&t.obs, Some(&t.action), m.as_ref(), track)?;
+            let l = (&q - &y)?.sqr()?.mean_all()?;
+            let g = l.backward()?;
+            Ok((q, l, g))
+        };
+        let (c1, c2) = join(p.threads, || critic(q1n), || critic(q2n));
+        let ((q1, l1, g1), (_, l2, g2)) = (c1?, c2?);
+        let loss = (l1 + l2)?;
         let critic_loss = loss.to_scalar::<f32>()?;
         if !critic_loss.is_finite() {
             return Err(Td3Error::NonFiniteLoss {
@@ -195,8 +225,7 @@ impl Agent {
             });
         }
         let q_mean = q1.mean_all()?.to_scalar::<f32>()?;
-        let grads = loss.backward()?;
-        self.critic_opt.step(&grads)?;
+        self.critic_opt.step_on(&[&g1, &g2])?;
 
         let mut actor_loss = None;
         if idx.is_multiple_of(p.policy_delay as u64) {

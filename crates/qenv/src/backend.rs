@@ -1,0 +1,346 @@
+//! The physics behind a control environment: the [`Backend`] trait, and [`QsimBackend`],
+//! the in-process simulator that is the default.
+//!
+//! A backend owns the true state and the hidden perturbation. The environment asks it to
+//! start an episode from an initial state, to apply control `k` for a duration, and to
+//! estimate Pauli observables; everything the agent sees (masks, noise, rewards) is the
+//! environment's. A simulator answers with exact expectations, which the environment turns
+//! into finite-shot estimates itself (so the in-process backend gives the same numbers as
+//! always); a device answers with estimates from its own shots, after re-preparing the
+//! state and replaying the episode's steps (measurement is destructive).
+
+use crate::Result;
+use crate::env::Privileged;
+use crate::params::{EnvConfig, Perturbations};
+use qsim::{
+    DensityMatrix, Hamiltonian, LindbladPropagator, PauliString, Propagator, PropagatorKind,
+    SpectrumBounds, StateVector,
+};
+
+/// What a backend is and can do, as it announces itself (a device's handshake).
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct BackendInfo {
+    /// A name for messages (`"qsim"`, a device's own name).
+    pub name: String,
+    /// Number of qubits.
+    pub n_qubits: usize,
+    /// Number of control Hamiltonians.
+    pub n_controls: usize,
+    /// Whether it can give exact expectations (a simulator).
+    pub exact: bool,
+    /// Whether it can estimate observables from shots.
+    pub shots: bool,
+    /// Whether it reports the privileged metrics (fidelity, energy, purity): simulators
+    /// only; a device may not know them.
+    pub privileged: bool,
+    /// The Pauli strings it can measure; `None`: any.
+    pub observables: Option<Vec<PauliString>>,
+}
+
+/// What [`Backend::measure`] wrote.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Readout {
+    /// Exact expectations; the environment applies its estimator (shots) itself and counts
+    /// one circuit per estimated observable.
+    Exact,
+    /// Estimates from the backend's own shots.
+    Estimated {
+        /// Shots spent, over all observables of the request.
+        shots: u64,
+        /// Circuits (state preparations followed by a measurement) run.
+        circuits: u64,
+    },
+}
+
+/// The physics of a control environment.
+///
+/// Protocol: [`Backend::start_episode`] before anything else in an episode; then any
+/// sequence of [`Backend::apply`] and [`Backend::measure`]. A call that fails leaves the
+/// episode unusable; the environment's next `reset` starts a new one.
+pub trait Backend: Send {
+    /// What it is and can do.
+    fn info(&self) -> &BackendInfo;
+    /// Starts an episode in `initial` with the hidden perturbation of episode seed `seed`
+    /// (a simulator draws it from the seed; a device has its own). Returns the
+    /// perturbation strength the episode runs at when the backend knows it.
+    fn start_episode(&mut self, seed: u64, initial: &StateVector) -> Result<Option<f64>>;
+    /// Applies control `control` for `duration` (evolution under `sign(duration) H_k` for
+    /// `|duration|`).
+    fn apply(&mut self, control: usize, duration: f64) -> Result<()>;
+    /// Writes the expectations (or estimates from `shots` per observable, `None`: exact)
+    /// of `observables` into `out`, one per observable.
+    fn measure(
+        &mut self,
+        observables: &[PauliString],
+        shots: Option<u64>,
+        out: &mut [f64],
+    ) -> Result<Readout>;
+    /// The privileged metrics of the current state: fidelity with `target`, the energy of
+    /// `cost` and its approximation ratio, the purity. All `None` for a backend that does
+    /// not know them.
+    fn privileged(
+        &mut self,
+        target: Option<&StateVector>,
+        cost: Option<(&Hamiltonian, SpectrumBounds)>,
+    ) -> Result<Privileged>;
+}
+
+/// The true state and the evolution of the steps: a pure state with unitary propagators
+/// (the paper's closed system), or a density matrix with Lindblad propagators.
+enum Physics {
+    Closed {
+        state: StateVector,
+        /// One per control.
+        props: Vec<Propagator>,
+    },
+    Open {
+        rho: DensityMatrix,
+        /// One per control.
+        props: Vec<LindbladPropagator>,
+    },
+}
+
+/// One propagator per control, unitary or with decoherence, for the given Hamiltonians.
+fn physics_for(
+    hamiltonians: &[Hamiltonian],
+    decoherence: Option<&qsim::Decoherence>,
+    state: &StateVector,
+) -> Result<Physics> {
+    Ok(match decoherence {
+        None => Physics::Closed {
+            state: state.clone(),
+            props: hamiltonians
+                .iter()
+                .map(|h| Ok(Propagator::new(h)?))
+                .collect::<Result<_>>()?,
+        },
+        Some(dec) => Physics::Open {
+            rho: DensityMatrix::from_pure(state)?,
+            props: hamiltonians
+                .iter()
+                .map(|h| Ok(LindbladPropagator::new(h, dec)?))
+                .collect::<Result<_>>()?,
+        },
+    })
+}
+
+/// The Hamiltonians `H_k + d H~_k` of one perturbation draw.
+fn perturbed(
+    controls: &[Hamiltonian],
+    delta: f64,
+    perturbations: &Perturbations,
+) -> Result<Vec<Hamiltonian>> {
+    controls
+        .iter()
+        .zip(perturbations)
+        .map(|(h, p)| Ok(h.perturbed(delta, p)?))
+        .collect()
+}
+
+/// The in-process simulator (qsim): pure states with exact propagators, or density
+/// matrices with exact Lindblad steps when the configuration has T1/T2 decoherence. Its
+/// hidden perturbation is drawn from the episode seed (stream 0 of ChaCha8, one matrix per
+/// control in control order, then the strength of a spread).
+pub struct QsimBackend {
+    info: BackendInfo,
+    config: EnvConfig,
+    /// True when the propagators are redrawn at every episode (fresh perturbation, `d > 0`).
+    fresh: bool,
+    physics: Physics,
+    strength: f64,
+}
+
+impl std::fmt::Debug for QsimBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("QsimBackend")
+            .field("info", &self.info)
+            .field("strength", &self.strength)
+            .finish_non_exhaustive()
+    }
+}
+
+impl QsimBackend {
+    /// The simulator of a checked configuration. Builds the propagators that do not change
+    /// between episodes (nominal ones at `d = 0`, qsim's fast paths where the Hamiltonian
+    /// allows; perturbed ones for a fixed perturbation).
+    pub fn new(config: &EnvConfig) -> Result<Self> {
+        let delta = config.params.delta;
+        let n = config.n_qubits();
+        let state = match config.fixed_initial() {
+            Some(state) => state.clone(),
+            None => StateVector::zero(n)?,
+        };
+        let hamiltonians = match (&config.fixed_perturbation, delta > 0.0) {
+            (Some(fixed), true) => perturbed(&config.controls, delta, fixed)?,
+            // d = 0: skip the perturbation. Fresh d > 0: placeholder until an episode starts.
+            _ => config.controls.clone(),
+        };
+        let physics = physics_for(&hamiltonians, config.decoherence.as_ref(), &state)?;
+        Ok(Self {
+            info: BackendInfo {
+                name: "qsim".to_owned(),
+                n_qubits: n,
+                n_controls: config.controls.len(),
+                exact: true,
+                shots: true,
+                privileged: true,
+                observables: None,
+            },
+            config: config.clone(),
+            fresh: delta > 0.0 && config.fixed_perturbation.is_none(),
+            physics,
+            strength: delta,
+        })
+    }
+
+    /// The true state of a closed system (`None` with decoherence).
+    pub fn state(&self) -> Option<&StateVector> {
+        match &self.physics {
+            Physics::Closed { state, .. } => Some(state),
+            Physics::Open { .. } => None,
+        }
+    }
+
+    /// The true density matrix with decoherence (`None` for a closed system).
+    pub fn density(&self) -> Option<&DensityMatrix> {
+        match &self.physics {
+            Physics::Open { rho, .. } => Some(rho),
+            Physics::Closed { .. } => None,
+        }
+    }
+
+    /// The propagator kind of each control (empty with decoherence).
+    pub fn propagator_kinds(&self) -> Vec<PropagatorKind> {
+        match &self.physics {
+            Physics::Closed { props, .. } => props.iter().map(Propagator::kind).collect(),
+            Physics::Open { .. } => Vec::new(),
+        }
+    }
+
+    /// The perturbation strength of the current episode.
+    pub fn strength(&self) -> f64 {
+        self.strength
+    }
+}
+
+impl Backend for QsimBackend {
+    fn info(&self) -> &BackendInfo {
+        &self.info
+    }
+
+    fn start_episode(&mut self, seed: u64, initial: &StateVector) -> Result<Option<f64>> {
+        // Everything is computed into locals first, so an error leaves `self` unchanged.
+        let (strength, physics) = if self.fresh {
+            match self.config.episode_perturbation(seed)? {
+                Some(drawn) => {
+                    let hs = perturbed(self.config.controls(), drawn.strength, &drawn.matrices)?;
+                    let physics = physics_for(&hs, self.config.decoherence(), initial)?;
+                    (drawn.strength, Some(physics))
+                }
+                None => (self.config.params().delta, None),
+            }
+        } else {
+            (self.config.params().delta, None)
+        };
+        match (physics, &mut self.physics) {
+            (Some(p), slot) => *slot = p,
+            (None, Physics::Closed { state, .. }) => state.copy_from(initial)?,
+            (None, Physics::Open { rho, .. }) => rho.set_pure(initial)?,
+        }
+        self.strength = strength;
+        Ok(Some(strength))
+    }
+
+    fn apply(&mut self, control: usize, duration: f64) -> Result<()> {
+        match &mut self.physics {
+            Physics::Closed { state, props } => {
+                let k = props.len();
+                props[control % k].apply(duration, state)?;
+            }
+            Physics::Open { rho, props } => {
+                let k = props.len();
+                props[control % k].apply(duration, rho)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn measure(
+        &mut self,
+        observables: &[PauliString],
+        _shots: Option<u64>,
+        out: &mut [f64],
+    ) -> Result<Readout> {
+        match &self.physics {
+            Physics::Closed { state, .. } => qsim::expectations(observables, state, out)?,
+            Physics::Open { rho, .. } => rho.expectations(observables, out)?,
+        }
+        Ok(Readout::Exact)
+    }
+
+    fn privileged(
+        &mut self,
+        target: Option<&StateVector>,
+        cost: Option<(&Hamiltonian, SpectrumBounds)>,
+    ) -> Result<Privileged> {
+        let fidelity = match (target, &self.physics) {
+            (None, _) => None,
+            (Some(t), Physics::Closed { state, .. }) => Some(qsim::fidelity(state, t)?),
+            (Some(t), Physics::Open { rho, .. }) => Some(rho.fidelity(t)?),
+        };
+        let (energy, approximation_ratio) = match cost {
+            Some((h, bounds)) => {
+                let e = match &self.physics {
+                    Physics::Closed { state, .. } => h.expectation(state)?,
+                    Physics::Open { rho, .. } => h.expectation_mixed(rho)?,
+                };
+                (Some(e), Some(qsim::approximation_ratio(e, bounds)))
+            }
+            None => (None, None),
+        };
+        let purity = match &self.physics {
+            Physics::Closed { .. } => None,
+            Physics::Open { rho, .. } => Some(rho.purity()),
+        };
+        Ok(Privileged {
+            fidelity,
+            energy,
+            approximation_ratio,
+            purity,
+        })
+    }
+}
+
+/// A boxed backend is a backend: lets one environment type hold the simulator or a device
+/// chosen at run time.
+impl<B: Backend + ?Sized> Backend for Box<B> {
+    fn info(&self) -> &BackendInfo {
+        (**self).info()
+    }
+
+    fn start_episode(&mut self, seed: u64, initial: &StateVector) -> Result<Option<f64>> {
+        (**self).start_episode(seed, initial)
+    }
+
+    fn apply(&mut self, control: usize, duration: f64) -> Result<()> {
+        (**self).apply(control, duration)
+    }
+
+    fn measure(
+        &mut self,
+        observables: &[PauliString],
+        shots: Option<u64>,
+        out: &mut [f64],
+    ) -> Result<Readout> {
+        (**self).measure(observables, shots, out)
+    }
+
+    fn privileged(
+        &mut self,
+        target: Option<&StateVector>,
+        cost: Option<(&Hamiltonian, SpectrumBounds)>,
+    ) -> Result<Privileged> {
+        (**self).privileged(target, cost)
+    }
+}
