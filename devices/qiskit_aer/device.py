@@ -18,6 +18,9 @@ device rather than a copy of the in-process simulator:
 With noise off and exact expectations it reproduces the in-process simulator to rounding,
 given the same perturbation (the `start` message may carry one for conformance tests).
 
+Fault injection for tests of the environment's error handling: with the environment
+variable AER_DEVICE_EXIT_AFTER=N set, the device exits (status 17) on request N + 1.
+
 Protocol: docs/device-protocol.md. Usage:
 
     python3 devices/qiskit_aer/device.py [--t1 T1] [--t2 T2] [--readout P] [--seed S]
@@ -26,6 +29,7 @@ Protocol: docs/device-protocol.md. Usage:
 
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
@@ -382,10 +386,17 @@ def main():
         "measure": device.measure,
         "privileged": device.privileged,
     }
+    exit_after = os.environ.get("AER_DEVICE_EXIT_AFTER")
+    exit_after = int(exit_after) if exit_after else None
+    served = 0
     for line in sys.stdin:
         line = line.strip()
         if not line:
             continue
+        if exit_after is not None and served >= exit_after:
+            print(f"fault injection: exiting after {served} requests", file=sys.stderr, flush=True)
+            sys.exit(17)
+        served += 1
         try:
             msg = json.loads(line)
             op = msg.get("op")

@@ -34,7 +34,7 @@ pub enum DeviceError {
         seconds: f64,
     },
     /// The device exited (or closed its output).
-    #[error("device `{device}` exited ({status}); the end of its standard error:\n{stderr}")]
+    #[error("device `{device}` exited ({status}){}", stderr_tail(stderr))]
     Exited {
         /// The device.
         device: String,
@@ -74,6 +74,15 @@ pub enum DeviceError {
     /// The environment layer refused something.
     #[error(transparent)]
     Env(#[from] QenvError),
+}
+
+/// The end of a device's standard error for a message, or a note that it wrote none.
+fn stderr_tail(stderr: &str) -> String {
+    if stderr.trim().is_empty() {
+        " without writing to its standard error".to_owned()
+    } else {
+        format!("; the end of its standard error:\n{stderr}")
+    }
 }
 
 impl DeviceError {

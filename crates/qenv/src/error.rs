@@ -155,7 +155,7 @@ pub enum QenvError {
         steps: usize,
     },
     /// The backend behind the environment (a device) failed or refused a request; names it.
-    #[error("backend `{backend}` ({kind}): {message}")]
+    #[error("backend `{backend}`: {message}")]
     Backend {
         /// The backend's name (`qsim`, or the device's).
         backend: String,

@@ -339,6 +339,79 @@ fn default_eval_batch() -> usize {
     500
 }
 
+/// The device section (`[device]`): an out-of-process backend that stands behind the
+/// environment instead of the in-process simulator (`docs/device-protocol.md`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceSection {
+    /// The command that starts the device, e.g.
+    /// `"python3 devices/qiskit_aer/device.py --t1 100 --t2 50"`; absent: no device.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<String>,
+    /// Seconds one reply may take before the device is given up.
+    #[serde(default = "default_device_timeout")]
+    pub timeout_s: f64,
+    /// Device processes an evaluation runs side by side (each plays one trajectory at a
+    /// time); training uses one.
+    #[serde(default = "default_device_processes")]
+    pub processes: usize,
+}
+
+fn default_device_timeout() -> f64 {
+    120.0
+}
+
+fn default_device_processes() -> usize {
+    1
+}
+
+impl Default for DeviceSection {
+    fn default() -> Self {
+        Self {
+            command: None,
+            timeout_s: default_device_timeout(),
+            processes: default_device_processes(),
+        }
+    }
+}
+
+impl DeviceSection {
+    /// True when no device is set and the other fields are their defaults (the section
+    /// is left out of written configurations).
+    pub fn is_simulator(&self) -> bool {
+        self == &Self::default()
+    }
+
+    /// Checks the fields.
+    ///
+    /// # Errors
+    /// [`ExperimentError::InvalidValue`] naming `device.command`, `device.timeout_s` or
+    /// `device.processes`.
+    pub fn validate(&self) -> Result<()> {
+        if let Some(c) = &self.command {
+            if shlex::split(c).is_none_or(|w| w.is_empty()) {
+                return Err(ExperimentError::invalid(
+                    "device.command",
+                    "is empty or its quoting is unbalanced",
+                ));
+            }
+        }
+        if !(self.timeout_s.is_finite() && self.timeout_s > 0.0 && self.timeout_s <= 1e6) {
+            return Err(ExperimentError::invalid(
+                "device.timeout_s",
+                format!("must be in (0, 1e6] seconds, got {}", self.timeout_s),
+            ));
+        }
+        if self.processes == 0 || self.processes > 256 {
+            return Err(ExperimentError::invalid(
+                "device.processes",
+                format!("must be in 1..=256, got {}", self.processes),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A whole experiment: environment, agent, training and evaluation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -355,6 +428,9 @@ pub struct ExperimentConfig {
     pub train: TrainSection,
     /// Evaluation after training.
     pub eval: EvalSection,
+    /// The device behind the environment (`[device]`); absent: the in-process simulator.
+    #[serde(default, skip_serializing_if = "DeviceSection::is_simulator")]
+    pub device: DeviceSection,
 }
 
 impl ExperimentConfig {
@@ -431,6 +507,7 @@ impl ExperimentConfig {
 
     /// Checks ranges that serde cannot (the agent's own checks run in [`td3::Td3Params::check`]).
     pub fn validate(&self) -> Result<()> {
+        self.device.validate()?;
         if self.name.is_empty()
             || !self
                 .name

@@ -1,7 +1,32 @@
 //! Building `qenv` environments from the `[env]` section of a configuration.
 
-use crate::config::{EnvPreset, EnvSection};
+use crate::config::{DeviceSection, EnvPreset, EnvSection};
 use crate::error::{ExperimentError, Result};
+
+/// The environment every command runs: qenv's control environment with the in-process
+/// simulator or a device behind it, chosen at run time.
+pub type AppEnv = qenv::ControlEnv<Box<dyn qenv::Backend>>;
+
+/// The environment of a checked configuration, on the device of `device` when it names
+/// one (started now, with the problem stated in its handshake), else on the in-process
+/// simulator.
+///
+/// # Errors
+/// The device's error ([`qenv::QenvError::Backend`]: it cannot be started, does not fit
+/// the problem, ...); the configuration's.
+pub fn make_env(config: &qenv::EnvConfig, device: &DeviceSection) -> Result<AppEnv> {
+    let backend: Box<dyn qenv::Backend> = match &device.command {
+        None => Box::new(qenv::QsimBackend::new(config)?),
+        Some(command) => {
+            let mut options = qdevice::DeviceOptions::new(command.clone());
+            options.timeout = std::time::Duration::from_secs_f64(device.timeout_s);
+            let device =
+                qdevice::ProcessDevice::spawn(options, config).map_err(qenv::QenvError::from)?;
+            Box::new(device)
+        }
+    };
+    Ok(qenv::ControlEnv::with_backend(config.clone(), backend)?)
+}
 
 /// The two-qubit observation set named by `name` (`O`, `O1`..`O4`, eq. 18-22).
 pub fn two_qubit_set(name: &str) -> Result<qenv::presets::TwoQubitObservables> {

@@ -58,11 +58,14 @@ pub struct EvalReport {
     pub shots: u64,
 }
 
-/// Runs `n` evaluation trajectories of `policy` on environments built from `config`.
+/// Runs `n` evaluation trajectories of `policy` on environments built from `config`, on
+/// the in-process simulator or on `device`.
 ///
 /// Trajectory `i` is reset with `rl_core::episode_seed(seed, i)`, so the same `seed` gives
-/// the same perturbations for every policy: comparisons are paired. The environments of a
-/// batch of `batch` step in parallel (`rl_core::run_episodes`).
+/// the same perturbations for every policy on the simulator: comparisons are paired (a
+/// device draws its own perturbations from the seed). The environments of a batch of
+/// `batch` step in parallel (`rl_core::run_episodes`); with a device, a batch is
+/// `device.processes` devices.
 ///
 /// # Errors
 /// [`crate::ExperimentError::InvalidValue`] naming `eval.trajectories` for `n == 0`; the
@@ -70,6 +73,7 @@ pub struct EvalReport {
 pub fn evaluate<P: rl_core::Policy>(
     policy: &mut P,
     config: &qenv::EnvConfig,
+    device: &crate::config::DeviceSection,
     n: usize,
     seed: u64,
     batch: usize,
@@ -80,13 +84,43 @@ pub fn evaluate<P: rl_core::Policy>(
             "must be > 0",
         ));
     }
-    let outcomes = rl_core::run_episodes(
-        policy,
-        || qenv::ControlEnv::new(config.clone()),
-        n,
-        seed,
-        batch,
-    )?;
+    let outcomes = match device.command {
+        None => rl_core::run_episodes(
+            policy,
+            || qenv::ControlEnv::new(config.clone()),
+            n,
+            seed,
+            batch,
+        )?,
+        Some(_) => {
+            // Devices are started once, up front: batches of a size that divides `n` keep
+            // the same environments to the end.
+            let k = (1..=device.processes.min(n))
+                .rev()
+                .find(|k| n % k == 0)
+                .unwrap_or(1);
+            let mut ready: Vec<crate::envs::AppEnv> = (0..k)
+                .map(|_| crate::envs::make_env(config, device))
+                .collect::<Result<_>>()?;
+            let pool = std::sync::Mutex::new(std::mem::take(&mut ready));
+            rl_core::run_episodes(
+                policy,
+                || {
+                    pool.lock()
+                        .ok()
+                        .and_then(|mut p| p.pop())
+                        .ok_or(qenv::QenvError::Backend {
+                            backend: "device".to_owned(),
+                            kind: qenv::BackendErrorKind::Io,
+                            message: "no device process left to evaluate on".to_owned(),
+                        })
+                },
+                n,
+                seed,
+                k,
+            )?
+        }
+    };
     let p = config.params();
     Ok(EvalReport::new(
         rl_core::EvalStats::from_outcomes(&outcomes),
@@ -168,7 +202,7 @@ mod tests {
         let (config, env, mut zero) =
             doing_nothing("qaoa6_quick", &["env.delta=0.0", "env.tqa_offset_dt=0.75"]);
         let ramp = qcontrol::tqa_schedule(5, 0.75).unwrap();
-        let r = evaluate(&mut zero, &env, 3, 1, 3).unwrap();
+        let r = evaluate(&mut zero, &env, &Default::default(), 3, 1, 3).unwrap();
         for (m, x) in r.mean_actions.iter().zip(&ramp) {
             assert!((m - x).abs() < 1e-12, "{m} vs {x}");
         }
@@ -189,7 +223,7 @@ mod tests {
     fn a_spread_is_reported_with_both_ends() {
         let (_, env, mut zero) =
             doing_nothing("two_qubit_quick", &["env.delta=0.2", "env.delta_low=0.05"]);
-        let r = evaluate(&mut zero, &env, 2, 1, 2).unwrap();
+        let r = evaluate(&mut zero, &env, &Default::default(), 2, 1, 2).unwrap();
         assert_eq!(
             (r.delta, r.delta_low, r.delta_power),
             (0.2, Some(0.05), None)
@@ -197,7 +231,7 @@ mod tests {
         assert_eq!(r.strength_label(), "0.05-0.2");
         let skewed = ["env.delta=0.2", "env.delta_low=0.05", "env.delta_power=2"];
         let (_, env, mut zero) = doing_nothing("two_qubit_quick", &skewed);
-        let r = evaluate(&mut zero, &env, 2, 1, 2).unwrap();
+        let r = evaluate(&mut zero, &env, &Default::default(), 2, 1, 2).unwrap();
         assert_eq!(r.delta_power, Some(2.0));
         assert_eq!(r.strength_label(), "0.05-0.2 (power 2)");
     }

@@ -37,6 +37,11 @@ pub struct RolloutReport {
     pub final_metrics: FinalMetrics,
     /// Measurement shots spent, the first observation included (0 for exact expectations).
     pub shots: u64,
+    /// Circuits run (preparation, replay of the steps so far, measurement), the first
+    /// observation included: one per estimated observable with shots on the simulator,
+    /// what the device reported on a device.
+    #[serde(default)]
+    pub circuits: u64,
 }
 
 /// Parses `--actions "a1,a2,...,aT"`.
@@ -61,7 +66,8 @@ pub fn parse_actions(text: &str) -> Result<Vec<f64>> {
 }
 
 /// Applies `actions` (one duration per step) to the problem of `config`, with the
-/// perturbation and measurement noise of episode seed `seed`. Out-of-bounds actions are
+/// perturbation and measurement noise of episode seed `seed`, on the in-process simulator
+/// or on the configuration's device (`[device]`). Out-of-bounds actions are
 /// errors unless `clip`, in which case they are clipped to the bounds as in training.
 ///
 /// # Errors
@@ -102,7 +108,7 @@ pub fn rollout(
             ));
         }
     }
-    let mut env = qenv::ControlEnv::new(env_cfg)?;
+    let mut env = envs::make_env(&env_cfg, &config.device)?;
     let initial_observation = qenv::Env::reset(&mut env, seed)?;
     let mut observations = Vec::with_capacity(spec.horizon);
     let mut rewards = Vec::with_capacity(spec.horizon);
@@ -123,5 +129,6 @@ pub fn rollout(
             purity: p.purity,
         },
         shots: env.shots_total(),
+        circuits: env.circuits_total(),
     })
 }

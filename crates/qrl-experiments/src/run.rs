@@ -24,7 +24,7 @@ use crate::plot::{self, Labels, Point, Series};
 
 /// The training run of the `qrl` application: the paper's environment and agent in
 /// `rl-core`'s loop.
-pub type Trainer = rl_core::Trainer<qenv::ControlEnv, td3::Agent>;
+pub type Trainer = rl_core::Trainer<envs::AppEnv, td3::Agent>;
 
 /// How a training run is carried out (not part of the experiment's configuration).
 #[derive(Clone, Debug, PartialEq)]
@@ -87,6 +87,11 @@ pub struct TrainOutcome {
     pub updates: u64,
     /// Measurement shots consumed during training.
     pub shots: u64,
+    /// Circuits (preparation, replay, measurement) run by this invocation: one per
+    /// estimated observable with shots on the simulator, what the device reported on a
+    /// device, 0 for exact observations.
+    #[serde(default)]
+    pub circuits: u64,
     /// Wall-clock seconds of training, summed over resumed invocations.
     pub wall_s: f64,
     /// The last epoch's mean metric.
@@ -128,7 +133,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     config.validate()?;
     let env_cfg = envs::env_config(&config.env)?;
     let spec = env_cfg.spec().clone();
-    let env = qenv::ControlEnv::new(env_cfg.clone())?;
+    let env = envs::make_env(&env_cfg, &config.device)?;
     let config_text = config.to_toml_string()?;
     let loop_config = config.train.trainer_config()?;
     let fresh = |env| -> Result<Trainer> {
@@ -282,6 +287,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         trajectories: state.trajectories_done,
         updates: trainer.agent().updates_done(),
         shots: state.shots,
+        circuits: trainer.env().circuits_total(),
         wall_s: state.wall_s,
         last_epoch_metric: state.epochs.last().map(|e| e.mean_metric),
         eval: eval_summary,
@@ -411,19 +417,20 @@ pub fn evaluate_with_baselines<P: rl_core::Policy>(
 ) -> Result<EvalSummary> {
     let spec = env_cfg.spec();
     let e = &config.eval;
-    let agent = eval::evaluate(policy, env_cfg, e.trajectories, e.seed, e.batch)?;
+    let d = &config.device;
+    let agent = eval::evaluate(policy, env_cfg, d, e.trajectories, e.seed, e.batch)?;
     let mut zero = ZeroPolicy {
         obs_dim: spec.obs_dim,
         act_dim: spec.act_dim,
     };
-    let do_nothing = eval::evaluate(&mut zero, env_cfg, e.trajectories, e.seed, e.batch)?;
+    let do_nothing = eval::evaluate(&mut zero, env_cfg, d, e.trajectories, e.seed, e.batch)?;
     let mut random = RandomPolicy::new(
         spec.obs_dim,
         spec.action_low.iter().map(|&x| x as f32).collect(),
         spec.action_high.iter().map(|&x| x as f32).collect(),
         e.seed ^ 0x5EED,
     );
-    let random = eval::evaluate(&mut random, env_cfg, e.trajectories, e.seed, e.batch)?;
+    let random = eval::evaluate(&mut random, env_cfg, d, e.trajectories, e.seed, e.batch)?;
     Ok(EvalSummary {
         agent,
         do_nothing,

@@ -77,6 +77,36 @@ struct RolloutArgs {
     /// Clip out-of-bounds actions to the bounds (as training does) instead of refusing them.
     #[arg(long)]
     clip: bool,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+/// The device behind the environment.
+#[derive(Args)]
+struct DeviceArgs {
+    /// Run the physics on a device: a command that speaks the device protocol
+    /// (docs/device-protocol.md), e.g. "python3 devices/qiskit_aer/device.py --t1 100".
+    /// Sets `device.command`.
+    #[arg(long, value_name = "COMMAND")]
+    device: Option<String>,
+    /// Seconds a device reply may take before the device is given up (`device.timeout_s`;
+    /// 120 by default).
+    #[arg(long, value_name = "SECONDS")]
+    device_timeout: Option<f64>,
+}
+
+impl DeviceArgs {
+    /// The flags as `--set` overrides, so they are checked and recorded like any field.
+    fn overrides(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(c) = &self.device {
+            out.push(format!("device.command={}", toml::Value::String(c.clone())));
+        }
+        if let Some(t) = self.device_timeout {
+            out.push(format!("device.timeout_s={t:?}"));
+        }
+        out
+    }
 }
 
 #[derive(Args)]
@@ -147,6 +177,8 @@ struct TrainArgs {
     #[arg(long, requires = "resume")]
     restart: bool,
     #[command(flatten)]
+    device: DeviceArgs,
+    #[command(flatten)]
     output: OutputArgs,
 }
 
@@ -174,6 +206,8 @@ struct EvalArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 #[derive(Args)]
@@ -318,8 +352,13 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
         outln!("{}", serde_json::to_string(outcome)?);
         return Ok(());
     }
+    let cost = if outcome.shots > 0 || outcome.circuits > 0 {
+        format!(", {} shots, {} circuits", outcome.shots, outcome.circuits)
+    } else {
+        String::new()
+    };
     outln!(
-        "run {}: {} trajectories, {} updates, {:.0} s{}",
+        "run {}: {} trajectories, {} updates{cost}, {:.0} s{}",
         outcome.run_dir.display(),
         outcome.trajectories,
         outcome.updates,
@@ -346,7 +385,8 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
     Ok(())
 }
 
-fn train(args: TrainArgs) -> Result<(), ExperimentError> {
+fn train(mut args: TrainArgs) -> Result<(), ExperimentError> {
+    args.config.set.extend(args.device.overrides());
     let verbosity = args.output.verbosity();
     let (config, opts) = if let Some(dir) = &args.resume {
         run::check_layout(dir)?;
@@ -381,7 +421,8 @@ fn train(args: TrainArgs) -> Result<(), ExperimentError> {
     print_outcome(&outcome, args.output.json)
 }
 
-fn eval(args: EvalArgs) -> Result<(), ExperimentError> {
+fn eval(mut args: EvalArgs) -> Result<(), ExperimentError> {
+    args.set.extend(args.device.overrides());
     let deltas: Vec<Option<f64>> = if args.deltas.is_empty() {
         vec![None]
     } else {
@@ -566,7 +607,11 @@ fn main() -> ExitCode {
             out!("{}", c.to_toml_string()?);
             Ok(())
         }),
-        Command::Rollout(a) => load_config(&a.config).and_then(|c| {
+        Command::Rollout(mut a) => {
+            a.config.set.extend(a.device.overrides());
+            load_config(&a.config)
+        }
+        .and_then(|c| {
             let actions = qrl_experiments::rollout::parse_actions(&a.actions)?;
             let report = qrl_experiments::rollout::rollout(&c, &actions, a.seed, a.clip)?;
             outln!("{}", serde_json::to_string(&report)?);
