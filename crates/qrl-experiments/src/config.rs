@@ -388,13 +388,12 @@ impl DeviceSection {
     /// [`ExperimentError::InvalidValue`] naming `device.command`, `device.timeout_s` or
     /// `device.processes`.
     pub fn validate(&self) -> Result<()> {
-        if let Some(c) = &self.command {
-            if shlex::split(c).is_none_or(|w| w.is_empty()) {
-                return Err(ExperimentError::invalid(
-                    "device.command",
-                    "is empty or its quoting is unbalanced",
-                ));
-            }
+        let unusable = |c: &String| shlex::split(c).is_none_or(|w| w.is_empty());
+        if self.command.as_ref().is_some_and(unusable) {
+            return Err(ExperimentError::invalid(
+                "device.command",
+                "is empty or its quoting is unbalanced",
+            ));
         }
         if !(self.timeout_s.is_finite() && self.timeout_s > 0.0 && self.timeout_s <= 1e6) {
             return Err(ExperimentError::invalid(

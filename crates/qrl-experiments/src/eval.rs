@@ -97,7 +97,7 @@ pub fn evaluate<P: rl_core::Policy>(
             // the same environments to the end.
             let k = (1..=device.processes.min(n))
                 .rev()
-                .find(|k| n % k == 0)
+                .find(|&k| n.is_multiple_of(k))
                 .unwrap_or(1);
             let mut ready: Vec<crate::envs::AppEnv> = (0..k)
                 .map(|_| crate::envs::make_env(config, device))
