@@ -4,6 +4,7 @@
 //! RAYON_NUM_THREADS=1 cargo bench --bench side_by_side            # both comparisons
 //! RAYON_NUM_THREADS=1 cargo bench --bench side_by_side -- env     # qaoa6 env step only
 //! RAYON_NUM_THREADS=1 cargo bench --bench side_by_side -- td3     # LSTM-TD3 update only
+//! RAYON_NUM_THREADS=1 cargo bench --bench side_by_side -- open    # open-system step only
 //! ```
 //!
 //! * `env`: a whole qaoa6 trajectory through `qenv` (p = 5, d = 0.01: a fresh perturbation
@@ -14,6 +15,11 @@
 //!   with per-transition windows (the default, as PyTorch does it) and with episode batching
 //!   (`Batching::Episodes`: 5 whole episodes of 20 steps, one LSTM pass each), both also as
 //!   transitions learned per second against PyTorch's (100 transitions per update).
+//! * `open`: one T1/T2 step (T1 = 100, T2 = 50 on every qubit) followed by the observed
+//!   Pauli expectations, on the one-qubit (`H = -Z/2 + 2X`, observing X, Z) and two-qubit
+//!   (`H = -Z1 Z2 / 2` from `|++>`, observing XI, ZI, IX, IZ, XX, ZZ) cases, against our
+//!   closed-system step and against QuTiP 5 `mesolve` at `atol = rtol = 1e-12`
+//!   (`crates/qsim/tests/reference/mesolve_step_timing.py`, in this repository).
 //!
 //! The Python side is skipped with a message when the script or its packages are missing.
 //! The reference scripts are looked up in `$QRL_REFERENCE_DIR`, else `../shared/reference`.
@@ -311,15 +317,114 @@ fn roofline(mode: &str, p: &td3::Td3Params, batches: &[Vec<Vec<usize>>], update_
     );
 }
 
+/// The output of `mesolve_step_timing.py`, or `None` (with a message) when QuTiP is missing.
+fn mesolve_figures() -> Option<String> {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("crates/qsim/tests/reference/mesolve_step_timing.py");
+    let out = Command::new("python3").arg(&script).output().ok()?;
+    if !out.status.success() {
+        println!(
+            "  (QuTiP reference failed: {})",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+        return None;
+    }
+    Some(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// The number after `prefix` on the line that starts with it.
+fn figure_after(text: &str, prefix: &str) -> Option<f64> {
+    let line = text.lines().find(|l| l.starts_with(prefix))?;
+    line[prefix.len()..].split_whitespace().next()?.parse().ok()
+}
+
+/// Nanoseconds per step (step plus expectations) of `f`, best of 5 repeats.
+fn best_ns(steps: usize, mut f: impl FnMut(usize)) -> f64 {
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        for k in 0..steps {
+            f(k);
+        }
+        best = best.min(t0.elapsed().as_secs_f64() * 1e9 / steps as f64);
+    }
+    best
+}
+
+fn open_bench() {
+    use qsim::{
+        CoherenceTimes, Decoherence, DensityMatrix, Hamiltonian, LindbladPropagator, PauliString,
+        PauliSum, Propagator, StateVector,
+    };
+    println!(
+        "open-system step (T1 = 100, T2 = 50) + observed expectations, against closed and QuTiP mesolve"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(29);
+    let a: Vec<f64> = (0..64).map(|_| rng.random_range(-5.0..5.0)).collect();
+    let mut ours = Vec::new();
+    for (n, h, psi, labels) in [
+        (1, "-0.5 Z + 2 X", "0", vec!["X", "Z"]),
+        (
+            2,
+            "-0.5 Z1 Z2",
+            "++",
+            vec!["XI", "ZI", "IX", "IZ", "XX", "ZZ"],
+        ),
+    ] {
+        let h = Hamiltonian::pauli_sum(PauliSum::parse(h, n).expect("sum"));
+        let psi = StateVector::from_label(psi).expect("label");
+        let obs: Vec<PauliString> = labels
+            .iter()
+            .map(|l| PauliString::parse_dense(l).expect("label"))
+            .collect();
+        let dec = Decoherence::uniform(n, CoherenceTimes::new(100.0, 50.0)).expect("times");
+        let mut open = LindbladPropagator::new(&h, &dec).expect("propagator");
+        let mut closed = Propagator::new(&h).expect("propagator");
+        let mut rho = DensityMatrix::from_pure(&psi).expect("state");
+        let mut state = psi.clone();
+        let mut out = vec![0.0; obs.len()];
+        let steps = 20_000;
+        let open_ns = best_ns(steps, |k| {
+            open.apply(a[k % 64], &mut rho).expect("step");
+            rho.expectations(&obs, &mut out).expect("expectations");
+        });
+        let closed_ns = best_ns(steps, |k| {
+            closed.apply(a[k % 64], &mut state).expect("step");
+            qsim::expectations(&obs, &state, &mut out).expect("expectations");
+        });
+        println!(
+            "  rust:   {n} qubit(s): open {open_ns:.0} ns/step, closed {closed_ns:.0} ns/step: open costs {:.2}x closed",
+            open_ns / closed_ns
+        );
+        ours.push((n, open_ns));
+    }
+    if let Some(text) = mesolve_figures() {
+        for line in text.lines() {
+            println!("  python: {line}");
+        }
+        for (n, open_ns) in ours {
+            let prefix = format!("{n} qubit(s), atol=rtol=1e-12: mesolve + expectations: ");
+            if let Some(us) = figure_after(&text, &prefix) {
+                println!(
+                    "  ratio:  {n} qubit(s): rust is {:.0}x faster than QuTiP mesolve",
+                    us * 1e3 / open_ns
+                );
+            }
+        }
+    }
+}
+
 fn main() {
     // `cargo bench` passes `--bench`; the first other argument picks a comparison.
     let which = std::env::args().skip(1).find(|a| !a.starts_with("--"));
     match which.as_deref() {
         Some("env") => env_bench(),
         Some("td3") => td3_bench(),
+        Some("open") => open_bench(),
         _ => {
             env_bench();
             td3_bench();
+            open_bench();
         }
     }
 }

@@ -6,7 +6,10 @@
 //! This facade re-exports the workspace's crates; depend on a single one of them when that
 //! is all you need:
 //!
-//! * [`qsim`]: pure-state simulation (states, Pauli strings, Hamiltonians, propagators).
+//! * [`rl_core`]: the seams (environment, policy, agent, persistence traits) and the one
+//!   training loop and evaluation written over them.
+//! * [`qsim`]: pure- and mixed-state simulation (states, Pauli strings, Hamiltonians,
+//!   propagators, T1/T2 Lindblad steps).
 //! * [`qenv`]: POMDP control environments with partial, noise-masked or finite-shot
 //!   observations and observation-only rewards.
 //! * [`td3`]: memory-based TD3 (LSTM-TD3) for any POMDP with continuous actions.
@@ -14,6 +17,8 @@
 //!   Tables 1-2).
 //! * [`qcontrol`]: model-based baselines on the same problems (GRAPE, ensemble-robust
 //!   GRAPE, SGD, Krotov, TQA).
+//! * [`qdevice`]: devices behind the environments, in a child process speaking a JSON-lines
+//!   protocol (hardware, or the Qiskit Aer reference device).
 //! * [`qrl_experiments`]: the training loop, evaluation, presets, the `qrl` command line,
 //!   logs and plots.
 //!
@@ -21,7 +26,9 @@
 
 pub use drl;
 pub use qcontrol;
+pub use qdevice;
 pub use qenv;
 pub use qrl_experiments;
 pub use qsim;
+pub use rl_core;
 pub use td3;

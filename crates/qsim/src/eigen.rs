@@ -641,7 +641,8 @@ impl Eigen {
 }
 
 /// The same code compiled with AVX2 and FMA enabled, selected at run time: the workspace
-/// builds for baseline x86-64 (SSE2), where these loops run at half width.
+/// builds for baseline x86-64 (SSE2), where these loops run at half width. The one
+/// CPU-feature check of this crate ([`simd::available`]); the Chebyshev series uses it too.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod simd {
     use super::*;

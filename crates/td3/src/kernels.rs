@@ -10,6 +10,11 @@
 
 /// Runs `$body` (an expression using the in-scope arguments) in a function compiled with
 /// the best instruction set the CPU has.
+///
+/// The one copy of the CPU-feature dispatch in this crate (qsim, which td3 does not depend
+/// on, has its own for its eigensolver). The `multiversion` crate does the same with a
+/// proc macro; these 25 lines do not need one, and keep the AVX-512 path behind a cargo
+/// feature.
 macro_rules! dispatch {
     (fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         #[inline(always)]
