@@ -3,7 +3,8 @@
 //! duration (Table 3's columns).
 //!
 //! ```text
-//! cargo run --example qaoa6                 # quick default (minutes on 2 cores)
+//! cargo run --example qaoa6                 # fast default (under 3 minutes on 2 cores)
+//! cargo run --example qaoa6 -- --preset qaoa6_quick   # full width (about 11 minutes)
 //! cargo run --example qaoa6 -- --paper      # the paper's protocol (20 000 trajectories)
 //! cargo run --example qaoa6 -- --preset qaoa6_residual   # residual agent on the TQA ramp
 //! cargo run --example qaoa6 -- --set env.delta=0.05 --seed 3 --out runs
@@ -19,7 +20,7 @@ const USAGE: &str = "usage: qaoa6 [--paper | --preset NAME] [--set KEY=VALUE]...
 
 fn main() -> ExitCode {
     support::main(USAGE, |args| {
-        let preset = args.preset_name("qaoa6_quick", "qaoa6_d0.01");
+        let preset = args.preset_name("qaoa6_fast", "qaoa6_d0.01");
         let config = presets::load(preset, &args.overrides)?;
         println!(
             "6-qubit QAOA (p = {}, d = {}), preset `{preset}`: {} trajectories",

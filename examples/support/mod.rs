@@ -84,6 +84,7 @@ pub fn print_results(outcome: &TrainOutcome, metric: &str) -> Result<(), Experim
         "trained {} trajectories ({} updates) in {:.0} s",
         outcome.trajectories, outcome.updates, outcome.wall_s
     );
+    println!("  time: {}", outcome.time);
     if let Some(e) = &outcome.eval {
         println!(
             "{metric} over {} evaluation trajectories (fresh perturbations, no exploration noise):",

@@ -62,7 +62,7 @@ pub use error::{ExperimentError, Result};
 pub use eval::{EvalReport, RandomPolicy, ZeroPolicy};
 pub use observers::Verbosity;
 pub use rl_core::{EpochRecord, Observer, StepEvent, TrajectoryRecord};
-pub use run::{EvalSummary, TrainOptions, TrainOutcome, Trainer};
+pub use run::{EvalSummary, TimeBreakdown, TrainOptions, TrainOutcome, Trainer};
 
 /// The README's example, compiled and run as a doctest so it cannot rot.
 #[cfg(doctest)]

@@ -27,7 +27,7 @@ const BASES: &[(&str, &str, &str)] = &[
     (
         "qaoa6_quick",
         include_str!("../presets/qaoa6_quick.toml"),
-        "6-qubit QAOA in minutes: the default of `cargo run --example qaoa6`",
+        "6-qubit QAOA in minutes at full width (the quality records of Table 3)",
     ),
     (
         "single_qubit_quick",

@@ -9,12 +9,14 @@
 //! `eval_hist.png`/`.svg`).
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
 use crate::envs;
 use crate::error::{ExperimentError, Result};
+
 use rl_core::{Observer, Tensors, TrainState, splitmix64};
 
 use crate::eval::{self, EvalReport, RandomPolicy, ZeroPolicy};
@@ -94,12 +96,56 @@ pub struct TrainOutcome {
     pub circuits: u64,
     /// Wall-clock seconds of training, summed over resumed invocations.
     pub wall_s: f64,
+    /// Where the time went: the training loop's phases summed over resumed invocations,
+    /// checkpoints, plots and evaluation of this invocation.
+    #[serde(default)]
+    pub time: TimeBreakdown,
     /// The last epoch's mean metric.
     pub last_epoch_metric: Option<f64>,
     /// The evaluation, when it ran.
     pub eval: Option<EvalSummary>,
     /// Files written for the figures.
     pub plots: Vec<PathBuf>,
+}
+
+/// Where a run's time went, in seconds ([`TrainOutcome::time`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TimeBreakdown {
+    /// Agent updates (summed over resumed invocations, as the rest of the training loop).
+    pub updates_s: f64,
+    /// Choosing actions.
+    pub acting_s: f64,
+    /// Resetting and stepping the environment (the simulator or the device).
+    pub environment_s: f64,
+    /// Storing transitions in the replay buffer and advancing the episode memory.
+    pub recording_s: f64,
+    /// Logs, progress and per-epoch files.
+    pub logging_s: f64,
+    /// Writing checkpoints and the policy (this invocation).
+    pub checkpoints_s: f64,
+    /// The evaluation with its baselines (this invocation).
+    pub evaluation_s: f64,
+    /// Drawing the plots (this invocation).
+    pub plots_s: f64,
+}
+
+impl std::fmt::Display for TimeBreakdown {
+    /// One line: `updates 120 s, acting 9.1 s, ...`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "updates {:.0} s, acting {:.1} s, environment {:.1} s, replay buffer {:.1} s, logs {:.1} s, checkpoints {:.1} s; evaluation {:.1} s, plots {:.1} s",
+            self.updates_s,
+            self.acting_s,
+            self.environment_s,
+            self.recording_s,
+            self.logging_s,
+            self.checkpoints_s,
+            self.evaluation_s,
+            self.plots_s
+        )
+    }
 }
 
 /// Metadata key of the checkpoint's layout version.
@@ -228,6 +274,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     );
     let budget = opts.stop_after.unwrap_or(usize::MAX);
     let mut done_now = 0usize;
+    let mut time = TimeBreakdown::default();
     let chunk = if config.train.checkpoint_every == 0 {
         usize::MAX
     } else {
@@ -241,7 +288,9 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             trainer.run(n, &mut observers)?;
         }
         done_now += trainer.state().trajectories_done - before;
+        let t = Instant::now();
         save_checkpoint(&trainer, &paths, &mut log)?;
+        time.checkpoints_s += t.elapsed().as_secs_f64();
     }
     progress.finish();
 
@@ -249,22 +298,29 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     let mut plots = Vec::new();
     let mut eval_summary = None;
     if finished {
+        let t = Instant::now();
         let mut policy_bytes = Vec::new();
         trainer.agent().write_policy(&mut policy_bytes)?;
         fsio::write_atomic(&paths.policy(), &policy_bytes)?;
+        time.checkpoints_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
         plots.extend(training_plot(
             &paths,
             trainer.state(),
             metric_name,
             &config.name,
         )?);
+        time.plots_s += t.elapsed().as_secs_f64();
         if opts.evaluate {
+            let t = Instant::now();
             let mut policy = td3::Policy::read(policy_bytes.as_slice())?;
             let summary = evaluate_with_baselines(&mut policy, &env_cfg, config)?;
             fsio::write_atomic(
                 &paths.eval_json(),
                 serde_json::to_string_pretty(&summary)?.as_bytes(),
             )?;
+            time.evaluation_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
             plots.extend(plot::histogram_plot(
                 &paths.plot_stem("eval_hist"),
                 &Labels {
@@ -277,10 +333,17 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
                 },
                 &summary.agent.histogram,
             )?);
+            time.plots_s += t.elapsed().as_secs_f64();
             eval_summary = Some(summary);
         }
     }
     let state = trainer.state();
+    let loop_time = state.time;
+    time.updates_s = loop_time.update_s;
+    time.acting_s = loop_time.act_s;
+    time.environment_s = loop_time.env_s;
+    time.recording_s = loop_time.record_s;
+    time.logging_s = loop_time.observers_s;
     let outcome = TrainOutcome {
         run_dir: paths.root.clone(),
         finished,
@@ -289,6 +352,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         shots: state.shots,
         circuits: trainer.env().circuits_total(),
         wall_s: state.wall_s,
+        time,
         last_epoch_metric: state.epochs.last().map(|e| e.mean_metric),
         eval: eval_summary,
         plots,

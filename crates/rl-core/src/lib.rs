@@ -127,7 +127,7 @@ pub use seed::{episode_seed, splitmix64, trajectory_seed};
 pub use tensors::{DIGEST_KEY, Tensor, TensorData, Tensors};
 pub use trainer::{
     AGENT_PREFIX, EpochRecord, LrSchedule, MAX_UPDATES_PER_STEP, Observer, STATE_KEY, StepEvent,
-    TrainState, Trainer, TrainerConfig, TrainerParams, TrajectoryRecord, mean_std,
+    TrainState, Trainer, TrainerConfig, TrainerParams, TrajectoryRecord, WallBreakdown, mean_std,
 };
 
 #[cfg(test)]

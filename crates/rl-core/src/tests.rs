@@ -453,3 +453,30 @@ fn evaluation_is_paired_batch_independent_and_counts_samples() {
     );
     assert!(run_episodes(&mut r1, || Ok(Walk::new()), 0, 5, 4).is_err());
 }
+
+#[test]
+fn the_wall_breakdown_covers_the_phases_and_reads_old_states() {
+    let mut trainer =
+        Trainer::new(Walk::new(), Linear::new(3), params().check().unwrap(), 1).unwrap();
+    trainer.run(usize::MAX, &mut []).unwrap();
+    let s = trainer.state();
+    let t = s.time;
+    for (what, v) in [
+        ("act", t.act_s),
+        ("env", t.env_s),
+        ("record", t.record_s),
+        ("update", t.update_s),
+        ("observers", t.observers_s),
+    ] {
+        assert!(v.is_finite() && v >= 0.0, "{what}: {v}");
+    }
+    // Every update was timed: a positive total, and the phases fit inside the wall.
+    assert!(t.update_s > 0.0);
+    let phases = t.act_s + t.env_s + t.record_s + t.update_s + t.observers_s;
+    assert!(phases <= s.wall_s, "{phases} > {}", s.wall_s);
+    // A state written before the breakdown existed loads with zeros.
+    let mut json: serde_json::Value = serde_json::to_value(s).unwrap();
+    json.as_object_mut().unwrap().remove("time");
+    let old: TrainState = serde_json::from_value(json).unwrap();
+    assert_eq!(old.time, WallBreakdown::default());
+}

@@ -1,6 +1,8 @@
 //! The training loop, owned once: [`Trainer`] with its checked [`TrainerConfig`],
 //! [`Observer`]s and the records it produces.
 
+use std::time::Instant;
+
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{ActMode, Agent, Persist, Transition, UpdateStats};
@@ -220,6 +222,30 @@ pub trait Observer {
     }
 }
 
+/// Where a run's training wall went, in seconds summed over resumed sessions: the phases of
+/// the loop, timed around each call. What is left of [`TrainState::wall_s`] is the loop's
+/// own bookkeeping (seeds, learning-rate schedule, epoch means).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct WallBreakdown {
+    /// Choosing actions ([`Agent::act`]).
+    #[serde(with = "crate::float")]
+    pub act_s: f64,
+    /// Resetting and stepping the environment ([`Env::reset`], [`Env::step`]).
+    #[serde(with = "crate::float")]
+    pub env_s: f64,
+    /// Storing transitions and advancing the episode memory ([`Agent::record`],
+    /// [`Policy::remember`](crate::Policy::remember)).
+    #[serde(with = "crate::float")]
+    pub record_s: f64,
+    /// Learning ([`Agent::update`]).
+    #[serde(with = "crate::float")]
+    pub update_s: f64,
+    /// The observers (logs, progress, per-epoch files).
+    #[serde(with = "crate::float")]
+    pub observers_s: f64,
+}
+
 /// The resumable state of a [`Trainer`] apart from the agent.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
@@ -250,6 +276,9 @@ pub struct TrainState {
     pub wall_s: f64,
     /// Completed epochs, in order.
     pub epochs: Vec<EpochRecord>,
+    /// Where the training wall went (absent in checkpoints of older versions: zeros).
+    #[serde(default)]
+    pub time: WallBreakdown,
 }
 
 /// The metadata key of the trainer's state in a checkpoint ([`Trainer::checkpoint`]).
@@ -364,7 +393,7 @@ impl<E: Env, A: Agent> Trainer<E, A> {
         max_trajectories: usize,
         observers: &mut [&mut dyn Observer],
     ) -> Result<()> {
-        let start = std::time::Instant::now();
+        let start = Instant::now();
         let base_wall = self.state.wall_s;
         // `max_trajectories` may be usize::MAX ("to the end"): saturate instead of wrapping.
         let end = self
@@ -375,9 +404,11 @@ impl<E: Env, A: Agent> Trainer<E, A> {
         while self.state.trajectories_done < end {
             let record = self.run_trajectory(observers)?;
             self.state.wall_s = base_wall + start.elapsed().as_secs_f64();
+            let t = Instant::now();
             for o in observers.iter_mut() {
                 o.on_trajectory(&record).map_err(RlError::Observer)?;
             }
+            self.state.time.observers_s += t.elapsed().as_secs_f64();
             self.finish_trajectory(&record, observers)?;
         }
         self.state.wall_s = base_wall + start.elapsed().as_secs_f64();
@@ -389,10 +420,12 @@ impl<E: Env, A: Agent> Trainer<E, A> {
         self.apply_lr_schedule()?;
         // Counted from before the reset: the first observation costs samples too.
         let samples_before = self.env.samples_used();
+        let t = Instant::now();
         let mut obs = self
             .env
             .reset(trajectory_seed(self.run_seed, index))
             .map_err(RlError::env)?;
+        self.state.time.env_s += t.elapsed().as_secs_f64();
         let mut memory = self.agent.new_memory();
         let mut actions = Vec::new();
         let mut ret = 0.0;
@@ -403,12 +436,17 @@ impl<E: Env, A: Agent> Trainer<E, A> {
             } else {
                 ActMode::Explore
             };
+            let t = Instant::now();
             let action = self
                 .agent
                 .act(&obs, &memory, mode)
                 .map_err(RlError::agent)?;
+            let t_act = t.elapsed().as_secs_f64();
             let action_f64: Vec<f64> = action.iter().map(|&a| f64::from(a)).collect();
+            let t = Instant::now();
             let step = self.env.step(&action_f64).map_err(RlError::env)?;
+            let t_env = t.elapsed().as_secs_f64();
+            let t = Instant::now();
             self.agent
                 .record(&Transition {
                     obs: &obs,
@@ -422,6 +460,10 @@ impl<E: Env, A: Agent> Trainer<E, A> {
             self.agent
                 .remember(&mut memory, &obs, &action)
                 .map_err(RlError::agent)?;
+            let t_record = t.elapsed().as_secs_f64();
+            self.state.time.act_s += t_act;
+            self.state.time.env_s += t_env;
+            self.state.time.record_s += t_record;
             actions.extend_from_slice(&action_f64);
             let event = StepEvent {
                 trajectory: index,
@@ -430,9 +472,11 @@ impl<E: Env, A: Agent> Trainer<E, A> {
                 reward: step.reward,
                 observation: &step.observation,
             };
+            let t = Instant::now();
             for o in observers.iter_mut() {
                 o.on_step(&event).map_err(RlError::Observer)?;
             }
+            self.state.time.observers_s += t.elapsed().as_secs_f64();
             ret += step.reward;
             self.state.env_steps += 1;
             self.maybe_update(observers)?;
@@ -474,12 +518,16 @@ impl<E: Env, A: Agent> Trainer<E, A> {
         self.state.update_credit += p.update_every as f64 * p.updates_per_step;
         while self.state.update_credit >= 1.0 {
             self.state.update_credit -= 1.0;
+            let t = Instant::now();
             let stats = self.agent.update().map_err(RlError::agent)?;
+            self.state.time.update_s += t.elapsed().as_secs_f64();
             self.state.epoch_loss_sum += stats.loss;
             self.state.epoch_updates += 1;
+            let t = Instant::now();
             for o in observers.iter_mut() {
                 o.on_update(&stats).map_err(RlError::Observer)?;
             }
+            self.state.time.observers_s += t.elapsed().as_secs_f64();
         }
         Ok(())
     }
@@ -518,9 +566,11 @@ impl<E: Env, A: Agent> Trainer<E, A> {
             s.epoch_returns.clear();
             s.epoch_loss_sum = 0.0;
             s.epoch_updates = 0;
+            let t = Instant::now();
             for o in observers.iter_mut() {
                 o.on_epoch(&epoch).map_err(RlError::Observer)?;
             }
+            s.time.observers_s += t.elapsed().as_secs_f64();
             s.epochs.push(epoch);
         }
         Ok(())

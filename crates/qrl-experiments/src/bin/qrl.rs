@@ -369,6 +369,7 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
             " (stopped early; continue with --resume)"
         }
     );
+    outln!("time: {}", outcome.time);
     if let Some(e) = &outcome.eval {
         outln!(
             "evaluation over {} trajectories: agent {:.4} ± {:.4} | do nothing {:.4} | random {:.4}",
