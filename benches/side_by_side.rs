@@ -370,7 +370,15 @@ fn open_bench() {
             "++",
             vec!["XI", "ZI", "IX", "IZ", "XX", "ZZ"],
         ),
+        // A dense control: the closed step has no diagonal fast path here.
+        (
+            2,
+            "-0.5 Z1 Z2 + X1 + X2",
+            "++",
+            vec!["XI", "ZI", "IX", "IZ", "XX", "ZZ"],
+        ),
     ] {
+        let h_label = h;
         let h = Hamiltonian::pauli_sum(PauliSum::parse(h, n).expect("sum"));
         let psi = StateVector::from_label(psi).expect("label");
         let obs: Vec<PauliString> = labels
@@ -393,10 +401,13 @@ fn open_bench() {
             qsim::expectations(&obs, &state, &mut out).expect("expectations");
         });
         println!(
-            "  rust:   {n} qubit(s): open {open_ns:.0} ns/step, closed {closed_ns:.0} ns/step: open costs {:.2}x closed",
+            "  rust:   {n} qubit(s), H = {h_label}: open {open_ns:.0} ns/step, closed {closed_ns:.0} ns/step: open costs {:.2}x closed",
             open_ns / closed_ns
         );
-        ours.push((n, open_ns));
+        // The QuTiP reference solves the first Hamiltonian of each size.
+        if !ours.iter().any(|&(m, _)| m == n) {
+            ours.push((n, open_ns));
+        }
     }
     if let Some(text) = mesolve_figures() {
         for line in text.lines() {
