@@ -611,7 +611,7 @@ mod tests {
 
     #[test]
     fn grape_prepares_ghz_with_three_controls() {
-        // Issue 28's 3-control GHZ problem (9 steps in [-2, 2]). F = 1 is reachable (an
+        // The 3-control GHZ problem of the `ghz3` preset (9 steps in [-2, 2]). F = 1 is reachable (an
         // independent SciPy L-BFGS-B multistart, tests/reference/ghz3_reference.py,
         // finds it from 12 of 60 starts, at durations of +-pi/2, +-pi/4 and free ones),
         // but the landscape has local optima (0.878 among them): `cargo run --example ghz3_grape -- 60` lists the seeded starts,

@@ -644,7 +644,7 @@ pub(crate) mod fixtures {
         Hamiltonian::pauli_sum(s)
     }
 
-    /// Three controls (issue 28's example): `H_0 = -Z1 Z2 - Z2 Z3`, `H_1 = -X1 - X2 - X3`,
+    /// Three controls (the `ghz3` preset's): `H_0 = -Z1 Z2 - Z2 Z3`, `H_1 = -X1 - X2 - X3`,
     /// `H_2 = 0.5 Y1 Y2 + 0.25 Z3`, `|000> -> (|000> + |111>)/sqrt2`, 9 steps, `[-2, 2]`.
     pub(crate) fn ghz3_params() -> ControlProblemParams {
         let h = std::f64::consts::FRAC_1_SQRT_2;
