@@ -1,0 +1,88 @@
+"""robust_qrl: the environments of robust-qrl (robust quantum control by reinforcement
+learning from partial observations) as Gymnasium environments, stepped in Rust, and the
+policies ``qrl train`` writes as PyTorch modules.
+
+>>> import robust_qrl
+>>> env = robust_qrl.make("single_qubit_quick", delta=0.1)
+>>> obs, info = env.reset(seed=1)
+>>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from typing import Any
+
+from . import _native
+from .env import RobustQrlEnv
+from .policy import NumpyPolicy, PolicyEpisode, PolicySpec, load_policy, read_policy_file
+from .vector import RobustQrlVectorEnv
+from ._config import build_overrides, resolve_source
+
+__all__ = [
+    "NumpyPolicy",
+    "PolicyEpisode",
+    "PolicySpec",
+    "RobustQrlEnv",
+    "RobustQrlVectorEnv",
+    "load_policy",
+    "make",
+    "make_vec",
+    "presets",
+    "read_policy_file",
+    "show_config",
+]
+
+__version__ = "0.1.0"
+
+
+def make(
+    source: str | os.PathLike[str],
+    overrides: Iterable[str] | str | None = None,
+    **settings: Any,
+) -> RobustQrlEnv:
+    """The environment of a shipped preset (``"single_qubit_quick"``, see ``presets()``) or
+    a TOML configuration file (any path, or a name ending in ``.toml``), as ``qrl`` builds
+    it.
+
+    ``settings`` are ``qrl --set`` overrides: a bare key is a field of ``[env]``
+    (``delta=0.1`` is ``--set env.delta=0.1``, ``observables="X, Y, Z"``, ``t1=100``), a
+    dotted key is used as it is (``**{"env.shots": 1000}``); ``device="COMMAND"`` and
+    ``device_timeout=SECONDS`` put a device behind the environment (``qrl --device``).
+    ``overrides`` are further ``"key=value"`` strings in ``--set`` syntax, applied first.
+
+    Raises ``ValueError`` with ``qrl``'s message for an unknown preset, key or bad value.
+    """
+    return RobustQrlEnv(source, overrides, **settings)
+
+
+def make_vec(
+    source: str | os.PathLike[str],
+    num_envs: int,
+    overrides: Iterable[str] | str | None = None,
+    num_threads: int | None = None,
+    **settings: Any,
+) -> RobustQrlVectorEnv:
+    """``num_envs`` environments of one configuration (arguments as for ``make``) as a
+    Gymnasium ``VectorEnv`` stepped in Rust on ``num_threads`` threads (``None``: rayon's
+    global pool, ``RAYON_NUM_THREADS``); the results do not depend on the thread count.
+    The in-process simulator only (no device). See ``RobustQrlVectorEnv`` for seeding and
+    autoreset."""
+    return RobustQrlVectorEnv(source, num_envs, overrides, num_threads, **settings)
+
+
+def presets() -> dict[str, str]:
+    """Every shipped preset's name and one-line description (``qrl presets``)."""
+    return dict(_native.presets_list())
+
+
+def show_config(
+    source: str | os.PathLike[str],
+    overrides: Iterable[str] | str | None = None,
+    **settings: Any,
+) -> str:
+    """The resolved configuration as TOML (``qrl show-config``), arguments as for
+    ``make``; a file that ``make`` and ``qrl --config`` accept."""
+    text, is_file = resolve_source(source)
+    return _native.show_config(text, is_file, build_overrides(overrides, settings))
