@@ -12,6 +12,9 @@ from conftest import run_qrl
 
 PRESETS = sorted(robust_qrl.presets())
 
+# The checker recommends actions in [-1, 1]; the problems' durations have their own bounds.
+pytestmark = pytest.mark.filterwarnings("ignore:.*symmetric and normalized Box")
+
 
 def test_presets_are_listed():
     names = robust_qrl.presets()
