@@ -13,7 +13,7 @@ from conftest import run_qrl
 PRESETS = sorted(robust_qrl.presets())
 
 # The checker recommends actions in [-1, 1]; the problems' durations have their own bounds.
-pytestmark = pytest.mark.filterwarnings("ignore:.*symmetric and normalized Box")
+pytestmark = pytest.mark.filterwarnings("ignore:.*symmetric and normalized")
 
 
 def test_presets_are_listed():
@@ -136,3 +136,6 @@ def test_other_errors_are_exceptions_not_crashes(tmp_path):
         robust_qrl.make("single_qubit_quick", device="")
     with pytest.raises(ValueError, match="device"):
         robust_qrl.make_vec("single_qubit_quick", 2, device="python3 devices/none.py")
+    # A device that cannot be started is the device's error, naming it.
+    with pytest.raises(RuntimeError, match="could not be started"):
+        robust_qrl.make("single_qubit_quick", device="not-a-command-of-this-name", device_timeout=5.0)
