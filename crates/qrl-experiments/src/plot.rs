@@ -106,6 +106,25 @@ fn bounds(series: &[Series]) -> (f64, f64, f64, f64) {
     (x0, x1, y0 - pad, y1 + pad)
 }
 
+/// A horizontal tick: integers without decimals ("500", not "500.0"), millions as "20M".
+fn tick_label(v: &f64) -> String {
+    let v = *v;
+    let trim = |x: f64| {
+        let t = format!("{x:.3}");
+        let t = t.trim_end_matches('0').trim_end_matches('.');
+        if t == "-0" {
+            "0".to_owned()
+        } else {
+            t.to_owned()
+        }
+    };
+    if v.abs() >= 1e6 {
+        format!("{}M", trim(v / 1e6))
+    } else {
+        trim(v)
+    }
+}
+
 fn draw_lines<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     labels: &Labels,
@@ -124,6 +143,7 @@ fn draw_lines<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc(labels.x.as_str())
         .y_desc(labels.y.as_str())
+        .x_label_formatter(&tick_label)
         .label_style((FAMILY, 14))
         .draw()
         .map_err(|e| e.to_string())?;
@@ -259,6 +279,15 @@ pub fn histogram_plot(stem: &Path, labels: &Labels, bins: &[HistogramBin]) -> Re
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ticks_have_no_spurious_decimals() {
+        assert_eq!(tick_label(&500.0), "500");
+        assert_eq!(tick_label(&0.0), "0");
+        assert_eq!(tick_label(&0.25), "0.25");
+        assert_eq!(tick_label(&20_000_000.0), "20M");
+        assert_eq!(tick_label(&2_500_000.0), "2.5M");
+    }
 
     #[test]
     fn plots_are_written_with_text() {

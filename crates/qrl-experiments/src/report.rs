@@ -196,6 +196,9 @@ pub struct Curve {
     pub label: String,
     /// Trajectories completed at the end of each epoch.
     pub trajectories: Vec<f64>,
+    /// Observation samples (shots) spent by the end of each epoch, in process or on a
+    /// device; empty when the file has no `shots` column.
+    pub shots: Vec<f64>,
     /// Mean headline metric of each epoch (Fig. 6b, 8b, 11b).
     pub epoch_mean: Vec<f64>,
     /// Running mean of the metric over all trajectories so far (Fig. 6a).
@@ -252,9 +255,12 @@ fn parse_epochs(path: &Path, text: &str, label: String) -> Result<Curve> {
         column("mean_metric")?,
         column("running_mean_metric")?,
     ];
+    // Optional: a curve against shots needs it, one against trajectories does not.
+    let shots_col = header.iter().position(|h| h == "shots");
     let mut curve = Curve {
         label,
         trajectories: Vec::new(),
+        shots: Vec::new(),
         epoch_mean: Vec::new(),
         running_mean: Vec::new(),
     };
@@ -270,29 +276,69 @@ fn parse_epochs(path: &Path, text: &str, label: String) -> Result<Curve> {
         curve.trajectories.push(v[0]);
         curve.epoch_mean.push(v[1]);
         curve.running_mean.push(v[2]);
+        if let Some(c) = shots_col {
+            let shots = record
+                .get(c)
+                .and_then(|f| f.parse::<f64>().ok())
+                .ok_or_else(|| bad(format!("line {}: no number in column {}", i + 2, c + 1)))?;
+            curve.shots.push(shots);
+        }
     }
     Ok(curve)
 }
 
+/// The horizontal axis of [`plot_curves`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CurveAxis {
+    /// Trajectories completed (Fig. 6, 8, 11).
+    #[default]
+    Trajectories,
+    /// Observation samples spent: what a run costs on a device.
+    Shots,
+}
+
 /// Writes the overlaid training curves of `rows`: per-epoch means to `<stem>.png/.svg` and
-/// running means to `<stem>_running.png/.svg`; returns the paths written.
-pub fn plot_curves(stem: &Path, rows: &[ReportRow], metric: &str) -> Result<Vec<PathBuf>> {
+/// running means to `<stem>_running.png/.svg`, against `axis`; returns the paths written.
+pub fn plot_curves(
+    stem: &Path,
+    rows: &[ReportRow],
+    metric: &str,
+    axis: CurveAxis,
+) -> Result<Vec<PathBuf>> {
     let curves = curves(rows)?;
+    if axis == CurveAxis::Shots {
+        if let Some((c, r)) = curves
+            .iter()
+            .zip(rows)
+            .find(|(c, _)| c.shots.len() != c.trajectories.len())
+        {
+            return Err(ExperimentError::Malformed {
+                path: r.run_dir.join("epochs.csv"),
+                message: format!("no `shots` column to plot `{}` against shots", c.label),
+            });
+        }
+    }
+    let x_label = match axis {
+        CurveAxis::Trajectories => "trajectories",
+        CurveAxis::Shots => "shots",
+    };
     let series = |running: bool| -> Vec<Series> {
         curves
             .iter()
             .map(|c| Series {
                 label: c.label.clone(),
-                points: c
-                    .trajectories
-                    .iter()
-                    .zip(if running {
-                        &c.running_mean
-                    } else {
-                        &c.epoch_mean
-                    })
-                    .map(|(&x, &y)| Point { x, y })
-                    .collect(),
+                points: match axis {
+                    CurveAxis::Trajectories => &c.trajectories,
+                    CurveAxis::Shots => &c.shots,
+                }
+                .iter()
+                .zip(if running {
+                    &c.running_mean
+                } else {
+                    &c.epoch_mean
+                })
+                .map(|(&x, &y)| Point { x, y })
+                .collect(),
             })
             .collect()
     };
@@ -300,7 +346,7 @@ pub fn plot_curves(stem: &Path, rows: &[ReportRow], metric: &str) -> Result<Vec<
         stem,
         &Labels {
             title: format!("{metric}: mean over each epoch (training, with exploration noise)"),
-            x: "trajectories".into(),
+            x: x_label.into(),
             y: metric.into(),
         },
         &series(false),
@@ -311,7 +357,7 @@ pub fn plot_curves(stem: &Path, rows: &[ReportRow], metric: &str) -> Result<Vec<
         Path::new(&running_stem),
         &Labels {
             title: format!("{metric}: running mean over all trajectories so far"),
-            x: "trajectories".into(),
+            x: x_label.into(),
             y: metric.into(),
         },
         &series(true),
@@ -364,6 +410,11 @@ mod tests {
         assert_eq!(c.trajectories, vec![200.0, 400.0]);
         assert_eq!(c.epoch_mean, vec![0.5, 0.7]);
         assert_eq!(c.running_mean, vec![0.5, 0.6]);
+        assert!(c.shots.is_empty());
+        let with_shots = "trajectories,mean_metric,running_mean_metric,shots\n\
+                          200,0.5,0.5,84000\n400,0.7,0.6,168000\n";
+        let c = parse_epochs(Path::new("e.csv"), with_shots, "x".into()).unwrap();
+        assert_eq!(c.shots, vec![84_000.0, 168_000.0]);
         let err = parse_epochs(Path::new("e.csv"), "epoch,trajectories\n", "x".into())
             .unwrap_err()
             .to_string();

@@ -331,6 +331,16 @@ struct ReportArgs {
     /// in STEM_running.png/.svg (Fig. 6, 8, 11).
     #[arg(long, value_name = "STEM")]
     plot: Option<PathBuf>,
+    /// The plot's horizontal axis: trajectories, or shots spent (the cost on a device).
+    #[arg(long, value_enum, default_value_t = PlotAxis::Trajectories)]
+    x: PlotAxis,
+}
+
+/// `qrl report --x`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum PlotAxis {
+    Trajectories,
+    Shots,
 }
 
 fn load_config(args: &ConfigArgs) -> Result<ExperimentConfig, ExperimentError> {
@@ -567,7 +577,11 @@ fn report_cmd(args: ReportArgs) -> Result<(), ExperimentError> {
         let metric = rows.first().map_or("metric", |r| {
             qrl_experiments::envs::metric_name(&r.config.env)
         });
-        for p in report::plot_curves(stem, &rows, metric)? {
+        let axis = match args.x {
+            PlotAxis::Trajectories => report::CurveAxis::Trajectories,
+            PlotAxis::Shots => report::CurveAxis::Shots,
+        };
+        for p in report::plot_curves(stem, &rows, metric, axis)? {
             outln!("  plot: {}", p.display());
         }
     }
