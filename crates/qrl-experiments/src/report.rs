@@ -306,17 +306,16 @@ pub fn plot_curves(
     axis: CurveAxis,
 ) -> Result<Vec<PathBuf>> {
     let curves = curves(rows)?;
-    if axis == CurveAxis::Shots {
-        if let Some((c, r)) = curves
+    if axis == CurveAxis::Shots
+        && let Some((c, r)) = curves
             .iter()
             .zip(rows)
             .find(|(c, _)| c.shots.len() != c.trajectories.len())
-        {
-            return Err(ExperimentError::Malformed {
-                path: r.run_dir.join("epochs.csv"),
-                message: format!("no `shots` column to plot `{}` against shots", c.label),
-            });
-        }
+    {
+        return Err(ExperimentError::Malformed {
+            path: r.run_dir.join("epochs.csv"),
+            message: format!("no `shots` column to plot `{}` against shots", c.label),
+        });
     }
     let x_label = match axis {
         CurveAxis::Trajectories => "trajectories",
