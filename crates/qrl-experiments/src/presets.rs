@@ -116,22 +116,19 @@ pub fn base_text(name: &str) -> Option<&'static str> {
         .map(|(_, t, _)| *t)
 }
 
-/// A preset as a TOML table: its base file with its own overrides applied (what a
-/// configuration file's `base = "NAME"` starts from).
-///
-/// # Errors
-/// [`ExperimentError::UnknownPreset`]; an override's error.
-pub fn table(name: &str) -> Result<toml::Table> {
-    let info = list().into_iter().find(|p| p.name == name).ok_or_else(|| {
-        ExperimentError::UnknownPreset {
+/// The named preset and the text of its base file.
+fn find(name: &str) -> Result<(PresetInfo, &'static str)> {
+    let presets = list();
+    let Some(info) = presets.iter().find(|p| p.name == name).cloned() else {
+        return Err(ExperimentError::UnknownPreset {
             name: name.to_owned(),
-            available: list()
+            available: presets
                 .iter()
                 .map(|p| p.name.as_str())
                 .collect::<Vec<_>>()
                 .join(", "),
-        }
-    })?;
+        });
+    };
     let text = base_text(&info.base).ok_or_else(|| ExperimentError::UnknownPreset {
         name: info.base.clone(),
         available: BASES
@@ -140,6 +137,16 @@ pub fn table(name: &str) -> Result<toml::Table> {
             .collect::<Vec<_>>()
             .join(", "),
     })?;
+    Ok((info, text))
+}
+
+/// A preset as a TOML table: its base file with its own overrides applied (what a
+/// configuration file's `base = "NAME"` starts from).
+///
+/// # Errors
+/// [`ExperimentError::UnknownPreset`]; an override's error.
+pub fn table(name: &str) -> Result<toml::Table> {
+    let (info, text) = find(name)?;
     let mut table: toml::Table = toml::from_str(text).map_err(|e| ExperimentError::Config {
         origin: format!("preset `{name}`"),
         message: e.to_string(),
@@ -152,24 +159,7 @@ pub fn table(name: &str) -> Result<toml::Table> {
 
 /// Resolves a preset by name and applies further `key=value` overrides.
 pub fn load(name: &str, overrides: &[String]) -> Result<ExperimentConfig> {
-    let info = list().into_iter().find(|p| p.name == name).ok_or_else(|| {
-        ExperimentError::UnknownPreset {
-            name: name.to_owned(),
-            available: list()
-                .iter()
-                .map(|p| p.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", "),
-        }
-    })?;
-    let text = base_text(&info.base).ok_or_else(|| ExperimentError::UnknownPreset {
-        name: info.base.clone(),
-        available: BASES
-            .iter()
-            .map(|(n, _, _)| *n)
-            .collect::<Vec<_>>()
-            .join(", "),
-    })?;
+    let (info, text) = find(name)?;
     let mut all = info.overrides.clone();
     all.extend_from_slice(overrides);
     ExperimentConfig::from_toml_str(&format!("preset `{name}`"), text, &all)
