@@ -85,6 +85,9 @@ pub fn print_results(outcome: &TrainOutcome, metric: &str) -> Result<(), Experim
         outcome.trajectories, outcome.updates, outcome.wall_s
     );
     println!("  time: {}", outcome.time);
+    if let Some(sel) = &outcome.selection {
+        println!("  policy: {sel}");
+    }
     if let Some(e) = &outcome.eval {
         println!(
             "{metric} over {} evaluation trajectories (fresh perturbations, no exploration noise):",

@@ -236,6 +236,58 @@ pub struct TrainSection {
     /// at (in `(0, 1]`; unused by `constant`).
     #[serde(default = "default_lr_final_fraction")]
     pub lr_final_fraction: f64,
+    /// Policy selection by validation (beyond the paper, which keeps the last policy):
+    /// every this many trajectories, and at the end, the current policy runs without
+    /// exploration noise on `select_trajectories` validation perturbations, and the run
+    /// exports the policy with the highest mean return, a score computed from the
+    /// observations alone, as a lab would measure it (`selection.json` records every
+    /// round; the last policy is kept as `policy_last.safetensors`). 0: off, the last
+    /// policy is the run's.
+    #[serde(default)]
+    pub select_every: usize,
+    /// What the selection maximises: `return` (the mean return, from the agent's
+    /// observations alone) or `metric` (the mean privileged metric, fidelity or
+    /// approximation ratio, as a final-state tomography or fidelity estimate on the
+    /// validation runs would measure it in a lab; never a training signal).
+    #[serde(default)]
+    pub select_by: SelectBy,
+    /// Validation trajectories per selection round (with `select_every > 0`).
+    #[serde(default = "default_select_trajectories")]
+    pub select_trajectories: usize,
+    /// Seed of the validation perturbations: kept apart from training, and required to
+    /// differ from `eval.seed`, so the evaluation never scores the trajectories the
+    /// selection saw.
+    #[serde(default = "default_select_seed")]
+    pub select_seed: u64,
+}
+
+/// What policy selection maximises ([`TrainSection::select_by`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SelectBy {
+    /// The mean return: rewards are functions of the observations.
+    #[default]
+    Return,
+    /// The mean privileged metric (fidelity or approximation ratio).
+    Metric,
+}
+
+impl SelectBy {
+    /// The name used in files (`"return"`, `"metric"`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Return => "return",
+            Self::Metric => "metric",
+        }
+    }
+}
+
+fn default_select_trajectories() -> usize {
+    200
+}
+
+fn default_select_seed() -> u64 {
+    0x5E1E_C7ED
 }
 
 pub use rl_core::{LrSchedule, MAX_UPDATES_PER_STEP};
@@ -272,8 +324,15 @@ impl TrainSection {
     /// Checks ranges that serde cannot (see [`TrainSection::trainer_config`]).
     ///
     /// # Errors
-    /// As [`TrainSection::trainer_config`].
+    /// As [`TrainSection::trainer_config`]; [`ExperimentError::InvalidValue`] naming
+    /// `train.select_trajectories` when selection is on with no validation trajectories.
     pub fn validate(&self) -> Result<()> {
+        if self.select_every > 0 && self.select_trajectories == 0 {
+            return Err(ExperimentError::invalid(
+                "train.select_trajectories",
+                "must be > 0 when train.select_every is set",
+            ));
+        }
         self.trainer_config().map(|_| ())
     }
 }
@@ -529,6 +588,15 @@ impl ExperimentConfig {
             ));
         }
         self.train.validate()?;
+        if self.train.select_every > 0 && self.train.select_seed == self.eval.seed {
+            return Err(ExperimentError::invalid(
+                "train.select_seed",
+                format!(
+                    "{} is eval.seed: the selection would choose the policy on the evaluation's own perturbations",
+                    self.eval.seed
+                ),
+            ));
+        }
         if self.eval.trajectories == 0 {
             return Err(ExperimentError::invalid("eval.trajectories", "must be > 0"));
         }

@@ -195,6 +195,15 @@ impl RunPaths {
     pub fn policy(&self) -> PathBuf {
         self.root.join("policy.safetensors")
     }
+    /// The last policy of a run that selects its policy by validation
+    /// (`policy_last.safetensors`; `policy.safetensors` is then the selected one).
+    pub fn policy_last(&self) -> PathBuf {
+        self.root.join("policy_last.safetensors")
+    }
+    /// The selection's rounds (`selection.json`).
+    pub fn selection_json(&self) -> PathBuf {
+        self.root.join("selection.json")
+    }
     /// The evaluation report (`eval.json`).
     pub fn eval_json(&self) -> PathBuf {
         self.root.join("eval.json")

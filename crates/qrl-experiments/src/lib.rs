@@ -54,10 +54,13 @@ pub mod presets;
 pub mod report;
 pub mod rollout;
 pub mod run;
+pub mod selection;
 pub mod sweep;
 pub mod threads;
 
-pub use config::{EnvPreset, EnvSection, EvalSection, ExperimentConfig, LrSchedule, TrainSection};
+pub use config::{
+    EnvPreset, EnvSection, EvalSection, ExperimentConfig, LrSchedule, SelectBy, TrainSection,
+};
 pub use error::{ExperimentError, Result};
 pub use eval::{EvalReport, RandomPolicy, ZeroPolicy};
 pub use observers::Verbosity;

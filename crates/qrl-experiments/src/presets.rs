@@ -32,7 +32,7 @@ const BASES: &[(&str, &str, &str)] = &[
     (
         "single_qubit_quick",
         include_str!("../presets/single_qubit_quick.toml"),
-        "1 qubit in minutes: the default of `cargo run --example single_qubit`",
+        "1 qubit in about ten minutes on 2 cores (the quality records of Table 1)",
     ),
     (
         "two_qubit_quick",

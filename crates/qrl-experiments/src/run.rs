@@ -6,7 +6,8 @@
 //! and counters in one atomically written safetensors file with a SHA-256 digest:
 //! everything needed to continue bit for bit), `policy.safetensors` (actor only),
 //! `eval.json`, `summary.json` and the plots (`training.png`/`.svg`,
-//! `eval_hist.png`/`.svg`).
+//! `eval_hist.png`/`.svg`); with policy selection (`train.select_every`),
+//! `selection.json` and `policy_last.safetensors` too ([`crate::selection`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -23,6 +24,7 @@ use crate::eval::{self, EvalReport, RandomPolicy, ZeroPolicy};
 use crate::fsio::{self, RunPaths};
 use crate::observers::{ConsoleProgress, CsvSummary, JsonlLogger, Verbosity};
 use crate::plot::{self, Labels, Point, Series};
+use crate::selection::{SelectionRecord, Selector};
 
 /// The training run of the `qrl` application: the paper's environment and agent in
 /// `rl-core`'s loop.
@@ -102,6 +104,9 @@ pub struct TrainOutcome {
     pub time: TimeBreakdown,
     /// The last epoch's mean metric.
     pub last_epoch_metric: Option<f64>,
+    /// The policy selection's rounds and choice, when `train.select_every` is set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<SelectionRecord>,
     /// The evaluation, when it ran.
     pub eval: Option<EvalSummary>,
     /// Files written for the figures.
@@ -128,6 +133,8 @@ pub struct TimeBreakdown {
     pub evaluation_s: f64,
     /// Drawing the plots (this invocation).
     pub plots_s: f64,
+    /// Scoring policies on validation perturbations (`train.select_every`; this invocation).
+    pub validation_s: f64,
 }
 
 impl std::fmt::Display for TimeBreakdown {
@@ -135,15 +142,21 @@ impl std::fmt::Display for TimeBreakdown {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "updates {:.0} s, acting {:.1} s, environment {:.1} s, replay buffer {:.1} s, logs {:.1} s, checkpoints {:.1} s; evaluation {:.1} s, plots {:.1} s",
+            "updates {:.0} s, acting {:.1} s, environment {:.1} s, replay buffer {:.1} s, logs {:.1} s, checkpoints {:.1} s",
             self.updates_s,
             self.acting_s,
             self.environment_s,
             self.recording_s,
             self.logging_s,
             self.checkpoints_s,
-            self.evaluation_s,
-            self.plots_s
+        )?;
+        if self.validation_s > 0.0 {
+            write!(f, ", validation {:.1} s", self.validation_s)?;
+        }
+        write!(
+            f,
+            "; evaluation {:.1} s, plots {:.1} s",
+            self.evaluation_s, self.plots_s
         )
     }
 }
@@ -190,7 +203,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             config.seed,
         )?)
     };
-    let (mut trainer, log_keep, _lock) = if opts.resume {
+    let (mut trainer, log_keep, _lock, mut selector) = if opts.resume {
         refuse_old_layout(&paths)?;
         let lock = fsio::RunLock::acquire(&paths.root)?;
         fsio::remove_stale_temporaries(&paths.root)?;
@@ -233,13 +246,14 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
                 Trainer::restore(env, &ck, loop_config.clone(), config.seed)?,
                 Some(log_bytes),
                 lock,
+                Selector::restore(config, &ck).map_err(|e| malformed(&paths.checkpoint(), e))?,
             )
         } else if opts.restart {
             // Stopped before its first checkpoint, and asked to start over in place.
             if extended {
                 fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
             }
-            (fresh(env)?, Some(0), lock)
+            (fresh(env)?, Some(0), lock, Selector::new(config))
         } else {
             return Err(ExperimentError::Malformed {
                 path: paths.checkpoint(),
@@ -260,7 +274,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
             ));
         }
         fsio::write_atomic(&paths.config(), config_text.as_bytes())?;
-        (trainer, Some(0), lock)
+        (trainer, Some(0), lock, Selector::new(config))
     };
 
     let metric_name = envs::metric_name(&config.env);
@@ -280,17 +294,35 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     } else {
         config.train.checkpoint_every
     };
+    let every = config.train.select_every;
+    let mut since_checkpoint = 0usize;
     while !trainer.is_finished() && done_now < budget {
-        let n = chunk.min(budget - done_now);
         let before = trainer.state().trajectories_done;
+        let mut n = (chunk - since_checkpoint).min(budget - done_now);
+        if selector.is_some() {
+            // Stop at the next validation round too.
+            n = n.min(every - before % every);
+        }
         {
             let mut observers: [&mut dyn Observer; 3] = [&mut log, &mut csv, &mut progress];
             trainer.run(n, &mut observers)?;
         }
-        done_now += trainer.state().trajectories_done - before;
-        let t = Instant::now();
-        save_checkpoint(&trainer, &paths, &mut log)?;
-        time.checkpoints_s += t.elapsed().as_secs_f64();
+        let done = trainer.state().trajectories_done;
+        done_now += done - before;
+        since_checkpoint += done - before;
+        if let Some(sel) = selector.as_mut()
+            && sel.due(every, done, trainer.is_finished())
+        {
+            let t = Instant::now();
+            validate(sel, &trainer, &env_cfg, config, &paths)?;
+            time.validation_s += t.elapsed().as_secs_f64();
+        }
+        if since_checkpoint >= chunk || trainer.is_finished() || done_now >= budget {
+            let t = Instant::now();
+            save_checkpoint(&trainer, selector.as_ref(), &paths, &mut log)?;
+            time.checkpoints_s += t.elapsed().as_secs_f64();
+            since_checkpoint = 0;
+        }
     }
     progress.finish();
 
@@ -301,6 +333,10 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         let t = Instant::now();
         let mut policy_bytes = Vec::new();
         trainer.agent().write_policy(&mut policy_bytes)?;
+        if let Some(best) = selector.as_ref().and_then(Selector::best_policy) {
+            fsio::write_atomic(&paths.policy_last(), &policy_bytes)?;
+            policy_bytes = best.to_vec();
+        }
         fsio::write_atomic(&paths.policy(), &policy_bytes)?;
         time.checkpoints_s += t.elapsed().as_secs_f64();
         let t = Instant::now();
@@ -354,6 +390,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         wall_s: state.wall_s,
         time,
         last_epoch_metric: state.epochs.last().map(|e| e.mean_metric),
+        selection: selector.map(|s| s.record),
         eval: eval_summary,
         plots,
     };
@@ -364,8 +401,34 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     Ok(outcome)
 }
 
-fn save_checkpoint(trainer: &Trainer, paths: &RunPaths, log: &mut JsonlLogger) -> Result<()> {
+/// Scores the trainer's current policy for the selection and writes `selection.json`.
+fn validate(
+    selector: &mut Selector,
+    trainer: &Trainer,
+    env_cfg: &qenv::EnvConfig,
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+) -> Result<()> {
+    let mut bytes = Vec::new();
+    trainer.agent().write_policy(&mut bytes)?;
+    let done = trainer.state().trajectories_done;
+    selector.score(bytes, done, env_cfg, config)?;
+    fsio::write_atomic(
+        &paths.selection_json(),
+        serde_json::to_string_pretty(&selector.record)?.as_bytes(),
+    )
+}
+
+fn save_checkpoint(
+    trainer: &Trainer,
+    selector: Option<&Selector>,
+    paths: &RunPaths,
+    log: &mut JsonlLogger,
+) -> Result<()> {
     let mut ck = trainer.checkpoint()?;
+    if let Some(sel) = selector {
+        sel.save_into(&mut ck)?;
+    }
     mark_checkpoint(&mut ck, log.flush()?);
     // One file, one atomic write: agent, buffer and counters can never come from
     // different moments, whatever kills the process.

@@ -380,6 +380,9 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
         }
     );
     outln!("time: {}", outcome.time);
+    if let Some(sel) = &outcome.selection {
+        outln!("policy: {sel}");
+    }
     if let Some(e) = &outcome.eval {
         outln!(
             "evaluation over {} trajectories: agent {:.4} ± {:.4} | do nothing {:.4} | random {:.4}",
