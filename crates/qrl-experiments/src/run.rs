@@ -585,6 +585,19 @@ pub fn evaluate_run(
     evaluate_with_baselines(&mut policy, &env_cfg, &config)
 }
 
+/// The name of the headline metric of the run in `run_dir` (`fidelity`, `approximation
+/// ratio`), from its saved configuration.
+///
+/// # Errors
+/// The configuration's IO or parse error.
+pub fn run_metric_name(run_dir: &Path) -> Result<String> {
+    let paths = RunPaths::new(run_dir);
+    let text = fsio::read_to_string(&paths.config())?;
+    let config =
+        ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
+    Ok(envs::metric_name(&config.env).to_owned())
+}
+
 /// The evaluations of one run at several perturbation strengths.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunEvaluation {
@@ -592,12 +605,24 @@ pub struct RunEvaluation {
     pub run_dir: PathBuf,
     /// One summary per tested strength, in the order given.
     pub results: Vec<EvalSummary>,
+    /// The headline metric's name (`fidelity`, `approximation ratio`); absent in files
+    /// written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metric: Option<String>,
 }
 
 /// Plots evaluations: `<stem>.png/.svg` with the agent's mean metric against `d_test`, one
 /// curve per run (the paper's Fig. 7a and 9), and `<stem>_hist.png/.svg` with the metric
-/// histogram of the first run at the first strength (Fig. 7b).
-pub fn plot_evaluations(stem: &Path, runs: &[RunEvaluation]) -> Result<Vec<PathBuf>> {
+/// histogram of the first run at the first strength (Fig. 7b). `metric` names the axis
+/// (`fidelity`); `None` takes the first run's recorded name, else `metric`.
+pub fn plot_evaluations(
+    stem: &Path,
+    runs: &[RunEvaluation],
+    metric: Option<&str>,
+) -> Result<Vec<PathBuf>> {
+    let metric = metric
+        .or_else(|| runs.iter().find_map(|r| r.metric.as_deref()))
+        .unwrap_or("metric");
     let series: Vec<Series> = runs
         .iter()
         .map(|r| {
@@ -622,8 +647,8 @@ pub fn plot_evaluations(stem: &Path, runs: &[RunEvaluation]) -> Result<Vec<PathB
         stem,
         &Labels {
             title: "trained agents tested at other perturbation strengths".to_owned(),
-            x: "d_test".to_owned(),
-            y: "mean metric".to_owned(),
+            x: "perturbation strength d_test".to_owned(),
+            y: format!("mean {metric}"),
         },
         &series,
     )?;
@@ -638,7 +663,7 @@ pub fn plot_evaluations(stem: &Path, runs: &[RunEvaluation]) -> Result<Vec<PathB
                     "{} trajectories at d_test = {}: {} above 0.95",
                     first.agent.n, first.agent.delta, first.agent.above_0_95
                 ),
-                x: "metric".to_owned(),
+                x: metric.to_owned(),
                 y: "trajectories".to_owned(),
             },
             &first.agent.histogram,

@@ -185,8 +185,16 @@ struct TrainArgs {
 #[derive(Args)]
 struct EvalArgs {
     /// One or more finished run directories (e.g. agents trained at several d).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "from")]
     run_dirs: Vec<PathBuf>,
+    /// Instead of evaluating, read saved evaluations (the JSON files `--output` writes,
+    /// their lists joined in order) and print and plot them: figures again from records.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["run_dirs", "deltas", "set"])]
+    from: Vec<PathBuf>,
+    /// The plots' name of the metric (`fidelity`, `approximation ratio`), for saved
+    /// evaluations that do not record it; by default the runs' own.
+    #[arg(long, value_name = "NAME")]
+    metric: Option<String>,
     /// Perturbation strengths to test at (d_test); the run's own when absent.
     #[arg(long = "delta", value_name = "D")]
     deltas: Vec<f64>,
@@ -435,6 +443,21 @@ fn train(mut args: TrainArgs) -> Result<(), ExperimentError> {
     print_outcome(&outcome, args.output.json)
 }
 
+/// One evaluation as a table line.
+fn print_eval_line(dir: &std::path::Path, summary: &run::EvalSummary) {
+    outln!(
+        "{}  d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
+        dir.display(),
+        summary.agent.strength_label(),
+        summary.agent.mean,
+        summary.agent.std,
+        summary.agent.n,
+        summary.agent.above_0_95,
+        summary.do_nothing.mean,
+        summary.random.mean
+    );
+}
+
 fn eval(mut args: EvalArgs) -> Result<(), ExperimentError> {
     args.set.extend(args.device.overrides());
     let deltas: Vec<Option<f64>> = if args.deltas.is_empty() {
@@ -443,28 +466,35 @@ fn eval(mut args: EvalArgs) -> Result<(), ExperimentError> {
         args.deltas.iter().copied().map(Some).collect()
     };
     let mut results = Vec::new();
+    for file in &args.from {
+        let text = fsio::read_to_string(file)?;
+        let saved: Vec<run::RunEvaluation> =
+            serde_json::from_str(&text).map_err(|e| ExperimentError::Malformed {
+                path: file.clone(),
+                message: format!("not the JSON of `qrl eval --output`: {e}"),
+            })?;
+        results.extend(saved);
+    }
+    if !args.json {
+        for r in &results {
+            for summary in &r.results {
+                print_eval_line(&r.run_dir, summary);
+            }
+        }
+    }
     for dir in &args.run_dirs {
         let mut per_run = Vec::new();
         for &d in &deltas {
             let summary = run::evaluate_run(dir, d, &args.set)?;
             if !args.json {
-                outln!(
-                    "{}  d_test {:<6} agent {:.4} ± {:.4} (n = {}, > 0.95: {}) | do nothing {:.4} | random {:.4}",
-                    dir.display(),
-                    summary.agent.strength_label(),
-                    summary.agent.mean,
-                    summary.agent.std,
-                    summary.agent.n,
-                    summary.agent.above_0_95,
-                    summary.do_nothing.mean,
-                    summary.random.mean
-                );
+                print_eval_line(dir, &summary);
             }
             per_run.push(summary);
         }
         results.push(run::RunEvaluation {
             run_dir: dir.clone(),
             results: per_run,
+            metric: Some(run::run_metric_name(dir)?),
         });
     }
     let text = serde_json::to_string_pretty(&results)?;
@@ -475,7 +505,7 @@ fn eval(mut args: EvalArgs) -> Result<(), ExperimentError> {
         fsio::write_atomic(path, text.as_bytes())?;
     }
     if let Some(stem) = &args.plot {
-        for p in run::plot_evaluations(stem, &results)? {
+        for p in run::plot_evaluations(stem, &results, args.metric.as_deref())? {
             if !args.json {
                 outln!("plot: {}", p.display());
             }
