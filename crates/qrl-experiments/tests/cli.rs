@@ -72,6 +72,34 @@ fn train_then_eval_then_report() {
     for f in ["dtest.png", "dtest.svg", "dtest_hist.png", "dtest_hist.svg"] {
         assert!(dir.join(f).exists(), "{f}");
     }
+    // The run's metric is recorded, and names the axis of the plot.
+    assert_eq!(v[0]["metric"], "fidelity");
+    let svg = std::fs::read_to_string(dir.join("dtest.svg")).unwrap();
+    assert!(svg.contains("mean fidelity"), "the y axis names the metric");
+
+    // The same figure again from the saved evaluation, without the run.
+    let saved = dir.join("dtest.json");
+    std::fs::write(&saved, &o.stdout).unwrap();
+    let again = dir.join("again");
+    let o2 = qrl(&[
+        "eval",
+        "--from",
+        saved.to_str().unwrap(),
+        "--plot",
+        again.to_str().unwrap(),
+    ]);
+    assert!(o2.status.success(), "{}", stderr(&o2));
+    assert!(String::from_utf8_lossy(&o2.stdout).contains("d_test 0.5"));
+    assert_eq!(
+        std::fs::read_to_string(dir.join("again.svg")).unwrap(),
+        svg,
+        "the figure from the record is the figure from the run"
+    );
+    // A file that is not an evaluation is an error naming it; --from excludes runs.
+    let o2 = qrl(&["eval", "--from", run.join("config.toml").to_str().unwrap()]);
+    assert_fails_naming(&o2, "config.toml");
+    let o2 = qrl(&["eval", run_s, "--from", saved.to_str().unwrap()]);
+    assert!(!o2.status.success());
 
     // The critic check replays the policy's own episode: at d = 0 the 1-qubit task has
     // nothing random, so its metric is the evaluation's at d_test = 0 (up to the batched
