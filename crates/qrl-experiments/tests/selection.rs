@@ -121,6 +121,7 @@ fn best_round_is_exported(by: &str) {
     )
     .unwrap();
     assert_eq!(eval_json["agent"]["mean"].as_f64(), Some(evaluated.mean));
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -137,6 +138,9 @@ fn selection_does_not_change_training() {
     );
     assert!(!without.join("selection.json").exists());
     assert!(!without.join("policy_last.safetensors").exists());
+    for d in [with, without] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
 }
 
 #[test]
@@ -160,6 +164,9 @@ fn a_resumed_run_selects_as_an_uninterrupted_one() {
             std::fs::read(whole.join(f)).unwrap(),
             "{f}"
         );
+    }
+    for d in [whole, parts] {
+        std::fs::remove_dir_all(d).unwrap();
     }
 }
 
