@@ -6,6 +6,11 @@ policies ``qrl train`` writes as PyTorch modules.
 >>> env = robust_qrl.make("single_qubit_quick", delta=0.1)
 >>> obs, info = env.reset(seed=1)
 >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+Every shipped preset is also registered with Gymnasium as ``robust_qrl/NAME-v0``:
+
+>>> import gymnasium
+>>> env = gymnasium.make("robust_qrl/single_qubit_quick-v0", delta=0.1)
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ __all__ = [
     "PolicySpec",
     "RobustQrlEnv",
     "RobustQrlVectorEnv",
+    "GYM_NAMESPACE",
+    "gym_id",
     "load_policy",
     "make",
     "make_vec",
@@ -35,6 +42,9 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+#: The Gymnasium namespace of the presets: ``gymnasium.make("robust_qrl/NAME-v0")``.
+GYM_NAMESPACE = "robust_qrl"
 
 
 def make(
@@ -86,3 +96,24 @@ def show_config(
     ``make``; a file that ``make`` and ``qrl --config`` accept."""
     text, is_file = resolve_source(source)
     return _native.show_config(text, is_file, build_overrides(overrides, settings))
+
+
+def gym_id(preset: str) -> str:
+    """The Gymnasium id of a shipped preset: ``robust_qrl/NAME-v0``."""
+    return f"{GYM_NAMESPACE}/{preset}-v0"
+
+
+def _register_presets() -> None:
+    """Registers every shipped preset with Gymnasium, so that
+    ``gymnasium.make(gym_id(name), **settings)`` builds ``make(name, **settings)``."""
+    import gymnasium
+
+    for name in presets():
+        env_id = gym_id(name)
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id, entry_point="robust_qrl.env:RobustQrlEnv", kwargs={"source": name}
+            )
+
+
+_register_presets()

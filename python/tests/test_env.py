@@ -139,3 +139,21 @@ def test_other_errors_are_exceptions_not_crashes(tmp_path):
     # A device that cannot be started is the device's error, naming it.
     with pytest.raises(RuntimeError, match="could not be started"):
         robust_qrl.make("single_qubit_quick", device="not-a-command-of-this-name", device_timeout=5.0)
+
+
+def test_gymnasium_make_builds_every_preset_as_make_does():
+    import gymnasium
+
+    for name in PRESETS:
+        assert robust_qrl.gym_id(name) in gymnasium.registry, name
+    env = gymnasium.make("robust_qrl/single_qubit_quick-v0", delta=0.2)
+    direct = robust_qrl.make("single_qubit_quick", delta=0.2)
+    assert env.unwrapped.problem == direct.problem
+    obs, info = env.reset(seed=5)
+    obs_direct, info_direct = direct.reset(seed=5)
+    assert np.array_equal(obs, obs_direct) and info["metric"] == info_direct["metric"]
+    action = np.full(env.action_space.shape, 0.3, dtype=np.float32)
+    step, step_direct = env.step(action), direct.step(action)
+    assert np.array_equal(step[0], step_direct[0]) and step[1] == step_direct[1]
+    with pytest.raises(ValueError, match="env.delta"):
+        gymnasium.make("robust_qrl/single_qubit_quick-v0", delta=-1.0)
