@@ -198,6 +198,8 @@ fn draw_histogram<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc(labels.x.as_str())
         .y_desc(labels.y.as_str())
+        // Counts: "25000", not "25000.0".
+        .y_label_formatter(&tick_label)
         .label_style((FAMILY, 14))
         .draw()
         .map_err(|e| e.to_string())?;
@@ -327,11 +329,22 @@ mod tests {
             HistogramBin {
                 low: 0.5,
                 high: 1.0,
-                count: 7,
+                count: 25_000,
             },
         ];
         let files = histogram_plot(&dir.join("hist"), &labels, &bins).unwrap();
         assert!(files.iter().all(|f| f.exists()));
+        // Count ticks are integers: "25000" (or "20000"), never "25000.0".
+        let svg = std::fs::read_to_string(&files[1]).unwrap();
+        let texts: Vec<&str> = svg.lines().map(str::trim).collect();
+        assert!(
+            texts.contains(&"20000") || texts.contains(&"25000"),
+            "{svg}"
+        );
+        assert!(
+            !texts.iter().any(|t| t.ends_with("000.0")),
+            "a count tick with a decimal"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
