@@ -239,8 +239,7 @@ pub struct TrainSection {
     /// Policy selection by validation (beyond the paper, which keeps the last policy):
     /// every this many trajectories, and at the end, the current policy runs without
     /// exploration noise on `select_trajectories` validation perturbations, and the run
-    /// exports the policy with the highest mean return, a score computed from the
-    /// observations alone, as a lab would measure it (`selection.json` records every
+    /// exports the policy that scores best by `select_by` (`selection.json` records every
     /// round; the last policy is kept as `policy_last.safetensors`). 0: off, the last
     /// policy is the run's.
     #[serde(default)]

@@ -335,7 +335,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         trainer.agent().write_policy(&mut policy_bytes)?;
         if let Some(best) = selector.as_ref().and_then(Selector::best_policy) {
             fsio::write_atomic(&paths.policy_last(), &policy_bytes)?;
-            policy_bytes = best.to_vec();
+            policy_bytes = best.to_bytes()?;
         }
         fsio::write_atomic(&paths.policy(), &policy_bytes)?;
         time.checkpoints_s += t.elapsed().as_secs_f64();
@@ -409,10 +409,8 @@ fn validate(
     config: &ExperimentConfig,
     paths: &RunPaths,
 ) -> Result<()> {
-    let mut bytes = Vec::new();
-    trainer.agent().write_policy(&mut bytes)?;
     let done = trainer.state().trajectories_done;
-    selector.score(bytes, done, env_cfg, config)?;
+    selector.score(trainer.agent().policy_tensors()?, done, env_cfg, config)?;
     fsio::write_atomic(
         &paths.selection_json(),
         serde_json::to_string_pretty(&selector.record)?.as_bytes(),
@@ -574,9 +572,7 @@ pub fn evaluate_run(
 ) -> Result<EvalSummary> {
     let paths = RunPaths::new(run_dir);
     refuse_old_layout(&paths)?;
-    let text = fsio::read_to_string(&paths.config())?;
-    let mut config =
-        ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)?;
+    let mut config = read_run_config(&paths, overrides)?;
     if let Some(d) = delta {
         config.set_test_strength(d)?;
     }
@@ -591,11 +587,14 @@ pub fn evaluate_run(
 /// # Errors
 /// The configuration's IO or parse error.
 pub fn run_metric_name(run_dir: &Path) -> Result<String> {
-    let paths = RunPaths::new(run_dir);
-    let text = fsio::read_to_string(&paths.config())?;
-    let config =
-        ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, &[])?;
+    let config = read_run_config(&RunPaths::new(run_dir), &[])?;
     Ok(envs::metric_name(&config.env).to_owned())
+}
+
+/// A run directory's saved `config.toml`, with `overrides` applied.
+fn read_run_config(paths: &RunPaths, overrides: &[String]) -> Result<ExperimentConfig> {
+    let text = fsio::read_to_string(&paths.config())?;
+    ExperimentConfig::from_toml_str(&paths.config().display().to_string(), &text, overrides)
 }
 
 /// The evaluations of one run at several perturbation strengths.

@@ -51,8 +51,8 @@ pub struct ValidationRound {
 /// Everything the selection did (`selection.json` in the run directory).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SelectionRecord {
-    /// What chooses: `"return"` or `"metric"` ([`SelectBy`]).
-    pub criterion: String,
+    /// What chooses (`"return"` or `"metric"` in the file).
+    pub criterion: SelectBy,
     /// Validation trajectories per round.
     pub validation_trajectories: usize,
     /// Seed of the validation perturbations.
@@ -70,12 +70,11 @@ impl SelectionRecord {
     }
 }
 
-/// The selection's running state: its record and the best policy's file.
+/// The selection's running state: its record and the best policy's tensors.
 #[derive(Clone, Debug)]
 pub(crate) struct Selector {
     pub(crate) record: SelectionRecord,
-    by: SelectBy,
-    best_policy: Option<Vec<u8>>,
+    best_policy: Option<Tensors>,
 }
 
 impl Selector {
@@ -83,13 +82,12 @@ impl Selector {
     pub(crate) fn new(config: &ExperimentConfig) -> Option<Self> {
         (config.train.select_every > 0).then(|| Self {
             record: SelectionRecord {
-                criterion: config.train.select_by.as_str().to_owned(),
+                criterion: config.train.select_by,
                 validation_trajectories: config.train.select_trajectories,
                 seed: config.train.select_seed,
                 rounds: Vec::new(),
                 best: None,
             },
-            by: config.train.select_by,
             best_policy: None,
         })
     }
@@ -104,7 +102,7 @@ impl Selector {
             fresh.record = ck.json(RECORD_KEY)?;
             let policy = ck.unnest(POLICY_PREFIX);
             if !policy.tensors().is_empty() {
-                fresh.best_policy = Some(policy.to_bytes()?);
+                fresh.best_policy = Some(policy);
             }
         }
         Ok(Some(fresh))
@@ -113,8 +111,8 @@ impl Selector {
     /// Adds the selection to a checkpoint.
     pub(crate) fn save_into(&self, ck: &mut Tensors) -> Result<()> {
         ck.set_json(RECORD_KEY, &self.record)?;
-        if let Some(bytes) = &self.best_policy {
-            ck.nest(POLICY_PREFIX, Tensors::from_bytes(bytes)?);
+        if let Some(policy) = &self.best_policy {
+            ck.nest(POLICY_PREFIX, policy.clone());
         }
         Ok(())
     }
@@ -125,16 +123,17 @@ impl Selector {
         scored != Some(done) && (finished || done.is_multiple_of(every))
     }
 
-    /// Scores the policy in `policy_bytes` after `done` trajectories and keeps it when it
-    /// beats every earlier round by the configured criterion (ties keep the earlier one).
+    /// Scores the policy of `policy_tensors` (`td3::Agent::policy_tensors`) after `done`
+    /// trajectories and keeps it when it beats every earlier round by the configured
+    /// criterion (ties keep the earlier one).
     pub(crate) fn score(
         &mut self,
-        policy_bytes: Vec<u8>,
+        policy_tensors: Tensors,
         done: usize,
         env_cfg: &qenv::EnvConfig,
         config: &ExperimentConfig,
     ) -> Result<()> {
-        let mut policy = td3::Policy::read(policy_bytes.as_slice())?;
+        let mut policy = td3::Policy::from_tensors(&policy_tensors)?;
         let report = eval::evaluate(
             &mut policy,
             env_cfg,
@@ -149,7 +148,7 @@ impl Selector {
             mean_metric: report.mean,
             shots: report.shots,
         };
-        let score = |r: &ValidationRound| match self.by {
+        let score = |r: &ValidationRound| match self.record.criterion {
             SelectBy::Return => r.mean_return,
             SelectBy::Metric => r.mean_metric,
         };
@@ -160,14 +159,14 @@ impl Selector {
         self.record.rounds.push(round);
         if better {
             self.record.best = Some(self.record.rounds.len() - 1);
-            self.best_policy = Some(policy_bytes);
+            self.best_policy = Some(policy_tensors);
         }
         Ok(())
     }
 
-    /// The chosen policy's file.
-    pub(crate) fn best_policy(&self) -> Option<&[u8]> {
-        self.best_policy.as_deref()
+    /// The chosen policy's tensors (the contents of a policy file).
+    pub(crate) fn best_policy(&self) -> Option<&Tensors> {
+        self.best_policy.as_ref()
     }
 }
 
@@ -179,7 +178,7 @@ impl std::fmt::Display for SelectionRecord {
                 f,
                 "the policy after {} trajectories, best {} of {} validation rounds (mean return {:.4}, metric {:.4} over {} trajectories)",
                 b.trajectories,
-                self.criterion,
+                self.criterion.as_str(),
                 self.rounds.len(),
                 b.mean_return,
                 b.mean_metric,

@@ -8,6 +8,9 @@ use qrl_experiments::run::{self, TrainOptions};
 use qrl_experiments::selection::SelectionRecord;
 use qrl_experiments::{ExperimentConfig, ExperimentError, eval, presets};
 
+mod common;
+use common::TINY;
+
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("qrl-select-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -17,22 +20,17 @@ fn tmp(name: &str) -> PathBuf {
 /// A tiny one-qubit run (seconds in the dev profile) with a validation round every 4 of 12
 /// trajectories.
 fn tiny(extra: &[&str]) -> ExperimentConfig {
-    let mut sets: Vec<String> = [
-        "train.trajectories=12",
-        "train.epoch_trajectories=4",
-        "train.checkpoint_every=4",
-        "agent.hidden=8",
-        "agent.batch_size=8",
-        "train.start_steps=60",
-        "train.update_after=40",
-        "train.update_every=20",
-        "eval.trajectories=8",
-        "train.select_every=4",
-        "train.select_trajectories=6",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    // The CLI tests' tiny run (`--set` pairs), 12 trajectories instead of 8.
+    let mut sets: Vec<String> = TINY
+        .iter()
+        .filter(|s| **s != "--set")
+        .chain(&[
+            "train.trajectories=12",
+            "train.select_every=4",
+            "train.select_trajectories=6",
+        ])
+        .map(|s| s.to_string())
+        .collect();
     sets.extend(extra.iter().map(|s| s.to_string()));
     presets::load("single_qubit_quick", &sets).unwrap()
 }
@@ -60,7 +58,7 @@ fn best_round_is_exported(by: &str) {
     let outcome = run::train(&config, &quiet(&dir)).unwrap();
     let rec = record(&dir);
     assert_eq!(outcome.selection.as_ref(), Some(&rec));
-    assert_eq!(rec.criterion, by);
+    assert_eq!(rec.criterion.as_str(), by);
     // Rounds after 4, 8 and 12 trajectories.
     let at: Vec<usize> = rec.rounds.iter().map(|r| r.trajectories).collect();
     assert_eq!(at, [4, 8, 12]);
