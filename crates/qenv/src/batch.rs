@@ -13,7 +13,9 @@ use crate::{QenvError, Result};
 /// seeds only, never on the number of threads or the scheduling.
 ///
 /// `step` validates every action before any environment moves, so a bad action leaves the
-/// whole batch unchanged.
+/// whole batch unchanged. [`BatchEnv::reset_some`] and [`BatchEnv::step_some`] act on a
+/// subset and leave the others as they are (partial resets: environments whose episodes
+/// end at different steps, or that a caller restarts early).
 ///
 /// Memory: with a fresh perturbation (`d > 0`) each environment holds two dense
 /// eigenbases, `2 * 4^N * 16` bytes (128 KiB at `N = 6`); evaluate 1e5 trajectories as
@@ -86,6 +88,39 @@ impl BatchEnv {
             .zip(seeds.par_iter())
             .with_min_len(min_len)
             .map(|(env, &seed)| env.reset(seed))
+            .collect()
+    }
+
+    /// Reset environment `i` with `seeds[i]` where it is `Some`, leaving the others as
+    /// they are; returns the first observations of the reset ones (`None` elsewhere).
+    pub fn reset_some(&mut self, seeds: &[Option<u64>]) -> Result<Vec<Option<Vec<f32>>>> {
+        self.check_len("seeds", seeds.len())?;
+        let min_len = self.min_len();
+        self.envs
+            .par_iter_mut()
+            .zip(seeds.par_iter())
+            .with_min_len(min_len)
+            .map(|(env, seed)| seed.map(|s| env.reset(s)).transpose())
+            .collect()
+    }
+
+    /// Step environment `i` with `actions[i]` where it is `Some`, leaving the others as
+    /// they are; returns the steps of the stepped ones (`None` elsewhere). Every given
+    /// action is checked before any environment moves.
+    pub fn step_some(&mut self, actions: &[Option<Vec<f64>>]) -> Result<Vec<Option<Step>>> {
+        self.check_len("actions", actions.len())?;
+        let durations = self
+            .envs
+            .iter()
+            .zip(actions)
+            .map(|(env, a)| a.as_deref().map(|a| env.validate(a)).transpose())
+            .collect::<Result<Vec<Option<f64>>>>()?;
+        let min_len = self.min_len();
+        self.envs
+            .par_iter_mut()
+            .zip(durations.par_iter())
+            .with_min_len(min_len)
+            .map(|(env, a)| a.map(|a| env.step_validated(a)).transpose())
             .collect()
     }
 

@@ -1012,6 +1012,56 @@ fn batch_bad_input_leaves_every_env_unchanged() {
 }
 
 #[test]
+fn batch_partial_reset_and_step_leave_the_others_alone() {
+    let cfg = presets::single_qubit(0.1).check().unwrap();
+    let mut batch = BatchEnv::new(&cfg, 3).unwrap();
+    batch.reset(&[1, 2, 3]).unwrap();
+    batch.step_durations(&[0.1, 0.2, 0.3]).unwrap();
+    // Only environment 1 restarts, with seed 7: it is then the single environment reset
+    // with seed 7; environments 0 and 2 keep their state and clock.
+    let before: Vec<_> = batch.envs().iter().map(|e| e.state().cloned()).collect();
+    let first = batch.reset_some(&[None, Some(7), None]).unwrap();
+    let mut single = ControlEnv::new(cfg.clone()).unwrap();
+    assert_eq!(first, vec![None, Some(single.reset(7).unwrap()), None]);
+    assert_eq!(
+        batch.envs().iter().map(ControlEnv::t).collect::<Vec<_>>(),
+        [1, 0, 1]
+    );
+    assert_eq!(batch.envs()[0].state(), before[0].as_ref());
+    assert_eq!(batch.envs()[2].state(), before[2].as_ref());
+    // Stepping only environment 1 moves it alone, exactly as the single environment.
+    let steps = batch.step_some(&[None, Some(vec![0.4]), None]).unwrap();
+    let reference = single.step(&[0.4]).unwrap();
+    assert!(steps[0].is_none() && steps[2].is_none());
+    let s1 = steps[1].as_ref().unwrap();
+    assert_eq!(
+        (&s1.observation, s1.reward),
+        (&reference.observation, reference.reward)
+    );
+    assert_eq!(
+        batch.envs().iter().map(ControlEnv::t).collect::<Vec<_>>(),
+        [1, 1, 1]
+    );
+    // A bad action anywhere moves nothing; wrong lengths are refused.
+    assert!(matches!(
+        batch.step_some(&[Some(vec![0.1]), None, Some(vec![f64::NAN])]),
+        Err(QenvError::NonFiniteAction { .. })
+    ));
+    assert!(batch.envs().iter().all(|e| e.t() == 1));
+    assert!(matches!(
+        batch.reset_some(&[None]),
+        Err(QenvError::BatchLength { what: "seeds", .. })
+    ));
+    assert!(matches!(
+        batch.step_some(&[None, None]),
+        Err(QenvError::BatchLength {
+            what: "actions",
+            ..
+        })
+    ));
+}
+
+#[test]
 fn custom_reward_models_plug_in() {
     #[derive(Debug)]
     struct StepCount;
