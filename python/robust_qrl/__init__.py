@@ -19,6 +19,8 @@ import os
 from collections.abc import Iterable
 from typing import Any
 
+from gymnasium.vector import AutoresetMode
+
 from . import _native
 from .env import RobustQrlEnv
 from .policy import NumpyPolicy, PolicyEpisode, PolicySpec, load_policy, read_policy_file
@@ -72,14 +74,17 @@ def make_vec(
     num_envs: int,
     overrides: Iterable[str] | str | None = None,
     num_threads: int | None = None,
+    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     **settings: Any,
 ) -> RobustQrlVectorEnv:
     """``num_envs`` environments of one configuration (arguments as for ``make``) as a
     Gymnasium ``VectorEnv`` stepped in Rust on ``num_threads`` threads (``None``: rayon's
     global pool, ``RAYON_NUM_THREADS``); the results do not depend on the thread count.
-    The in-process simulator only (no device). See ``RobustQrlVectorEnv`` for seeding and
-    autoreset."""
-    return RobustQrlVectorEnv(source, num_envs, overrides, num_threads, **settings)
+    The in-process simulator only (no device). ``autoreset_mode``: Gymnasium's
+    ``NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED``; partial resets with
+    ``reset(options={"reset_mask": mask})``. See ``RobustQrlVectorEnv`` for seeding,
+    autoreset and partial resets."""
+    return RobustQrlVectorEnv(source, num_envs, overrides, num_threads, autoreset_mode, **settings)
 
 
 def presets() -> dict[str, str]:

@@ -234,15 +234,19 @@ impl NativeVecEnv {
         })
     }
 
+    /// The info dicts of environments `ks` (`steps[j]` the step of environment `ks[j]`, or
+    /// none after a reset).
     fn infos<'py>(
         &self,
         py: Python<'py>,
         batch: &qenv::BatchEnv,
-        steps: Option<&[qenv::Step]>,
+        ks: &[usize],
+        steps: Option<&[&qenv::Step]>,
     ) -> PyResult<Bound<'py, PyList>> {
         let list = PyList::empty(py);
-        for (k, env) in batch.envs().iter().enumerate() {
-            let info = match steps.map(|s| &s[k].info) {
+        for (j, &k) in ks.iter().enumerate() {
+            let env = &batch.envs()[k];
+            let info = match steps.map(|s| &s[j].info) {
                 Some(i) => info_dict(
                     py,
                     i.t,
@@ -311,29 +315,36 @@ impl NativeVecEnv {
         self.spec.clone_ref(py)
     }
 
-    /// Resets environment `i` with `seeds[i]`; returns the observations' bytes (`K`
-    /// rows) and one info dict per environment.
+    /// Resets environment `i` with `seeds[i]` where it is not `None` (the others keep
+    /// their state); returns the reset environments' observations' bytes (one row each,
+    /// in index order) and their info dicts.
     fn reset<'py>(
         &self,
         py: Python<'py>,
-        seeds: Vec<u64>,
+        seeds: Vec<Option<u64>>,
     ) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyList>)> {
         let mut guard = lock(&self.batch);
         let batch: &mut qenv::BatchEnv = &mut guard;
-        let obs = self.run(py, || batch.reset(&seeds)).map_err(qenv_err)?;
-        let rows: Vec<&[f32]> = obs.iter().map(Vec::as_slice).collect();
-        let infos = self.infos(py, batch, None)?;
+        let obs = self
+            .run(py, || batch.reset_some(&seeds))
+            .map_err(qenv_err)?;
+        let ks: Vec<usize> = (0..obs.len()).filter(|&k| obs[k].is_some()).collect();
+        let rows: Vec<&[f32]> = obs.iter().flatten().map(Vec::as_slice).collect();
+        let infos = self.infos(py, batch, &ks, None)?;
         Ok((obs_bytes(py, &rows), infos))
     }
 
-    /// Steps environment `i` with the `i`-th `act_dim` entries of `actions`; returns
-    /// `(observation bytes, rewards, terminated, truncated, infos)`. Every action is
-    /// checked before any environment moves.
+    /// Steps environment `i` with the `i`-th `act_dim` entries of `actions` where
+    /// `active[i]` (the others keep their state; their entries are ignored); returns
+    /// `(observation bytes, rewards, terminated, truncated, infos)` of the stepped
+    /// environments, in index order. Every active action is checked before any
+    /// environment moves.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &self,
         py: Python<'py>,
         actions: Vec<f64>,
+        active: Vec<bool>,
     ) -> PyResult<(
         Bound<'py, PyBytes>,
         Vec<f64>,
@@ -344,31 +355,40 @@ impl NativeVecEnv {
         let mut guard = lock(&self.batch);
         let batch: &mut qenv::BatchEnv = &mut guard;
         let act_dim = batch.spec().act_dim.max(1);
-        if actions.len() != batch.len() * act_dim {
+        if actions.len() != batch.len() * act_dim || active.len() != batch.len() {
             return Err(PyValueError::new_err(format!(
-                "{} action values for {} environments of {act_dim} each",
+                "{} action values and {} activity flags for {} environments of {act_dim} each",
                 actions.len(),
+                active.len(),
                 batch.len()
             )));
         }
-        let steps = self
+        let all = active.iter().all(|&a| a);
+        let steps: Vec<Option<qenv::Step>> = self
             .run(py, || {
-                if act_dim == 1 {
-                    batch.step_durations(&actions)
+                if all && act_dim == 1 {
+                    batch
+                        .step_durations(&actions)
+                        .map(|s| s.into_iter().map(Some).collect())
                 } else {
-                    let rows: Vec<Vec<f64>> =
-                        actions.chunks(act_dim).map(<[f64]>::to_vec).collect();
-                    batch.step(&rows)
+                    let rows: Vec<Option<Vec<f64>>> = actions
+                        .chunks(act_dim)
+                        .zip(&active)
+                        .map(|(a, &on)| on.then(|| a.to_vec()))
+                        .collect();
+                    batch.step_some(&rows)
                 }
             })
             .map_err(qenv_err)?;
-        let rows: Vec<&[f32]> = steps.iter().map(|s| s.observation.as_slice()).collect();
-        let infos = self.infos(py, batch, Some(&steps))?;
+        let ks: Vec<usize> = (0..steps.len()).filter(|&k| steps[k].is_some()).collect();
+        let taken: Vec<&qenv::Step> = steps.iter().flatten().collect();
+        let rows: Vec<&[f32]> = taken.iter().map(|s| s.observation.as_slice()).collect();
+        let infos = self.infos(py, batch, &ks, Some(&taken))?;
         Ok((
             obs_bytes(py, &rows),
-            steps.iter().map(|s| s.reward).collect(),
-            steps.iter().map(|s| s.terminated).collect(),
-            steps.iter().map(|s| s.truncated).collect(),
+            taken.iter().map(|s| s.reward).collect(),
+            taken.iter().map(|s| s.terminated).collect(),
+            taken.iter().map(|s| s.truncated).collect(),
             infos,
         ))
     }
