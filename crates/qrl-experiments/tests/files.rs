@@ -9,6 +9,9 @@
 //! `agent.buffer_capacity=100`, `agent.start_steps=20`, `agent.update_after=20`,
 //! `agent.update_every=10`, `eval.trajectories=20`; `legacy_full` holds `policy.ckpt` and
 //! `eval.json` of the same run trained to its end without stopping.
+//!
+//! The records under `docs/data` stay readable: every run configuration there loads with
+//! the current loader, so `qrl report`, `qrl eval` and reruns work on them.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -190,4 +193,47 @@ for name in sorted(tensors):
     let got = ok(&o);
     let got: Vec<&str> = got.lines().collect();
     assert_eq!(got, expected.iter().map(String::as_str).collect::<Vec<_>>());
+}
+
+/// Every `config.toml` under `dir`, recursively.
+fn configs_under(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            configs_under(&path, out);
+        } else if path.file_name().is_some_and(|n| n == "config.toml") {
+            out.push(path);
+        }
+    }
+}
+
+#[test]
+fn every_record_configuration_loads() {
+    let records = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/data");
+    let mut configs = Vec::new();
+    configs_under(&records, &mut configs);
+    // The records hold well over a hundred runs; finding none means the walk is broken.
+    assert!(
+        configs.len() > 100,
+        "{} configurations found",
+        configs.len()
+    );
+    let bad: Vec<String> = configs
+        .iter()
+        .filter_map(|path| {
+            let text = std::fs::read_to_string(path).unwrap();
+            qrl_experiments::config::ExperimentConfig::from_toml_str(
+                &path.display().to_string(),
+                &text,
+                &[],
+            )
+            .err()
+            .map(|e| e.to_string())
+        })
+        .collect();
+    assert!(
+        bad.is_empty(),
+        "records that no longer load:\n{}",
+        bad.join("\n")
+    );
 }
