@@ -75,33 +75,15 @@ impl BatchEnv {
 
     /// Reset environment `i` with `seeds[i]`; returns the first observations.
     pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Vec<f32>>> {
-        if seeds.len() != self.envs.len() {
-            return Err(QenvError::BatchLength {
-                what: "seeds",
-                expected: self.envs.len(),
-                found: seeds.len(),
-            });
-        }
-        let min_len = self.min_len();
-        self.envs
-            .par_iter_mut()
-            .zip(seeds.par_iter())
-            .with_min_len(min_len)
-            .map(|(env, &seed)| env.reset(seed))
-            .collect()
+        self.check_len("seeds", seeds.len())?;
+        self.par_each(seeds, |env, &seed| env.reset(seed))
     }
 
     /// Reset environment `i` with `seeds[i]` where it is `Some`, leaving the others as
     /// they are; returns the first observations of the reset ones (`None` elsewhere).
     pub fn reset_some(&mut self, seeds: &[Option<u64>]) -> Result<Vec<Option<Vec<f32>>>> {
         self.check_len("seeds", seeds.len())?;
-        let min_len = self.min_len();
-        self.envs
-            .par_iter_mut()
-            .zip(seeds.par_iter())
-            .with_min_len(min_len)
-            .map(|(env, seed)| seed.map(|s| env.reset(s)).transpose())
-            .collect()
+        self.par_each(seeds, |env, seed| seed.map(|s| env.reset(s)).transpose())
     }
 
     /// Step environment `i` with `actions[i]` where it is `Some`, leaving the others as
@@ -115,13 +97,9 @@ impl BatchEnv {
             .zip(actions)
             .map(|(env, a)| a.as_deref().map(|a| env.validate(a)).transpose())
             .collect::<Result<Vec<Option<f64>>>>()?;
-        let min_len = self.min_len();
-        self.envs
-            .par_iter_mut()
-            .zip(durations.par_iter())
-            .with_min_len(min_len)
-            .map(|(env, a)| a.map(|a| env.step_validated(a)).transpose())
-            .collect()
+        self.par_each(&durations, |env, a| {
+            a.map(|a| env.step_validated(a)).transpose()
+        })
     }
 
     /// Step environment `i` with `actions[i]`.
@@ -164,12 +142,22 @@ impl BatchEnv {
     /// Steps every environment with an already validated duration (validation happens
     /// first for the whole batch, so a rejected action leaves every environment untouched).
     fn step_all_validated(&mut self, durations: &[f64]) -> Result<Vec<Step>> {
+        self.par_each(durations, |env, &a| env.step_validated(a))
+    }
+
+    /// `f(env_i, &items[i])` for every environment on rayon's pool, results in index
+    /// order; `items` has one entry per environment (checked by the callers).
+    fn par_each<T: Sync, R: Send>(
+        &mut self,
+        items: &[T],
+        f: impl Fn(&mut ControlEnv, &T) -> Result<R> + Sync + Send,
+    ) -> Result<Vec<R>> {
         let min_len = self.min_len();
         self.envs
             .par_iter_mut()
-            .zip(durations.par_iter())
+            .zip(items.par_iter())
             .with_min_len(min_len)
-            .map(|(env, &a)| env.step_validated(a))
+            .map(|(env, item)| f(env, item))
             .collect()
     }
 
