@@ -1,0 +1,212 @@
+"""What feedback from the observed coordinates can add to robust GRAPE on preset ghz3.
+
+A model-based, privileged estimate, not an agent: a causal linear feedback law
+
+    a_t = clip(c_t + b_t + sum_{s < t} W_t[s] . o_s, -2, 2),   t = 1..18
+
+(`c` robust GRAPE's sequence, `o_s` the observation after step `s`, as the agent sees it)
+is trained by Adam on `1 - fidelity`, with exact gradients through a PyTorch copy of the
+ghz3 dynamics (the preset's three controls, each perturbed by `d H~` with `H~` drawn as
+qenv draws it: diagonal `U(0, 1)`, upper triangle real and imaginary parts `U(0, 1)`;
+`d = 0.05`), on batches of fresh perturbations. It knows the model and the perturbation
+distribution and is differentiated through the simulator: what no agent that learns from
+rewards gets. The learned law is then run, deterministic, through `robust_qrl.make("ghz3")`
+on fresh episodes beside robust GRAPE's sequence alone on the same episodes, so the
+numbers are those of our environment, not of the PyTorch copy.
+
+    python python/examples/ghz3_feedback_bound.py --iterations 3000 --output FILE.json
+
+`--observables stabilisers` observes all seven GHZ stabilisers and `Y1, Z1` instead of the
+preset's five coordinates (`Z1 Z2, Z2 Z3, X1 X2 X3, Y1, Z1`), to see what richer
+observables add; the environment is then made with the same `observables` setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+DT = torch.complex128
+T, D, DIM = 18, 0.05, 8
+OBSERVABLES = {
+    "five": "Z1 Z2, Z2 Z3, X1 X2 X3, Y1, Z1",
+    "stabilisers": "Z1 Z2, Z2 Z3, Z1 Z3, X1 X2 X3, X1 Y2 Y3, Y1 X2 Y3, Y1 Y2 X3, Y1, Z1",
+}
+PAULI = {
+    "I": torch.eye(2, dtype=DT),
+    "X": torch.tensor([[0, 1], [1, 0]], dtype=DT),
+    "Y": torch.tensor([[0, -1j], [1j, 0]], dtype=DT),
+    "Z": torch.tensor([[1, 0], [0, -1]], dtype=DT),
+}
+
+
+def pauli(sparse: str) -> torch.Tensor:
+    """`"X1 Y2"` as an 8x8 matrix, qubit 1 the most significant bit (qsim's convention)."""
+    ops = ["I"] * 3
+    for term in sparse.split():
+        ops[int(term[1:]) - 1] = term[0]
+    m = torch.ones(1, 1, dtype=DT)
+    for p in ops:
+        m = torch.kron(m, PAULI[p])
+    return m
+
+
+# The controls of presets/ghz3.toml, applied in turn.
+CONTROLS = torch.stack(
+    [
+        -pauli("Z1 Z2") - pauli("Z2 Z3"),
+        -pauli("X1") - pauli("X2") - pauli("X3"),
+        0.5 * pauli("Y1 Y2") + 0.25 * pauli("Z3"),
+    ]
+)
+TARGET = torch.zeros(DIM, dtype=DT)
+TARGET[0] = TARGET[7] = 2**-0.5
+
+
+def perturbations(n: int, gen: torch.Generator) -> torch.Tensor:
+    """`n` draws of the three `H~_k`, shape (n, 3, 8, 8)."""
+    re = torch.rand(n, 3, DIM, DIM, generator=gen, dtype=torch.float64)
+    im = torch.rand(n, 3, DIM, DIM, generator=gen, dtype=torch.float64)
+    upper = torch.triu(torch.ones(DIM, DIM, dtype=torch.bool), 1)
+    m = torch.where(upper, torch.complex(re, im), torch.zeros((), dtype=DT))
+    return m + m.conj().transpose(-1, -2) + torch.diag_embed(torch.diagonal(re, dim1=-2, dim2=-1).to(DT))
+
+
+class LinearFeedback(torch.nn.Module):
+    """`a_t = clip(c_t + b_t + W_t . (o_1, ..., o_{t-1}), -2, 2)`; zero weights play `c`."""
+
+    def __init__(self, schedule: list[float], m: int):
+        super().__init__()
+        self.schedule = torch.tensor(schedule, dtype=torch.float64)
+        self.bias = torch.nn.Parameter(torch.zeros(T, dtype=torch.float64))
+        self.weights = torch.nn.ParameterList(
+            [torch.nn.Parameter(torch.zeros(m * t, dtype=torch.float64)) for t in range(T)]
+        )
+
+    def forward(self, t: int, history: torch.Tensor) -> torch.Tensor:
+        """`history`: (n, m t), the observations so far, oldest first."""
+        a = self.schedule[t] + self.bias[t] + history @ self.weights[t]
+        return torch.clamp(a, -2.0, 2.0)
+
+
+def rollout(policy: LinearFeedback, obs_ops: torch.Tensor, pert: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Final fidelities (n,) and the observations after every step (n, m T), oldest first."""
+    n = pert.shape[0]
+    h = CONTROLS[None] + D * pert
+    psi = torch.zeros(n, DIM, dtype=DT)
+    psi[:, 0] = 1
+    history = torch.zeros(n, 0, dtype=torch.float64)
+    for t in range(T):
+        a = policy(t, history)
+        u = torch.linalg.matrix_exp(-1j * a[:, None, None].to(DT) * h[:, t % 3])
+        psi = torch.einsum("nij,nj->ni", u, psi)
+        o = torch.einsum("ni,kij,nj->nk", psi.conj(), obs_ops, psi).real
+        # The environment hands the agent float32 observations.
+        history = torch.cat([history, o.float().double()], 1)
+    return (psi @ TARGET.conj()).abs() ** 2, history
+
+
+def fidelities(policy: LinearFeedback, obs_ops: torch.Tensor, pert: torch.Tensor) -> torch.Tensor:
+    return rollout(policy, obs_ops, pert)[0]
+
+
+def evaluate(policy: LinearFeedback, observables: str, episodes: int, first_seed: int) -> dict:
+    """The learned law and robust GRAPE's sequence alone through robust_qrl, same episodes."""
+    import robust_qrl
+
+    env = robust_qrl.make("ghz3", observables=observables)
+    out = {}
+    for name, feedback in [("feedback", True), ("robust_grape", False)]:
+        scores = []
+        for k in range(episodes):
+            obs, _ = env.reset(seed=first_seed + k)
+            history = torch.zeros(1, 0, dtype=torch.float64)
+            for t in range(T):
+                with torch.no_grad():
+                    a = policy(t, history) if feedback else policy.schedule[t : t + 1]
+                obs, _, terminated, truncated, info = env.step(np.array([a.item()], np.float32))
+                history = torch.cat([history, torch.tensor(obs, dtype=torch.float64)[None]], 1)
+            assert terminated and not truncated
+            scores.append(float(info["fidelity"]))
+        s = np.asarray(scores)
+        out[name] = {"n": len(s), "mean": s.mean(), "std": s.std(), "min": s.min()}
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--observables", choices=sorted(OBSERVABLES), default="five")
+    p.add_argument("--iterations", type=int, default=3000)
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--lr", type=float, default=4e-3, help="Adam, cosine decay to 0")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--eval-episodes", type=int, default=1000)
+    p.add_argument("--eval-seed", type=int, default=900_000_000)
+    p.add_argument("--threads", type=int, default=2, help="torch threads (results depend on it)")
+    p.add_argument("--output", required=True)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+
+    record_file = ROOT / "docs/data/baselines/robust-grape_ghz3.json"
+    schedule = json.loads(record_file.read_text())["controls_of_best"]
+    obs_ops = torch.stack([pauli(s.strip()) for s in OBSERVABLES[a.observables].split(",")])
+    policy = LinearFeedback(schedule, obs_ops.shape[0])
+    opt = torch.optim.Adam(policy.parameters(), lr=a.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, a.iterations)
+    gen = torch.Generator().manual_seed(a.seed)
+    val = perturbations(1000, torch.Generator().manual_seed(a.seed + 10_000))
+
+    curve = []
+    t0, c0 = time.perf_counter(), time.process_time()
+    for it in range(a.iterations + 1):
+        if it % 100 == 0 or it == a.iterations:
+            with torch.no_grad():
+                f = fidelities(policy, obs_ops, val)
+            point = {"iteration": it, "trajectories": it * a.batch, "validation_fidelity": f.mean().item(),
+                     "wall_s": time.perf_counter() - t0}
+            curve.append(point)
+            print(json.dumps(point), flush=True)
+        if it == a.iterations:
+            break
+        loss = (1 - fidelities(policy, obs_ops, perturbations(a.batch, gen))).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+
+    record = {
+        "kind": "ghz3_feedback_bound",
+        "what": "causal linear feedback on robust GRAPE's sequence, trained by backprop through a PyTorch copy "
+                "of the ghz3 dynamics (model-based, privileged), evaluated through robust_qrl.make('ghz3')",
+        "observables": OBSERVABLES[a.observables],
+        "schedule": "controls_of_best of docs/data/baselines/robust-grape_ghz3.json",
+        "iterations": a.iterations,
+        "batch": a.batch,
+        "lr": a.lr,
+        "seed": a.seed,
+        "threads": a.threads,
+        "parameters": sum(x.numel() for x in policy.parameters()),
+        "train_wall_s": wall,
+        "train_cpu_s": cpu,
+        "curve": curve,
+        "eval_first_seed": a.eval_seed,
+        "eval": evaluate(policy, OBSERVABLES[a.observables], a.eval_episodes, a.eval_seed),
+        "versions": {"torch": torch.__version__, "numpy": np.__version__},
+    }
+    Path(a.output).write_text(json.dumps(record, indent=2, default=float) + "\n")
+    print(json.dumps(record["eval"], default=float))
+    if not math.isfinite(record["eval"]["feedback"]["mean"]):
+        raise SystemExit("non-finite fidelity")
+
+
+if __name__ == "__main__":
+    main()
