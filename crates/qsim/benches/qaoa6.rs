@@ -1,7 +1,8 @@
-//! Hot paths of the 6-qubit QAOA environment (paper Section IV.C), against the NumPy
-//! reference `../shared/reference/qaoa6_env_step_bench.py` (beside the workspace) (567 us/step at d = 0.01).
+//! Hot paths of the 6-qubit QAOA environment (paper Section IV.C). The ratio against the
+//! NumPy reference `../shared/reference/qaoa6_env_step_bench.py` (beside the workspace) is
+//! measured in one process by the workspace's `cargo bench --bench side_by_side -- env`.
 //!
-//! `cargo bench -p qsim --bench qaoa6 -- --warm-up-time 1 --measurement-time 3`
+//! `RAYON_NUM_THREADS=1 cargo bench -p qsim --bench qaoa6 -- --warm-up-time 1 --measurement-time 3`
 
 // criterion_group! generates an undocumented `pub fn`.
 #![allow(missing_docs)]
@@ -161,8 +162,7 @@ fn bench(c: &mut Criterion) {
         };
         println!(
             "qaoa6 amortised ({name}): {per_step:.2} us/step wall, {cpu} us/step thread CPU \
-             (d = {DELTA}, p = {P}; NumPy reference 567 us/step -> {:.1}x wall) [checksum {sink:.3}]",
-            567.0 / per_step
+             (d = {DELTA}, p = {P}) [checksum {sink:.3}]"
         );
     }
 }
