@@ -27,16 +27,20 @@ import argparse
 import json
 import math
 import time
+import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+import robust_qrl
+
 ROOT = Path(__file__).resolve().parents[2]
 DT = torch.complex128
-T, D, DIM = 18, 0.05, 8
+DIM = 8
 OBSERVABLES = {
-    "five": "Z1 Z2, Z2 Z3, X1 X2 X3, Y1, Z1",
+    "five": None,  # the preset's own
     "stabilisers": "Z1 Z2, Z2 Z3, Z1 Z3, X1 X2 X3, X1 Y2 Y3, Y1 X2 Y3, Y1 Y2 X3, Y1, Z1",
 }
 PAULI = {
@@ -58,7 +62,8 @@ def pauli(sparse: str) -> torch.Tensor:
     return m
 
 
-# The controls of presets/ghz3.toml, applied in turn.
+# The controls of presets/ghz3.toml, applied in turn, written out (the Python package has no
+# Pauli-sum parser); tests/test_feedback_bound.py checks them against the environment.
 CONTROLS = torch.stack(
     [
         -pauli("Z1 Z2") - pauli("Z2 Z3"),
@@ -66,8 +71,41 @@ CONTROLS = torch.stack(
         0.5 * pauli("Y1 Y2") + 0.25 * pauli("Z3"),
     ]
 )
-TARGET = torch.zeros(DIM, dtype=DT)
-TARGET[0] = TARGET[7] = 2**-0.5
+
+
+@dataclass
+class Problem:
+    """What the copy takes from the environment's resolved configuration."""
+
+    horizon: int
+    delta: float
+    low: float
+    high: float
+    target: torch.Tensor
+    observables: list[str]
+    obs_ops: torch.Tensor
+
+    @classmethod
+    def of(cls, env: robust_qrl.RobustQrlEnv) -> "Problem":
+        spec = env.problem
+        cfg = tomllib.loads(spec["config_toml"])["env"]
+        target = torch.tensor([complex(re, im) for re, im in cfg["target"]], dtype=DT)
+        return cls(
+            horizon=spec["horizon"],
+            delta=cfg["delta"],
+            low=spec["action_low"][0],
+            high=spec["action_high"][0],
+            target=target / torch.linalg.vector_norm(target),
+            observables=spec["observables"],
+            obs_ops=torch.stack([pauli(o) for o in spec["observables"]]),
+        )
+
+
+def make_env(observables: str, **settings) -> robust_qrl.RobustQrlEnv:
+    """Preset ghz3 observing `observables` (a key of OBSERVABLES)."""
+    if OBSERVABLES[observables] is not None:
+        settings["observables"] = OBSERVABLES[observables]
+    return robust_qrl.make("ghz3", **settings)
 
 
 def perturbations(n: int, gen: torch.Generator) -> torch.Tensor:
@@ -80,55 +118,50 @@ def perturbations(n: int, gen: torch.Generator) -> torch.Tensor:
 
 
 class LinearFeedback(torch.nn.Module):
-    """`a_t = clip(c_t + b_t + W_t . (o_1, ..., o_{t-1}), -2, 2)`; zero weights play `c`."""
+    """`a_t = clip(c_t + b_t + W_t . (o_1, ..., o_{t-1}), low, high)`; zero weights play `c`."""
 
-    def __init__(self, schedule: list[float], m: int):
+    def __init__(self, schedule: list[float], problem: Problem):
         super().__init__()
+        m, horizon = problem.obs_ops.shape[0], problem.horizon
+        self.low, self.high = problem.low, problem.high
         self.schedule = torch.tensor(schedule, dtype=torch.float64)
-        self.bias = torch.nn.Parameter(torch.zeros(T, dtype=torch.float64))
+        self.bias = torch.nn.Parameter(torch.zeros(horizon, dtype=torch.float64))
         self.weights = torch.nn.ParameterList(
-            [torch.nn.Parameter(torch.zeros(m * t, dtype=torch.float64)) for t in range(T)]
+            [torch.nn.Parameter(torch.zeros(m * t, dtype=torch.float64)) for t in range(horizon)]
         )
 
     def forward(self, t: int, history: torch.Tensor) -> torch.Tensor:
         """`history`: (n, m t), the observations so far, oldest first."""
         a = self.schedule[t] + self.bias[t] + history @ self.weights[t]
-        return torch.clamp(a, -2.0, 2.0)
+        return torch.clamp(a, self.low, self.high)
 
 
-def rollout(policy: LinearFeedback, obs_ops: torch.Tensor, pert: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def rollout(policy: LinearFeedback, problem: Problem, pert: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Final fidelities (n,) and the observations after every step (n, m T), oldest first."""
     n = pert.shape[0]
-    h = CONTROLS[None] + D * pert
+    h = CONTROLS[None] + problem.delta * pert
     psi = torch.zeros(n, DIM, dtype=DT)
     psi[:, 0] = 1
     history = torch.zeros(n, 0, dtype=torch.float64)
-    for t in range(T):
+    for t in range(problem.horizon):
         a = policy(t, history)
-        u = torch.linalg.matrix_exp(-1j * a[:, None, None].to(DT) * h[:, t % 3])
+        u = torch.linalg.matrix_exp(-1j * a[:, None, None].to(DT) * h[:, t % len(CONTROLS)])
         psi = torch.einsum("nij,nj->ni", u, psi)
-        o = torch.einsum("ni,kij,nj->nk", psi.conj(), obs_ops, psi).real
+        o = torch.einsum("ni,kij,nj->nk", psi.conj(), problem.obs_ops, psi).real
         # The environment hands the agent float32 observations.
         history = torch.cat([history, o.float().double()], 1)
-    return (psi @ TARGET.conj()).abs() ** 2, history
+    return (psi @ problem.target.conj()).abs() ** 2, history
 
 
-def fidelities(policy: LinearFeedback, obs_ops: torch.Tensor, pert: torch.Tensor) -> torch.Tensor:
-    return rollout(policy, obs_ops, pert)[0]
-
-
-def evaluate(policy: LinearFeedback, observables: str, episodes: int, first_seed: int) -> dict:
-    """The learned law and robust GRAPE's sequence alone through robust_qrl, same episodes."""
-    import robust_qrl
-
-    env = robust_qrl.make("ghz3", observables=observables)
+def evaluate(policy: LinearFeedback, env: robust_qrl.RobustQrlEnv, episodes: int, first_seed: int) -> dict:
+    """The learned law and robust GRAPE's sequence alone through the environment, same episodes."""
     out = {}
     for name, feedback in [("feedback", True), ("robust_grape", False)]:
         scores = []
         for k in range(episodes):
             obs, _ = env.reset(seed=first_seed + k)
             history = torch.zeros(1, 0, dtype=torch.float64)
-            for t in range(T):
+            for t in range(env.horizon):
                 with torch.no_grad():
                     a = policy(t, history) if feedback else policy.schedule[t : t + 1]
                 obs, _, terminated, truncated, info = env.step(np.array([a.item()], np.float32))
@@ -155,10 +188,11 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
 
+    env = make_env(a.observables)
+    problem = Problem.of(env)
     record_file = ROOT / "docs/data/baselines/robust-grape_ghz3.json"
     schedule = json.loads(record_file.read_text())["controls_of_best"]
-    obs_ops = torch.stack([pauli(s.strip()) for s in OBSERVABLES[a.observables].split(",")])
-    policy = LinearFeedback(schedule, obs_ops.shape[0])
+    policy = LinearFeedback(schedule, problem)
     opt = torch.optim.Adam(policy.parameters(), lr=a.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, a.iterations)
     gen = torch.Generator().manual_seed(a.seed)
@@ -169,14 +203,14 @@ def main() -> None:
     for it in range(a.iterations + 1):
         if it % 100 == 0 or it == a.iterations:
             with torch.no_grad():
-                f = fidelities(policy, obs_ops, val)
+                f = rollout(policy, problem, val)[0]
             point = {"iteration": it, "trajectories": it * a.batch, "validation_fidelity": f.mean().item(),
                      "wall_s": time.perf_counter() - t0}
             curve.append(point)
             print(json.dumps(point), flush=True)
         if it == a.iterations:
             break
-        loss = (1 - fidelities(policy, obs_ops, perturbations(a.batch, gen))).mean()
+        loss = (1 - rollout(policy, problem, perturbations(a.batch, gen))[0]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -187,7 +221,7 @@ def main() -> None:
         "kind": "ghz3_feedback_bound",
         "what": "causal linear feedback on robust GRAPE's sequence, trained by backprop through a PyTorch copy "
                 "of the ghz3 dynamics (model-based, privileged), evaluated through robust_qrl.make('ghz3')",
-        "observables": OBSERVABLES[a.observables],
+        "observables": ", ".join(problem.observables),
         "schedule": "controls_of_best of docs/data/baselines/robust-grape_ghz3.json",
         "iterations": a.iterations,
         "batch": a.batch,
@@ -199,7 +233,7 @@ def main() -> None:
         "train_cpu_s": cpu,
         "curve": curve,
         "eval_first_seed": a.eval_seed,
-        "eval": evaluate(policy, OBSERVABLES[a.observables], a.eval_episodes, a.eval_seed),
+        "eval": evaluate(policy, env, a.eval_episodes, a.eval_seed),
         "versions": {"torch": torch.__version__, "numpy": np.__version__},
     }
     Path(a.output).write_text(json.dumps(record, indent=2, default=float) + "\n")

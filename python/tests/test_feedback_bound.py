@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import robust_qrl
 from conftest import require
 
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "ghz3_feedback_bound.py"
@@ -22,6 +22,8 @@ def load_script():
     require("torch", "QRL_REQUIRE_SB3")
     spec = importlib.util.spec_from_file_location("ghz3_feedback_bound", SCRIPT)
     module = importlib.util.module_from_spec(spec)
+    # Registered first, as the import system does: its dataclass looks itself up there.
+    sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
 
@@ -31,13 +33,13 @@ def test_torch_copy_matches_the_environment_at_zero_perturbation(observables):
     fb = load_script()
     import torch
 
+    env = fb.make_env(observables, delta=0.0)
+    problem = fb.Problem.of(env)
     rng = np.random.default_rng(7)
-    durations = rng.uniform(-2, 2, fb.T).tolist()
-    ops = torch.stack([fb.pauli(s.strip()) for s in fb.OBSERVABLES[observables].split(",")])
-    policy = fb.LinearFeedback(durations, ops.shape[0])  # zero weights: plays the durations
-    fid, history = fb.rollout(policy, ops, torch.zeros(1, 3, fb.DIM, fb.DIM, dtype=fb.DT))
+    durations = rng.uniform(-2, 2, problem.horizon).tolist()
+    policy = fb.LinearFeedback(durations, problem)  # zero weights: plays the durations
+    fid, history = fb.rollout(policy, problem, torch.zeros(1, 3, fb.DIM, fb.DIM, dtype=fb.DT))
 
-    env = robust_qrl.make("ghz3", delta=0.0, observables=fb.OBSERVABLES[observables])
     env.reset(seed=3)
     seen = []
     for a in durations:
