@@ -17,13 +17,17 @@ numbers are those of our environment, not of the PyTorch copy.
     python python/examples/ghz3_feedback_bound.py --iterations 3000 --output FILE.json
 
 `--observables stabilisers` observes all seven GHZ stabilisers and `Y1, Z1` instead of the
-preset's five coordinates (`Z1 Z2, Z2 Z3, X1 X2 X3, Y1, Z1`), to see what richer
-observables add; the environment is then made with the same `observables` setting.
+preset's five coordinates (`Z1 Z2, Z2 Z3, X1 X2 X3, Y1, Z1`), and `--observables all` all
+63 Pauli expectations (the whole state), to see what richer observables add; the environment
+is then made with the same `observables` setting.
+`--law mlp` adds a small tanh network of the same history to the linear law, to see what
+a nonlinear law adds; `--propagator eigh` trains faster with the same map and gradients.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import time
@@ -42,6 +46,12 @@ DIM = 8
 OBSERVABLES = {
     "five": None,  # the preset's own
     "stabilisers": "Z1 Z2, Z2 Z3, Z1 Z3, X1 X2 X3, X1 Y2 Y3, Y1 X2 Y3, Y1 Y2 X3, Y1, Z1",
+    # All 63 non-identity Pauli strings: the whole state after every step.
+    "all": ", ".join(
+        " ".join(f"{p}{q + 1}" for q, p in enumerate(ps) if p != "I")
+        for ps in itertools.product("IXYZ", repeat=3)
+        if set(ps) != {"I"}
+    ),
 }
 PAULI = {
     "I": torch.eye(2, dtype=DT),
@@ -130,23 +140,71 @@ class LinearFeedback(torch.nn.Module):
             [torch.nn.Parameter(torch.zeros(m * t, dtype=torch.float64)) for t in range(horizon)]
         )
 
+    def unclipped(self, t: int, history: torch.Tensor) -> torch.Tensor:
+        """The law before clipping; `history`: (n, m t), the observations so far, oldest first."""
+        return self.schedule[t] + self.bias[t] + history @ self.weights[t]
+
     def forward(self, t: int, history: torch.Tensor) -> torch.Tensor:
-        """`history`: (n, m t), the observations so far, oldest first."""
-        a = self.schedule[t] + self.bias[t] + history @ self.weights[t]
-        return torch.clamp(a, self.low, self.high)
+        """The duration of step `t + 1`, clipped to the bounds."""
+        return torch.clamp(self.unclipped(t, history), self.low, self.high)
 
 
-def rollout(policy: LinearFeedback, problem: Problem, pert: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Final fidelities (n,) and the observations after every step (n, m T), oldest first."""
+class MlpFeedback(LinearFeedback):
+    """The linear law plus a small tanh network of the whole history so far.
+
+    The network sees the history zero-padded to the horizon and the step as a one-hot
+    vector; its last layer starts at zero, so training starts from robust GRAPE's sequence
+    as the linear law does. It asks whether a nonlinear law of the same observations gets
+    further than the linear one.
+    """
+
+    def __init__(self, schedule: list[float], problem: Problem, hidden: int, depth: int):
+        super().__init__(schedule, problem)
+        m, horizon = problem.obs_ops.shape[0], problem.horizon
+        self.width = m * horizon
+        layers: list[torch.nn.Module] = []
+        width = self.width + horizon
+        for _ in range(depth):
+            layers += [torch.nn.Linear(width, hidden, dtype=torch.float64), torch.nn.Tanh()]
+            width = hidden
+        last = torch.nn.Linear(width, 1, dtype=torch.float64)
+        torch.nn.init.zeros_(last.weight)
+        torch.nn.init.zeros_(last.bias)
+        self.net = torch.nn.Sequential(*layers, last)
+
+    def unclipped(self, t: int, history: torch.Tensor) -> torch.Tensor:
+        x = torch.zeros(history.shape[0], self.width + self.schedule.numel(), dtype=torch.float64)
+        x[:, : history.shape[1]] = history
+        x[:, self.width + t] = 1
+        return super().unclipped(t, history) + self.net(x)[:, 0]
+
+
+def rollout(
+    policy: LinearFeedback, problem: Problem, pert: torch.Tensor, propagator: str = "expm"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Final fidelities (n,) and the observations after every step (n, m T), oldest first.
+
+    `propagator`: `"expm"` differentiates `matrix_exp(-i a H)`; `"eigh"` diagonalises the
+    perturbed controls once per batch (they do not depend on the law) and applies
+    `V exp(-i a lambda) V^dagger`, the same map and the same gradient in `a`, faster.
+    """
     n = pert.shape[0]
     h = CONTROLS[None] + problem.delta * pert
+    if propagator == "eigh":
+        with torch.no_grad():
+            lam, vec = torch.linalg.eigh(h)
     psi = torch.zeros(n, DIM, dtype=DT)
     psi[:, 0] = 1
     history = torch.zeros(n, 0, dtype=torch.float64)
     for t in range(problem.horizon):
         a = policy(t, history)
-        u = torch.linalg.matrix_exp(-1j * a[:, None, None].to(DT) * h[:, t % len(CONTROLS)])
-        psi = torch.einsum("nij,nj->ni", u, psi)
+        k = t % len(CONTROLS)
+        if propagator == "eigh":
+            c = torch.einsum("nji,nj->ni", vec[:, k].conj(), psi) * torch.exp(-1j * (a[:, None] * lam[:, k]))
+            psi = torch.einsum("nij,nj->ni", vec[:, k], c)
+        else:
+            u = torch.linalg.matrix_exp(-1j * a[:, None, None].to(DT) * h[:, k])
+            psi = torch.einsum("nij,nj->ni", u, psi)
         o = torch.einsum("ni,kij,nj->nk", psi.conj(), problem.obs_ops, psi).real
         # The environment hands the agent float32 observations.
         history = torch.cat([history, o.float().double()], 1)
@@ -183,6 +241,10 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=1000)
     p.add_argument("--eval-seed", type=int, default=900_000_000)
     p.add_argument("--threads", type=int, default=2, help="torch threads (results depend on it)")
+    p.add_argument("--law", choices=["linear", "mlp"], default="linear")
+    p.add_argument("--hidden", type=int, default=64, help="width of the mlp law's layers")
+    p.add_argument("--depth", type=int, default=2, help="hidden layers of the mlp law")
+    p.add_argument("--propagator", choices=["expm", "eigh"], default="expm", help="see rollout()")
     p.add_argument("--output", required=True)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -192,7 +254,10 @@ def main() -> None:
     problem = Problem.of(env)
     record_file = ROOT / "docs/data/baselines/robust-grape_ghz3.json"
     schedule = json.loads(record_file.read_text())["controls_of_best"]
-    policy = LinearFeedback(schedule, problem)
+    if a.law == "mlp":
+        policy = MlpFeedback(schedule, problem, a.hidden, a.depth)
+    else:
+        policy = LinearFeedback(schedule, problem)
     opt = torch.optim.Adam(policy.parameters(), lr=a.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, a.iterations)
     gen = torch.Generator().manual_seed(a.seed)
@@ -203,14 +268,14 @@ def main() -> None:
     for it in range(a.iterations + 1):
         if it % 100 == 0 or it == a.iterations:
             with torch.no_grad():
-                f = rollout(policy, problem, val)[0]
+                f = rollout(policy, problem, val, a.propagator)[0]
             point = {"iteration": it, "trajectories": it * a.batch, "validation_fidelity": f.mean().item(),
                      "wall_s": time.perf_counter() - t0}
             curve.append(point)
             print(json.dumps(point), flush=True)
         if it == a.iterations:
             break
-        loss = (1 - rollout(policy, problem, perturbations(a.batch, gen))[0]).mean()
+        loss = (1 - rollout(policy, problem, perturbations(a.batch, gen), a.propagator)[0]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -228,6 +293,8 @@ def main() -> None:
         "lr": a.lr,
         "seed": a.seed,
         "threads": a.threads,
+        "law": a.law if a.law == "linear" else f"mlp, {a.depth} tanh layers of {a.hidden}",
+        "propagator": a.propagator,
         "parameters": sum(x.numel() for x in policy.parameters()),
         "train_wall_s": wall,
         "train_cpu_s": cpu,
