@@ -21,7 +21,9 @@ preset's five coordinates (`Z1 Z2, Z2 Z3, X1 X2 X3, Y1, Z1`), and `--observables
 63 Pauli expectations (the whole state), to see what richer observables add; the environment
 is then made with the same `observables` setting.
 `--law mlp` adds a small tanh network of the same history to the linear law, to see what
-a nonlinear law adds; `--propagator eigh` trains faster with the same map and gradients.
+a nonlinear law adds; `--propagator eigh` trains faster with the same map and gradients;
+`--steps 27 --schedule docs/data/baselines/robust-grape_ghz3_steps27.json` asks the same of
+a longer horizon.
 """
 
 from __future__ import annotations
@@ -245,15 +247,24 @@ def main() -> None:
     p.add_argument("--hidden", type=int, default=64, help="width of the mlp law's layers")
     p.add_argument("--depth", type=int, default=2, help="hidden layers of the mlp law")
     p.add_argument("--propagator", choices=["expm", "eigh"], default="expm", help="see rollout()")
+    p.add_argument("--steps", type=int, help="horizon instead of the preset's (env.steps)")
+    p.add_argument(
+        "--schedule",
+        default="docs/data/baselines/robust-grape_ghz3.json",
+        help="record whose controls_of_best the law starts from (relative to the repository)",
+    )
     p.add_argument("--output", required=True)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
 
-    env = make_env(a.observables)
+    # The preset's agent batches whole episodes: its history must hold the horizon.
+    horizon = {} if a.steps is None else {"steps": a.steps, "agent.history_len": a.steps}
+    env = make_env(a.observables, **horizon)
     problem = Problem.of(env)
-    record_file = ROOT / "docs/data/baselines/robust-grape_ghz3.json"
-    schedule = json.loads(record_file.read_text())["controls_of_best"]
+    schedule = json.loads((ROOT / a.schedule).read_text())["controls_of_best"]
+    if len(schedule) != problem.horizon:
+        raise SystemExit(f"--schedule has {len(schedule)} durations, the horizon is {problem.horizon}")
     if a.law == "mlp":
         policy = MlpFeedback(schedule, problem, a.hidden, a.depth)
     else:
@@ -284,10 +295,11 @@ def main() -> None:
 
     record = {
         "kind": "ghz3_feedback_bound",
-        "what": "causal linear feedback on robust GRAPE's sequence, trained by backprop through a PyTorch copy "
-                "of the ghz3 dynamics (model-based, privileged), evaluated through robust_qrl.make('ghz3')",
+        "what": "causal feedback (see law) on robust GRAPE's sequence, trained by backprop through a PyTorch "
+                "copy of the ghz3 dynamics (model-based, privileged), evaluated through robust_qrl.make('ghz3')",
         "observables": ", ".join(problem.observables),
-        "schedule": "controls_of_best of docs/data/baselines/robust-grape_ghz3.json",
+        "schedule": f"controls_of_best of {a.schedule}",
+        "horizon": problem.horizon,
         "iterations": a.iterations,
         "batch": a.batch,
         "lr": a.lr,
