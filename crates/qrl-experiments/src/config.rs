@@ -118,7 +118,8 @@ pub struct EnvSection {
     pub target: Option<StateField>,
     /// (`custom`) Instead of a target, an energy task's cost `H_C` as a Pauli sum: the reward
     /// is the drop of the observed energy (the observables' cost coefficients as weights),
-    /// the metric the approximation ratio `1 - (E - E_min)/(E_max - E_min)`.
+    /// the metric the approximation ratio `1 - (E - E_min)/(E_max - E_min)`. Beside a
+    /// target, the cost gives the reward and the target the metric (the fidelity).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cost: Option<String>,
     /// Seed of the QAOA instance weights `w_jk ~ U(0,1)`.
@@ -610,10 +611,16 @@ impl ExperimentConfig {
         if let Err(td3::Td3Error::EpisodeTooLong { len, history_len }) =
             agent.check_episode_len(spec.horizon)
         {
+            // A custom problem's horizon is its `steps`; the paper presets' is `2p`.
+            let (field, what) = if self.env.preset == EnvPreset::Custom {
+                ("env.steps", "env.steps")
+            } else {
+                ("env.p", "2p")
+            };
             return Err(ExperimentError::invalid(
-                "env.p",
+                field,
                 format!(
-                    "trajectories of {len} steps (2p) do not fit agent.history_len = {history_len}, which agent.batching = \"episodes\" needs: lower env.p, raise agent.history_len, or use agent.batching = \"windows\""
+                    "trajectories of {len} steps ({what}) do not fit agent.history_len = {history_len}, which agent.batching = \"episodes\" needs: lower {field}, raise agent.history_len, or use agent.batching = \"windows\""
                 ),
             ));
         }
@@ -782,6 +789,19 @@ mod tests {
                 .to_string();
             assert!(e.contains(&format!("train.{key}")), "{e}");
         }
+    }
+
+    #[test]
+    fn a_horizon_beyond_the_history_names_the_field_that_sets_it() {
+        let e = crate::presets::load_with("ghz3", &["env.steps=27"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("env.steps") && e.contains("27 steps"), "{e}");
+        assert!(!e.contains("env.p"), "{e}");
+        let e = crate::presets::load_with("qaoa6_quick", &["env.p=20"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("env.p") && e.contains("(2p)"), "{e}");
     }
 
     #[test]

@@ -19,7 +19,12 @@
 //! Instead of `target`, `cost = "PAULI SUM"` makes an energy task: the observables default
 //! to the cost's terms, the reward is `sigma (E_obs(t) - E_obs(t+1))` with `E_obs` the
 //! observed part of the cost (each observable weighted by its coefficient in the cost), and
-//! the privileged metric is the approximation ratio. Everything the paper's presets offer
+//! the privileged metric is the approximation ratio. With both `target` and `cost`, the
+//! reward is the cost's and the metric the fidelity to the target: a reward the experiment
+//! can measure that tracks the fidelity, such as a stabiliser witness
+//! (`cost = "-1 Z1 Z2 - 1 Z2 Z3 - 1 X1 X2 X3"` for GHZ, whose fidelity is at least
+//! `1 - (3 + E)/2`), where the default reward, the drop of the distance to the target's
+//! observed coordinates, is a coarser stand-in. Everything the paper's presets offer
 //! applies on top (noise masks, shots, goal conditioning, bounds, spreads of `d`, residual
 //! offsets), through the same keys.
 //!
@@ -104,8 +109,9 @@ fn state(key: &str, field: &StateField, n: usize) -> Result<qenv::StateSpec> {
 /// # Errors
 /// [`ExperimentError::InvalidValue`] naming the key and the reason: a missing key, a label
 /// of the wrong length, a Pauli index above `env.n_qubits`, an empty control list,
-/// `steps = 0`, a target of the wrong dimension, an unknown state label, both or neither of
-/// `target` and `cost`, more qubits than the documented maximum.
+/// `steps = 0`, a target of the wrong dimension, an unknown state label, neither `target`
+/// nor `cost`, a cost none of whose terms is observed, more qubits than the documented
+/// maximum.
 pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
     let n = section
         .n_qubits
@@ -156,20 +162,18 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
         Some(spec) => Some(crate::envs::observable_list(spec)?),
         None => None,
     };
-    let (target, cost, observables, reward) = match (&section.target, &section.cost) {
-        (Some(_), Some(_)) => {
-            return Err(invalid(
-                "env.cost",
-                "give env.target (state transfer) or env.cost (an energy task), not both",
-            ));
-        }
-        (None, None) => {
-            return Err(invalid(
-                "env.target",
-                "a custom problem needs env.target (state transfer) or env.cost (an energy task)",
-            ));
-        }
-        (Some(t), None) => {
+    if section.target.is_none() && section.cost.is_none() {
+        return Err(invalid(
+            "env.target",
+            "a custom problem needs env.target (state transfer) or env.cost (an energy task)",
+        ));
+    }
+    let target = match &section.target {
+        Some(t) => Some(state("env.target", t, n)?),
+        None => None,
+    };
+    let (cost, observables, reward) = match &section.cost {
+        None => {
             let observables = explicit.ok_or_else(|| {
                 invalid(
                     "env.observables",
@@ -177,13 +181,12 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
                 )
             })?;
             (
-                Some(state("env.target", t, n)?),
                 None,
                 observables,
                 qenv::RewardParams::StateTransfer { sigma },
             )
         }
-        (None, Some(text)) => {
+        Some(text) => {
             let (sum, spec) = pauli_sum("env.cost", text, n)?;
             // The non-identity terms are what can be observed.
             let terms: Vec<&qsim::PauliTerm> = sum
@@ -212,8 +215,13 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
                         .sum(),
                 );
             }
+            if weights.iter().all(|&w| w == 0.0) {
+                return Err(invalid(
+                    "env.observables",
+                    "observe none of env.cost's terms: the reward would be zero",
+                ));
+            }
             (
-                None,
                 Some(spec),
                 observables,
                 qenv::RewardParams::ObservedEnergy { sigma, weights },

@@ -289,7 +289,9 @@ pub fn env_config(section: &EnvSection) -> Result<qenv::EnvConfig> {
 pub fn metric_name(section: &EnvSection) -> &'static str {
     match section.preset {
         EnvPreset::Qaoa => "approximation ratio",
-        EnvPreset::Custom if section.cost.is_some() => "approximation ratio",
+        EnvPreset::Custom if section.cost.is_some() && section.target.is_none() => {
+            "approximation ratio"
+        }
         _ => "fidelity",
     }
 }

@@ -10,14 +10,13 @@ fn close(a: f64, b: f64, tol: f64, what: &str) {
     assert!((a - b).abs() <= tol, "{what}: {a} vs {b}");
 }
 
-#[test]
-fn the_ghz_problem_rolls_out_as_numpy_computes_it() {
-    let set = ["env.delta=0".to_owned(), "env.steps=9".to_owned()];
-    let config = presets::load("ghz3", &set).unwrap();
-    let actions = [0.3, 0.5, 0.1, 0.2, -0.4, 0.1, 0.3, 0.2, -1.7];
-    let r = rollout::rollout(&config, &actions, 7, false).unwrap();
-    // From custom_rollout.py ("ghz3").
-    let observations = [
+const GHZ_ACTIONS: [f64; 9] = [0.3, 0.5, 0.1, 0.2, -0.4, 0.1, 0.3, 0.2, -1.7];
+/// From custom_rollout.py ("ghz3"): the fidelity after `GHZ_ACTIONS` at d = 0, 9 steps.
+const GHZ_FIDELITY: f64 = 0.23624170985000767;
+
+/// From custom_rollout.py ("ghz3"): the observations after each of `GHZ_ACTIONS`.
+fn ghz_observations() -> [[f64; 5]; 9] {
+    [
         [1.0, 1.0, 0.0, 0.0, 1.0],
         [
             0.29192658172642894,
@@ -75,7 +74,15 @@ fn the_ghz_problem_rolls_out_as_numpy_computes_it() {
             0.34840015833093463,
             -0.08343760887457097,
         ],
-    ];
+    ]
+}
+
+#[test]
+fn the_ghz_problem_rolls_out_as_numpy_computes_it() {
+    let set = ["env.delta=0".to_owned(), "env.steps=9".to_owned()];
+    let config = presets::load("ghz3", &set).unwrap();
+    let r = rollout::rollout(&config, &GHZ_ACTIONS, 7, false).unwrap();
+    let observations = ghz_observations();
     let rewards = [
         0.0,
         -1.1151940119400954,
@@ -105,12 +112,51 @@ fn the_ghz_problem_rolls_out_as_numpy_computes_it() {
     }
     close(
         r.final_metrics.fidelity.unwrap(),
-        0.23624170985000767,
+        GHZ_FIDELITY,
         1e-12,
         "fidelity",
     );
     assert_eq!(r.final_metrics.energy, None);
     assert_eq!(r.shots, 0);
+}
+
+#[test]
+fn a_cost_beside_the_target_gives_the_reward_and_the_target_the_metric() {
+    // The GHZ stabiliser witness as the reward: E = -(<Z1 Z2> + <Z2 Z3> + <X1 X2 X3>).
+    let set = [
+        "env.delta=0".to_owned(),
+        "env.steps=9".to_owned(),
+        "env.cost=\"-1 Z1 Z2 - 1 Z2 Z3 - 1 X1 X2 X3\"".to_owned(),
+    ];
+    let config = presets::load("ghz3", &set).unwrap();
+    let r = rollout::rollout(&config, &GHZ_ACTIONS, 7, false).unwrap();
+    // The reference: NumPy's observations (the test above) through the formula
+    // r_t = sigma (E_obs(t) - E_obs(t + 1)), sigma = 3.5 (the preset's), E_obs(1) = -2 on
+    // |000>.
+    let energy = |o: &[f64; 5]| -(o[0] + o[1] + o[2]);
+    let observations = ghz_observations();
+    let mut before = -2.0;
+    for (t, (g, o)) in r.rewards.iter().zip(&observations).enumerate() {
+        close(
+            *g,
+            3.5 * (before - energy(o)),
+            1e-12,
+            &format!("reward {}", t + 1),
+        );
+        before = energy(o);
+    }
+    close(
+        r.final_metrics.fidelity.unwrap(),
+        GHZ_FIDELITY,
+        1e-12,
+        "fidelity",
+    );
+    close(r.final_metrics.energy.unwrap(), before, 1e-12, "energy");
+    assert_eq!(
+        qrl_experiments::envs::metric_name(&config.env),
+        "fidelity",
+        "the target's fidelity stays the headline metric"
+    );
 }
 
 #[test]
@@ -293,7 +339,10 @@ fn bad_custom_problems_name_the_key_and_the_reason() {
             &["env.target", "normalised"],
         ),
         (&["env.n_qubits=40"], &["env.n_qubits", "1..=26"]),
-        (&["env.cost=\"Z1 Z2\""], &["env.cost", "not both"]),
+        (
+            &["env.cost=\"X1 - Y2\""],
+            &["env.observables", "none of env.cost"],
+        ),
         (&["env.p=3"], &["env.p", "env.steps"]),
         (&["env.observables=\"Z1 Z4\""], &["qubit"]),
     ] {
