@@ -46,6 +46,33 @@ def test_a_toml_file_with_a_custom_problem(tmp_path):
     assert env2.reset(seed=1)[0].tolist() == env.reset(seed=1)[0].tolist()
 
 
+def test_a_cost_beside_the_target_rewards_its_observed_energy():
+    # The GHZ stabiliser witness as the reward; the fidelity stays the metric.
+    env = robust_qrl.make("ghz3", delta=0.0, cost="-1 Z1 Z2 - 1 Z2 Z3 - 1 X1 X2 X3")
+    assert env.problem["metric"] == "fidelity"
+    obs, _ = env.reset(seed=1)
+    # sigma (E_obs(t) - E_obs(t + 1)), E_obs = -(<Z1 Z2> + <Z2 Z3> + <X1 X2 X3>), the
+    # preset's sigma = 3.5; observations are float32, rewards come from the exact values.
+    def energy(o):
+        return -float(o[0] + o[1] + o[2])
+
+    for a in [0.7, -0.4, 1.1, 0.3]:
+        after, reward, _, _, info = env.step(np.array([a], np.float32))
+        assert abs(reward - 3.5 * (energy(obs) - energy(after))) < 1e-5
+        assert info["metric"] == info["fidelity"] and "energy" in info
+        assert abs(info["energy"] - energy(after)) < 1e-6
+        obs = after
+    # Not the default reward (the drop of the distance to the target's coordinates).
+    # The first step (the ZZ couplings) leaves |000> alone; the second (the X field) does not.
+    second = []
+    witness = robust_qrl.make("ghz3", delta=0.0, cost="-1 Z1 Z2 - 1 Z2 Z3 - 1 X1 X2 X3")
+    for e in (witness, robust_qrl.make("ghz3", delta=0.0)):
+        e.reset(seed=1)
+        e.step(np.array([0.7], np.float32))
+        second.append(e.step(np.array([1.1], np.float32))[1])
+    assert abs(second[0] - second[1]) > 1e-3, second
+
+
 def test_an_episode_and_its_info():
     env = robust_qrl.make("single_qubit_quick", delta=0.1)
     obs, info = env.reset(seed=7)
