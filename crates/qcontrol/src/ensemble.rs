@@ -522,6 +522,18 @@ impl Ensemble {
         Ok(sys.props[k % n_controls].apply(t, state)?)
     }
 
+    /// Feedback support: `out = H_k psi` for member `m`, step `k`.
+    pub(crate) fn apply_hamiltonian(
+        &self,
+        m: usize,
+        k: usize,
+        psi: &StateVector,
+        out: &mut [C64],
+    ) -> Result<()> {
+        let sys = &self.systems[m];
+        Ok(sys.h[k % sys.h.len()].apply_into(psi, out)?)
+    }
+
     /// Krotov support: `<phi|H_k|psi>` for member `m`, step `k`.
     pub(crate) fn matrix_element(
         &mut self,

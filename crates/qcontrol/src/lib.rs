@@ -1,7 +1,7 @@
 //! Model-based quantum control baselines for the duration-controlled problems of Jiang
 //! et al., *Robust quantum control by reinforcement learning from partial observations*
-//! (arXiv 2206.14420): GRAPE, ensemble-robust GRAPE, Krotov, SGD and TQA-initialised
-//! QAOA. Unlike the paper's RL agent, these methods see the full state and know the model;
+//! (arXiv 2206.14420): GRAPE, ensemble-robust GRAPE, feedback GRAPE, Krotov, SGD and
+//! TQA-initialised QAOA. Unlike the paper's RL agent, these methods see the full state and know the model;
 //! they are the comparison rows of Tables 1-3, run on exactly the agent's problems.
 //!
 //! # The control problem
@@ -127,6 +127,14 @@
 //!   dynamics are deterministic, so this is the most any controller, open or closed loop,
 //!   can reach on that perturbation; `E_m[max_a J] - max_a E_m[J]` is the most feedback can
 //!   add to the robust open-loop optimum (estimated from below: L-BFGS is a local search).
+//! * **Feedback GRAPE** ([`feedback_grape`]): a causal linear feedback law
+//!   `a_t = clip(c_t + b_t + sum_{s<t} W_t[s] . o_s)` on measured Pauli expectations `o_s`
+//!   ([`LinearFeedback`]), trained by Adam on the mean figure of merit of fresh
+//!   perturbations with exact gradients back through the observations
+//!   ([`feedback_value_and_gradient`]; the formula in the module's source docs). Like
+//!   robust GRAPE it knows the model and the perturbation distribution; unlike it, it
+//!   reacts to what it measures, so it bounds from below what feedback from those
+//!   observables can add. Closed problems only.
 //! * **SGD** ([`sgd`], Zhang et al. 2019): `v ~ U(0,1)^T`,
 //!   `g = (J(a + h v) - J(a - h v)) / (2h)`, `a <- clip(a + eta g v)`, with `h = 0.01`,
 //!   `eta = 0.01`, 500 iterations by default.
@@ -170,6 +178,7 @@
 //! ```
 mod ensemble;
 mod error;
+mod feedback;
 mod grape;
 mod krotov;
 mod problem;
@@ -179,6 +188,10 @@ mod tqa;
 
 pub use ensemble::{Ensemble, Perturbation, Stats, evaluate_open_loop, sample_perturbations};
 pub use error::QcontrolError;
+pub use feedback::{
+    FeedbackGrapeConfig, FeedbackGrapeParams, FeedbackGrapeResult, LinearFeedback, ValidationPoint,
+    feedback_grape, feedback_value_and_gradient,
+};
 pub use grape::{
     GrapeConfig, GrapeParams, OptimResult, OptimStatus, clairvoyant_open_loop, grape,
     grape_ensemble,

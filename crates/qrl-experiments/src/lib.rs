@@ -46,6 +46,7 @@ pub mod diagnose;
 pub mod envs;
 pub mod error;
 pub mod eval;
+pub mod feedback;
 pub mod fsio;
 pub mod legacy;
 pub mod observers;

@@ -59,6 +59,11 @@ enum Command {
     /// the observations as the agent sees them, the rewards, the final fidelity, energy and
     /// approximation ratio, and the shots spent.
     Rollout(RolloutArgs),
+    /// Train a causal linear feedback law on the observables by exact gradients through
+    /// the model on fresh perturbations (feedback GRAPE: model-based and privileged, as
+    /// robust GRAPE is), then run it through the environment beside the sequence it
+    /// corrects, doing nothing and random durations; writes one JSON record.
+    FeedbackGrape(FeedbackGrapeArgs),
     /// Convert run directories of the earlier layout (`checkpoint.bin`, `policy.ckpt`, loop
     /// settings under `[agent]`) to the current one; the old files are kept as `*.old`.
     Upgrade(UpgradeArgs),
@@ -79,6 +84,34 @@ struct RolloutArgs {
     clip: bool,
     #[command(flatten)]
     device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct FeedbackGrapeArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// A `qrl baseline` record (JSON) whose `controls_of_best` the law corrects, e.g. robust
+    /// GRAPE's.
+    #[arg(long)]
+    schedule: PathBuf,
+    /// Adam updates.
+    #[arg(long, default_value_t = 3000)]
+    iterations: usize,
+    /// Fresh perturbations per update.
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// Adam's initial step (cosine decay to 0).
+    #[arg(long, default_value_t = 4e-3)]
+    lr: f64,
+    /// Seed of the training perturbations (the validation draws derive from it).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Validation perturbations.
+    #[arg(long, default_value_t = 1000)]
+    validation: usize,
+    /// Where to write the record (JSON).
+    #[arg(long)]
+    output: PathBuf,
 }
 
 /// The device behind the environment.
@@ -663,6 +696,36 @@ fn main() -> ExitCode {
             let actions = qrl_experiments::rollout::parse_actions(&a.actions)?;
             let report = qrl_experiments::rollout::rollout(&c, &actions, a.seed, a.clip)?;
             outln!("{}", serde_json::to_string(&report)?);
+            Ok(())
+        }),
+        Command::FeedbackGrape(a) => load_config(&a.config).and_then(|c| {
+            use qrl_experiments::feedback;
+            let opts = feedback::FeedbackOptions {
+                schedule: feedback::schedule_from_record(&a.schedule)?,
+                params: qcontrol::FeedbackGrapeParams {
+                    iterations: a.iterations,
+                    batch: a.batch,
+                    learning_rate: a.lr,
+                    seed: a.seed,
+                    validation: a.validation,
+                    ..qcontrol::FeedbackGrapeParams::default()
+                },
+            };
+            let report = feedback::run(&c, &opts)?;
+            fsio::write_atomic(&a.output, serde_json::to_string_pretty(&report)?.as_bytes())?;
+            let e = &report.eval;
+            outln!(
+                "feedback {:.4} ± {:.4}, the sequence alone {:.4} ± {:.4}, doing nothing {:.4} ({} trajectories, {} parameters, trained in {:.0} s); wrote {}",
+                e.feedback.mean,
+                e.feedback.std,
+                e.schedule.mean,
+                e.schedule.std,
+                e.do_nothing.mean,
+                e.feedback.n,
+                report.parameters,
+                report.train_wall_s,
+                a.output.display()
+            );
             Ok(())
         }),
         Command::Upgrade(a) => a.dirs.iter().try_for_each(|dir| {

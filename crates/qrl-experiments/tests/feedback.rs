@@ -1,0 +1,138 @@
+//! `qrl feedback-grape`: a short run on the GHZ problem writes a record whose evaluation
+//! went through the environment, and bad inputs name what is wrong.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn qrl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_qrl"))
+        .args(args)
+        .output()
+        .expect("qrl runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("qrl-feedback-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Robust GRAPE's 18-step sequence for the `ghz3` preset, as `qrl baseline` recorded it.
+fn robust_grape_record() -> String {
+    concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../docs/data/baselines/robust-grape_ghz3.json"
+    )
+    .to_owned()
+}
+
+const SHORT: &[&str] = &[
+    "--iterations",
+    "60",
+    "--batch",
+    "32",
+    "--validation",
+    "40",
+    "--set",
+    "eval.trajectories=40",
+];
+
+#[test]
+fn a_short_run_on_ghz3_improves_on_its_sequence_through_the_environment() {
+    let dir = tmp("ok");
+    let out = dir.join("record.json");
+    let schedule = robust_grape_record();
+    let mut args = vec![
+        "feedback-grape",
+        "--preset",
+        "ghz3",
+        "--schedule",
+        &schedule,
+        "--output",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(SHORT);
+    // A smaller first step than the default: with 60 updates Adam's first steps on all
+    // 783 parameters would cost more than the short run gains back.
+    args.push("--lr=1e-3");
+    let o = qrl(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(r["kind"], "feedback_grape");
+    assert_eq!(r["parameters"], 18 + 5 * 18 * 17 / 2);
+    let e = &r["eval"];
+    for k in ["feedback", "schedule", "do_nothing", "random"] {
+        assert_eq!(e[k]["n"], 40, "{k}");
+    }
+    // The sequence alone is played as recorded (f32 actions), through the environment.
+    let seq: Vec<f64> =
+        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&schedule).unwrap())
+            .unwrap()["controls_of_best"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+    for (a, c) in e["schedule"]["first_actions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(&seq)
+    {
+        assert!((a.as_f64().unwrap() - c).abs() < 1e-6, "{a} vs {c}");
+    }
+    // Doing nothing leaves |000>: fidelity 1/2 with GHZ.
+    assert!((e["do_nothing"]["mean"].as_f64().unwrap() - 0.5).abs() < 1e-9);
+    // Sixty updates already help, on the validation draws and on the environment's.
+    let curve = r["curve"].as_array().unwrap();
+    let first = curve[0]["value"].as_f64().unwrap();
+    let last = curve[curve.len() - 1]["value"].as_f64().unwrap();
+    assert!(last > first + 1e-3, "{first} -> {last}");
+    assert!(
+        e["feedback"]["mean"].as_f64().unwrap() > e["schedule"]["mean"].as_f64().unwrap(),
+        "{e}"
+    );
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn bad_inputs_name_what_is_wrong() {
+    let dir = tmp("bad");
+    let out = dir.join("r.json");
+    let schedule = robust_grape_record();
+    let fails = |extra: &[&str], needle: &str| {
+        let mut args = vec![
+            "feedback-grape",
+            "--preset",
+            "ghz3",
+            "--output",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(SHORT);
+        let o = qrl(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(needle),
+            "{extra:?}: {err}"
+        );
+    };
+    fails(
+        &["--schedule", &schedule, "--set", "env.steps=9"],
+        "--schedule",
+    );
+    let offset = format!("env.action_offset=[{}]", vec!["0.1"; 18].join(", "));
+    fails(
+        &["--schedule", &schedule, "--set", &offset],
+        "env.action_offset",
+    );
+    let not_a_record = dir.join("x.json");
+    std::fs::write(&not_a_record, "{\"controls\": [1.0]}").unwrap();
+    fails(
+        &["--schedule", not_a_record.to_str().unwrap()],
+        "controls_of_best",
+    );
+    fails(&["--schedule", &schedule, "--lr=-1"], "learning_rate");
+    assert!(!out.exists(), "no record is written for a refused run");
+    std::fs::remove_dir_all(dir).ok();
+}
