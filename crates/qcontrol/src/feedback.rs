@@ -29,7 +29,9 @@ use rand_chacha::rand_core::SeedableRng;
 
 use qsim::{C64, Hamiltonian, PauliString, PauliSum, StateVector};
 
-use crate::ensemble::{Ensemble, Perturbation, braket};
+use rayon::prelude::*;
+
+use crate::ensemble::{Ensemble, Perturbation, braket, sample_perturbations};
 use crate::grape::invalid;
 use crate::problem::{Bounds, ControlProblem, Objective};
 use crate::{QcontrolError, Result};
@@ -474,9 +476,59 @@ pub fn feedback_value_and_gradient(
     Ok(value)
 }
 
+/// Members per ensemble that [`feedback_grape`] evaluates in parallel. Fixed, so that the
+/// sums, and every number of a run, are the same for any thread count.
+const CHUNK: usize = 32;
+
+/// `draws` as ensembles of [`CHUNK`] members, diagonalised in parallel.
+fn ensembles(
+    problem: &ControlProblem,
+    delta: f64,
+    draws: &[Perturbation],
+) -> Result<Vec<Ensemble>> {
+    draws
+        .par_chunks(CHUNK)
+        .map(|c| Ensemble::from_perturbations(problem, delta, c))
+        .collect()
+}
+
+/// [`feedback_value_and_gradient`] over the members of all `chunks` (evaluated in
+/// parallel, summed in order).
+fn chunked_value(
+    chunks: &mut [Ensemble],
+    observables: &[PauliString],
+    law: &LinearFeedback,
+    grad: Option<&mut [f64]>,
+) -> Result<f64> {
+    let n = law.n_parameters();
+    let want_grad = grad.is_some();
+    let parts = chunks
+        .par_iter_mut()
+        .map(|e| {
+            let mut g = vec![0.0; if want_grad { n } else { 0 }];
+            let v =
+                feedback_value_and_gradient(e, observables, law, want_grad.then_some(&mut g[..]))?;
+            Ok((e.len() as f64, v, g))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let total: f64 = parts.iter().map(|(w, _, _)| w).sum();
+    if let Some(grad) = grad {
+        grad.iter_mut().for_each(|x| *x = 0.0);
+        for (w, _, g) in &parts {
+            for (x, y) in grad.iter_mut().zip(g) {
+                *x += w * y;
+            }
+        }
+        grad.iter_mut().for_each(|x| *x /= total);
+    }
+    Ok(parts.iter().map(|(w, v, _)| w * v).sum::<f64>() / total)
+}
+
 /// Trains a [`LinearFeedback`] on `schedule` (e.g. robust GRAPE's sequence) by Adam on
 /// the mean figure of merit of `batch` fresh perturbations per update (one ChaCha8 stream
 /// from `seed`), with a cosine decay of the step to 0, validating on fixed perturbations.
+/// Members are evaluated in parallel on rayon's pool, in fixed chunks: the result does
+/// not depend on the thread count.
 ///
 /// Fails as [`feedback_value_and_gradient`] does, and for a schedule of another length
 /// than the problem or outside its bounds.
@@ -490,12 +542,13 @@ pub fn feedback_grape(
     problem.check_initial_controls(schedule)?;
     let mut law = LinearFeedback::open_loop(schedule, observables.len(), problem.bounds())?;
     let (dim, k) = (problem.dim(), problem.n_controls());
-    let mut validation = Ensemble::sampled(
-        problem,
-        p.delta,
+    let draws = sample_perturbations(
+        dim,
+        k,
         p.validation,
         p.seed.wrapping_add(VALIDATION_SEED_OFFSET),
     )?;
+    let mut validation = ensembles(problem, p.delta, &draws)?;
     let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
     let n = law.n_parameters();
     let (mut grad, mut m1, mut m2) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
@@ -509,7 +562,7 @@ pub fn feedback_grape(
             curve.push(ValidationPoint {
                 iteration: it,
                 trajectories: it * p.batch,
-                value: feedback_value_and_gradient(&mut validation, observables, &law, None)?,
+                value: chunked_value(&mut validation, observables, &law, None)?,
             });
         }
         if it == p.iterations {
@@ -518,8 +571,8 @@ pub fn feedback_grape(
         let draws = (0..p.batch)
             .map(|_| Perturbation::random(dim, k, &mut rng))
             .collect::<Result<Vec<_>>>()?;
-        let mut batch = Ensemble::from_perturbations(problem, p.delta, &draws)?;
-        feedback_value_and_gradient(&mut batch, observables, &law, Some(&mut grad))?;
+        let mut batch = ensembles(problem, p.delta, &draws)?;
+        chunked_value(&mut batch, observables, &law, Some(&mut grad))?;
         // Adam, ascending; the step follows a cosine from learning_rate to 0.
         let lr = 0.5
             * p.learning_rate
@@ -619,14 +672,15 @@ mod tests {
     #[test]
     fn feedback_grape_improves_on_its_schedule_and_repeats() {
         // The 2-qubit chain at d = 0.3 from a poor sequence: a short run must lift the
-        // validation mean well above the sequence's, the same way twice.
+        // validation mean well above the sequence's, the same way on 1 and 3 threads
+        // (batches of 80 are three chunks).
         let problem = ControlProblem::spin_chain(2, 6).unwrap();
         let schedule = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5];
         let obs = [pauli("Z1 Z2", 2), pauli("X1", 2)];
         let config = FeedbackGrapeParams {
             delta: 0.3,
             iterations: 60,
-            batch: 16,
+            batch: 80,
             learning_rate: 0.05,
             seed: 4,
             validation: 50,
@@ -634,15 +688,19 @@ mod tests {
         }
         .check()
         .unwrap();
-        let r = feedback_grape(&problem, &obs, &schedule, &config).unwrap();
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| feedback_grape(&problem, &obs, &schedule, &config).unwrap())
+        };
+        let r = on(1);
         let iterations: Vec<usize> = r.curve.iter().map(|p| p.iteration).collect();
         assert_eq!(iterations, [0, 20, 40, 60]);
         let (first, last) = (r.curve[0].value, r.curve[3].value);
         assert!(last > first + 0.1, "{first} -> {last}");
-        assert_eq!(
-            feedback_grape(&problem, &obs, &schedule, &config).unwrap(),
-            r
-        );
+        assert_eq!(on(3), r);
     }
 
     #[test]

@@ -109,6 +109,10 @@ struct FeedbackGrapeArgs {
     /// Validation perturbations.
     #[arg(long, default_value_t = 1000)]
     validation: usize,
+    /// Threads for the training and the evaluation (default: every core); the numbers do
+    /// not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
     /// Where to write the record (JSON).
     #[arg(long)]
     output: PathBuf,
@@ -711,7 +715,15 @@ fn main() -> ExitCode {
                     ..qcontrol::FeedbackGrapeParams::default()
                 },
             };
-            let report = feedback::run(&c, &opts)?;
+            let threads = a
+                .threads
+                .or_else(|| std::thread::available_parallelism().ok().map(usize::from))
+                .unwrap_or(1);
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| ExperimentError::invalid("--threads", e.to_string()))?;
+            let report = pool.install(|| feedback::run(&c, &opts))?;
             fsio::write_atomic(&a.output, serde_json::to_string_pretty(&report)?.as_bytes())?;
             let e = &report.eval;
             outln!(
