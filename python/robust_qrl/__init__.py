@@ -34,6 +34,7 @@ __all__ = [
     "RobustQrlEnv",
     "RobustQrlVectorEnv",
     "GYM_NAMESPACE",
+    "feedback_grape",
     "gym_id",
     "load_policy",
     "make",
@@ -101,6 +102,48 @@ def show_config(
     ``make``; a file that ``make`` and ``qrl --config`` accept."""
     text, is_file = resolve_source(source)
     return _native.show_config(text, is_file, build_overrides(overrides, settings))
+
+
+def feedback_grape(
+    source: str | os.PathLike[str],
+    schedule: Iterable[float],
+    overrides: Iterable[str] | str | None = None,
+    *,
+    iterations: int = 3000,
+    batch: int = 256,
+    learning_rate: float = 4e-3,
+    seed: int = 1,
+    validation: int = 1000,
+    threads: int | None = None,
+    **settings: Any,
+) -> dict[str, Any]:
+    """Feedback GRAPE (``qrl feedback-grape``) on the problem of ``source`` (arguments as
+    for ``make``): a causal linear law on the observables, trained on ``schedule`` (one
+    duration per step, e.g. robust GRAPE's ``controls_of_best``) with the model's exact
+    gradients over fresh perturbations, then run through the environment beside the
+    schedule alone, doing nothing and random durations on the evaluation's perturbations.
+
+    Model-based and privileged, as robust GRAPE is: a reference for what feedback from
+    these observables can add. Returns the record ``qrl feedback-grape --output`` writes
+    (``eval``, ``curve``, ``law``, ...). ``threads``: ``None`` for every core; the numbers
+    do not depend on it. Raises ``ValueError`` with ``qrl``'s message for a bad problem,
+    setting or schedule."""
+    import json
+
+    text, is_file = resolve_source(source)
+    record = _native.feedback_grape(
+        text,
+        is_file,
+        build_overrides(overrides, settings),
+        [float(a) for a in schedule],
+        iterations,
+        batch,
+        learning_rate,
+        seed,
+        validation,
+        threads,
+    )
+    return json.loads(record)
 
 
 def gym_id(preset: str) -> str:

@@ -32,3 +32,15 @@ def policy_actions(
 ) -> list[list[float]]: ...
 def presets_list() -> list[tuple[str, str]]: ...
 def show_config(source: str, is_file: bool, overrides: list[str]) -> str: ...
+def feedback_grape(
+    source: str,
+    is_file: bool,
+    overrides: list[str],
+    schedule: list[float],
+    iterations: int,
+    batch: int,
+    learning_rate: float,
+    seed: int,
+    validation: int,
+    threads: int | None,
+) -> str: ...

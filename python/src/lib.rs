@@ -452,7 +452,49 @@ fn show_config(source: &str, is_file: bool, overrides: Vec<String>) -> PyResult<
         .map_err(py_err)
 }
 
-/// The module: `Env`, `VecEnv`, `policy_actions`, `presets_list`, `show_config`.
+/// Feedback GRAPE on the problem of `source` with `overrides` (`qrl feedback-grape`): the
+/// record, as JSON text, of a law trained on `schedule` and run through the environment.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (source, is_file, overrides, schedule, iterations, batch, learning_rate, seed, validation, threads))]
+fn feedback_grape(
+    py: Python<'_>,
+    source: &str,
+    is_file: bool,
+    overrides: Vec<String>,
+    schedule: Vec<f64>,
+    iterations: usize,
+    batch: usize,
+    learning_rate: f64,
+    seed: u64,
+    validation: usize,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    use qrl_experiments::feedback;
+    let config = load_config(source, is_file, &overrides)?;
+    let opts = feedback::FeedbackOptions {
+        schedule,
+        params: qcontrol::FeedbackGrapeParams {
+            iterations,
+            batch,
+            learning_rate,
+            seed,
+            validation,
+            ..qcontrol::FeedbackGrapeParams::default()
+        },
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()
+        .map_err(|e| PyValueError::new_err(format!("threads: {e}")))?;
+    let report = py
+        .detach(|| pool.install(|| feedback::run(&config, &opts)))
+        .map_err(py_err)?;
+    serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// The module: `Env`, `VecEnv`, `policy_actions`, `presets_list`, `show_config`,
+/// `feedback_grape`.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeEnv>()?;
@@ -460,5 +502,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(policy_actions, m)?)?;
     m.add_function(wrap_pyfunction!(presets_list, m)?)?;
     m.add_function(wrap_pyfunction!(show_config, m)?)?;
+    m.add_function(wrap_pyfunction!(feedback_grape, m)?)?;
     Ok(())
 }
