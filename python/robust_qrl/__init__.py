@@ -114,6 +114,7 @@ def feedback_grape(
     learning_rate: float = 4e-3,
     seed: int = 1,
     validation: int = 1000,
+    exact_training: bool = False,
     threads: int | None = None,
     **settings: Any,
 ) -> dict[str, Any]:
@@ -125,8 +126,9 @@ def feedback_grape(
 
     Model-based and privileged, as robust GRAPE is: a reference for what feedback from
     these observables can add. Returns the record ``qrl feedback-grape --output`` writes
-    (``eval``, ``curve``, ``law``, ...). ``threads``: ``None`` for every core; the numbers
-    do not depend on it. Raises ``ValueError`` with ``qrl``'s message for a bad problem,
+    (``eval``, ``curve``, ``law``, ...). With ``shots`` set the law trains on observations
+    with that shot noise, unless ``exact_training``. ``threads``: ``None`` for every core;
+    the numbers do not depend on it. Raises ``ValueError`` with ``qrl``'s message for a bad problem,
     setting or schedule."""
     import json
 
@@ -141,6 +143,7 @@ def feedback_grape(
         learning_rate,
         seed,
         validation,
+        exact_training,
         threads,
     )
     return json.loads(record)

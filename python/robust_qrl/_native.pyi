@@ -42,5 +42,6 @@ def feedback_grape(
     learning_rate: float,
     seed: int,
     validation: int,
+    exact_training: bool,
     threads: int | None,
 ) -> str: ...

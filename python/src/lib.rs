@@ -456,7 +456,7 @@ fn show_config(source: &str, is_file: bool, overrides: Vec<String>) -> PyResult<
 /// record, as JSON text, of a law trained on `schedule` and run through the environment.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
-#[pyo3(signature = (source, is_file, overrides, schedule, iterations, batch, learning_rate, seed, validation, threads))]
+#[pyo3(signature = (source, is_file, overrides, schedule, iterations, batch, learning_rate, seed, validation, exact_training, threads))]
 fn feedback_grape(
     py: Python<'_>,
     source: &str,
@@ -468,6 +468,7 @@ fn feedback_grape(
     learning_rate: f64,
     seed: u64,
     validation: usize,
+    exact_training: bool,
     threads: Option<usize>,
 ) -> PyResult<String> {
     use qrl_experiments::feedback;
@@ -482,6 +483,7 @@ fn feedback_grape(
             validation,
             ..qcontrol::FeedbackGrapeParams::default()
         },
+        exact_training,
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads.unwrap_or(0))

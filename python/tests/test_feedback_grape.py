@@ -49,3 +49,11 @@ def test_bad_input_names_the_problem():
         robust_qrl.feedback_grape("ghz3", schedule(), learning_rate=-1.0)
     with pytest.raises(ValueError, match="env.delta"):
         robust_qrl.feedback_grape("ghz3", schedule(), delta=-1.0)
+
+
+def test_finite_shots_train_on_their_noise_unless_exact_training():
+    short = dict(iterations=5, batch=32, validation=40, **{"eval.trajectories": 8})
+    noisy = robust_qrl.feedback_grape("ghz3", schedule(), shots=200, **short)
+    exact = robust_qrl.feedback_grape("ghz3", schedule(), shots=200, exact_training=True, **short)
+    assert noisy["params"]["shots"] == 200 and exact["params"]["shots"] is None
+    assert noisy["eval"]["feedback"]["shots"] > 0 and noisy["law"] != exact["law"]

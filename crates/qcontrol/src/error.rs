@@ -114,6 +114,14 @@ pub enum QcontrolError {
         /// Its index (0-based step).
         index: usize,
     },
+    /// Shot-noise draws of the wrong count for an ensemble and a law.
+    #[error("{found} shot-noise draws, expected {expected} (one per member, step and observable)")]
+    NoiseLength {
+        /// Draws needed.
+        expected: usize,
+        /// Draws given.
+        found: usize,
+    },
     /// An objective value came out NaN or infinite.
     #[error("objective value is not finite")]
     NonFiniteValue,

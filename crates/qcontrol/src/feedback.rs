@@ -179,6 +179,10 @@ pub struct FeedbackGrapeParams {
     pub validation: usize,
     /// Validate every this many updates, and after the last (`>= 1`; default 100).
     pub validate_every: usize,
+    /// Train and validate with the law reading shot-noisy observations ([`ShotNoise`]),
+    /// this many shots per expectation (`>= 1`); `None` (default): exact expectations.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub shots: Option<u64>,
 }
 
 impl Default for FeedbackGrapeParams {
@@ -191,6 +195,7 @@ impl Default for FeedbackGrapeParams {
             seed: 1,
             validation: 1000,
             validate_every: 100,
+            shots: None,
         }
     }
 }
@@ -213,6 +218,9 @@ impl FeedbackGrapeParams {
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(invalid("learning_rate", self.learning_rate, "finite, > 0"));
+        }
+        if self.shots == Some(0) {
+            return Err(invalid("shots", 0.0, ">= 1"));
         }
         Ok(FeedbackGrapeConfig { params: self })
     }
@@ -265,6 +273,8 @@ struct Trace {
     actions: Vec<f64>,
     /// `dJ/do` for every observation.
     obar: Vec<f64>,
+    /// `d o_seen / d o` for every observation: 1 without shot noise.
+    dfac: Vec<f64>,
     /// The co-state `g_t`.
     g: Vec<C64>,
     /// Scratch for `O psi` and `H psi`.
@@ -280,6 +290,7 @@ impl Trace {
             active: vec![false; steps],
             actions: vec![0.0; steps],
             obar: vec![0.0; m * steps],
+            dfac: vec![1.0; m * steps],
             g: vec![C64::new(0.0, 0.0); dim],
             scratch: vec![C64::new(0.0, 0.0); dim],
         }
@@ -321,10 +332,12 @@ fn forward(
     m: usize,
     law: &LinearFeedback,
     ops: &[Hamiltonian],
+    noise: Option<ShotNoise<'_>>,
     tr: &mut Trace,
 ) -> Result<f64> {
     let n_obs = ops.len();
     let bounds = problem.bounds();
+    let per_member = n_obs * law.steps();
     for t in 0..law.steps() {
         let u = law.unclipped(t, &tr.obs[..n_obs * t]);
         let a = bounds.clamp(u);
@@ -334,7 +347,21 @@ fn forward(
         rest[0].copy_from(&done[t])?;
         ensemble.apply_step(m, t, a, &mut rest[0])?;
         for (j, op) in ops.iter().enumerate() {
-            tr.obs[n_obs * t + j] = op.expectation(&rest[0])?;
+            let i = n_obs * t + j;
+            let o = op.expectation(&rest[0])?;
+            tr.obs[i] = o;
+            if let Some(n) = noise {
+                // o + sigma(o) z with sigma^2 = (1 - o^2)/S, the binomial estimate's
+                // variance; d/do = 1 + z sigma'(o), sigma' = -o/(S sigma).
+                let z = n.z[m * per_member + i];
+                let sigma = ((1.0 - o * o).max(0.0) / n.shots).sqrt();
+                tr.obs[i] = o + sigma * z;
+                tr.dfac[i] = if sigma > 1e-12 {
+                    1.0 - z * o / (n.shots * sigma)
+                } else {
+                    1.0
+                };
+            }
         }
     }
     let last = &tr.states[law.steps()];
@@ -380,7 +407,7 @@ fn backward(
         let psi = &tr.states[t + 1];
         // What the observations after this step fed into later durations.
         for (j, op) in ops.iter().enumerate() {
-            let ob = tr.obar[n_obs * t + j];
+            let ob = tr.obar[n_obs * t + j] * tr.dfac[n_obs * t + j];
             if ob != 0.0 {
                 op.apply_into(psi, &mut tr.scratch)?;
                 for (g, o) in tr.g.iter_mut().zip(&tr.scratch) {
@@ -413,17 +440,33 @@ fn backward(
     Ok(())
 }
 
-/// The mean figure of merit of `law` over the members of `ensemble` and, with `grad`
-/// given (length [`LinearFeedback::n_parameters`]), its exact gradient in the order `b`,
-/// then `W_1, ..., W_T`.
+/// Shot noise on the observations a law reads: each expectation `o` is seen as
+/// `o + sigma(o) z`, `sigma^2 = (1 - o^2) / shots` (the variance of a `shots`-sample
+/// estimate of a Pauli expectation, in the Gaussian approximation), with the standard
+/// normal draws `z` given, one per member, step and observable (member by member, then
+/// step by step). The gradient follows the noise's dependence on `o`.
+#[derive(Clone, Copy, Debug)]
+pub struct ShotNoise<'a> {
+    /// Shots per expectation (finite, `>= 1`).
+    pub shots: f64,
+    /// The draws `z`.
+    pub z: &'a [f64],
+}
+
+/// The mean figure of merit of `law` over the members of `ensemble` (its observations
+/// seen through `noise`, if given) and, with `grad` given (length
+/// [`LinearFeedback::n_parameters`]), its exact gradient in the order `b`, then
+/// `W_1, ..., W_T`.
 ///
-/// Fails for an open problem ([`QcontrolError::OpenSystemUnsupported`]), a law of another
+/// Fails with [`QcontrolError::NoiseLength`] for noise draws of the wrong count, for an
+/// open problem ([`QcontrolError::OpenSystemUnsupported`]), a law of another
 /// length or observable count than the problem and `observables`
 /// ([`QcontrolError::WrongControlCount`]), or observables on another qubit count.
 pub fn feedback_value_and_gradient(
     ensemble: &mut Ensemble,
     observables: &[PauliString],
     law: &LinearFeedback,
+    noise: Option<ShotNoise<'_>>,
     mut grad: Option<&mut [f64]>,
 ) -> Result<f64> {
     let problem = ensemble.problem().clone();
@@ -454,10 +497,22 @@ pub fn feedback_value_and_gradient(
         }
         g.iter_mut().for_each(|x| *x = 0.0);
     }
+    if let Some(n) = noise {
+        let expected = ensemble.len() * law.steps() * ops.len();
+        if n.z.len() != expected {
+            return Err(QcontrolError::NoiseLength {
+                expected,
+                found: n.z.len(),
+            });
+        }
+        if !(n.shots.is_finite() && n.shots >= 1.0) {
+            return Err(invalid("shots", n.shots, "finite, >= 1"));
+        }
+    }
     let mut tr = Trace::new(&problem, ops.len());
     let mut total = 0.0;
     for m in 0..ensemble.len() {
-        total += forward(&problem, ensemble, m, law, &ops, &mut tr)?;
+        total += forward(&problem, ensemble, m, law, &ops, noise, &mut tr)?;
         if let Some(g) = grad.as_deref_mut() {
             backward(ensemble, m, law, &ops, &mut tr, g)?;
         }
@@ -474,6 +529,19 @@ pub fn feedback_value_and_gradient(
         return Err(QcontrolError::NonFiniteValue);
     }
     Ok(value)
+}
+
+/// `n` standard normal draws (Box-Muller on `rng`'s uniforms).
+fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f64> {
+    use rand::Rng;
+    (0..n)
+        .map(|_| {
+            // 1 - U(0, 1) is in (0, 1]: its logarithm is finite.
+            let u1: f64 = 1.0 - rng.random::<f64>();
+            let u2: f64 = rng.random();
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        })
+        .collect()
 }
 
 /// Members per ensemble that [`feedback_grape`] evaluates in parallel. Fixed, so that the
@@ -498,16 +566,29 @@ fn chunked_value(
     chunks: &mut [Ensemble],
     observables: &[PauliString],
     law: &LinearFeedback,
+    noise: Option<ShotNoise<'_>>,
     grad: Option<&mut [f64]>,
 ) -> Result<f64> {
     let n = law.n_parameters();
     let want_grad = grad.is_some();
+    let per_member = law.steps() * observables.len();
     let parts = chunks
         .par_iter_mut()
-        .map(|e| {
+        .enumerate()
+        .map(|(c, e)| {
             let mut g = vec![0.0; if want_grad { n } else { 0 }];
-            let v =
-                feedback_value_and_gradient(e, observables, law, want_grad.then_some(&mut g[..]))?;
+            let start = c * CHUNK * per_member;
+            let noise = noise.map(|nz| ShotNoise {
+                shots: nz.shots,
+                z: nz.z.get(start..start + e.len() * per_member).unwrap_or(&[]),
+            });
+            let v = feedback_value_and_gradient(
+                e,
+                observables,
+                law,
+                noise,
+                want_grad.then_some(&mut g[..]),
+            )?;
             Ok((e.len() as f64, v, g))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -549,6 +630,17 @@ pub fn feedback_grape(
         p.seed.wrapping_add(VALIDATION_SEED_OFFSET),
     )?;
     let mut validation = ensembles(problem, p.delta, &draws)?;
+    let per_member = schedule.len() * observables.len();
+    let shots = p.shots.map(|s| s as f64);
+    // The validation's noise is fixed for the run, like its perturbations.
+    let validation_z = match shots {
+        Some(_) => normals(
+            &mut ChaCha8Rng::seed_from_u64(p.seed.wrapping_add(2 * VALIDATION_SEED_OFFSET)),
+            p.validation * per_member,
+        ),
+        None => Vec::new(),
+    };
+    let mut z = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
     let n = law.n_parameters();
     let (mut grad, mut m1, mut m2) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
@@ -562,7 +654,16 @@ pub fn feedback_grape(
             curve.push(ValidationPoint {
                 iteration: it,
                 trajectories: it * p.batch,
-                value: chunked_value(&mut validation, observables, &law, None)?,
+                value: chunked_value(
+                    &mut validation,
+                    observables,
+                    &law,
+                    shots.map(|shots| ShotNoise {
+                        shots,
+                        z: &validation_z,
+                    }),
+                    None,
+                )?,
             });
         }
         if it == p.iterations {
@@ -572,7 +673,11 @@ pub fn feedback_grape(
             .map(|_| Perturbation::random(dim, k, &mut rng))
             .collect::<Result<Vec<_>>>()?;
         let mut batch = ensembles(problem, p.delta, &draws)?;
-        chunked_value(&mut batch, observables, &law, Some(&mut grad))?;
+        if shots.is_some() {
+            z = normals(&mut rng, p.batch * per_member);
+        }
+        let noise = shots.map(|shots| ShotNoise { shots, z: &z });
+        chunked_value(&mut batch, observables, &law, noise, Some(&mut grad))?;
         // Adam, ascending; the step follows a cosine from learning_rate to 0.
         let lr = 0.5
             * p.learning_rate
@@ -610,14 +715,24 @@ mod tests {
     }
 
     /// Central finite differences of the mean value against the exact gradient.
-    fn check_gradient(problem: &ControlProblem, observables: &[PauliString], delta: f64) {
+    fn check_gradient(
+        problem: &ControlProblem,
+        observables: &[PauliString],
+        delta: f64,
+        shots: Option<f64>,
+    ) {
         let schedule: Vec<f64> = (0..problem.steps())
             .map(|t| 0.6 * ((t as f64) * 1.3).sin() + 0.2)
             .collect();
         let law = busy_law(&schedule, observables.len(), problem.bounds());
         let mut ens = Ensemble::sampled(problem, delta, 3, 11).unwrap();
+        let z = normals(
+            &mut ChaCha8Rng::seed_from_u64(5),
+            3 * problem.steps() * observables.len(),
+        );
+        let noise = shots.map(|shots| ShotNoise { shots, z: &z });
         let mut grad = vec![0.0; law.n_parameters()];
-        feedback_value_and_gradient(&mut ens, observables, &law, Some(&mut grad)).unwrap();
+        feedback_value_and_gradient(&mut ens, observables, &law, noise, Some(&mut grad)).unwrap();
         let h = 1e-6;
         let mut largest: f64 = 0.0;
         for i in (0..law.n_parameters()).step_by(3) {
@@ -626,8 +741,9 @@ mod tests {
             let (mut up, mut down) = (law.clone(), law.clone());
             up.add_scaled(&e, h);
             down.add_scaled(&e, -h);
-            let fd = (feedback_value_and_gradient(&mut ens, observables, &up, None).unwrap()
-                - feedback_value_and_gradient(&mut ens, observables, &down, None).unwrap())
+            let fd = (feedback_value_and_gradient(&mut ens, observables, &up, noise, None)
+                .unwrap()
+                - feedback_value_and_gradient(&mut ens, observables, &down, noise, None).unwrap())
                 / (2.0 * h);
             assert!(
                 (fd - grad[i]).abs() < 1e-7 + 1e-5 * fd.abs(),
@@ -647,13 +763,26 @@ mod tests {
             &problem,
             &[pauli("Z1", 2), pauli("X1 X2", 2), pauli("Y2", 2)],
             0.2,
+            None,
+        );
+    }
+
+    #[test]
+    fn gradient_through_shot_noise_matches_finite_differences() {
+        // 20 shots: noise of order 0.2, whose dependence on o the gradient must follow.
+        let problem = ControlProblem::spin_chain(2, 8).unwrap();
+        check_gradient(
+            &problem,
+            &[pauli("Z1", 2), pauli("X1 X2", 2)],
+            0.2,
+            Some(20.0),
         );
     }
 
     #[test]
     fn energy_gradient_matches_finite_differences() {
         let problem = ControlProblem::qaoa(3, &[0.3, 0.8, 0.5], 3).unwrap();
-        check_gradient(&problem, &[pauli("Z1 Z2", 3), pauli("X3", 3)], 0.1);
+        check_gradient(&problem, &[pauli("Z1 Z2", 3), pauli("X3", 3)], 0.1, None);
     }
 
     #[test]
@@ -663,7 +792,7 @@ mod tests {
         let law = LinearFeedback::open_loop(&schedule, 2, problem.bounds()).unwrap();
         let mut ens = Ensemble::sampled(&problem, 0.2, 5, 3).unwrap();
         let obs = [pauli("Z1", 2), pauli("X2", 2)];
-        let v = feedback_value_and_gradient(&mut ens, &obs, &law, None).unwrap();
+        let v = feedback_value_and_gradient(&mut ens, &obs, &law, None, None).unwrap();
         assert!((v - ens.value(&schedule).unwrap()).abs() < 1e-12);
         assert_eq!(law.n_parameters(), 8 + 2 * 28);
         assert_eq!(law.action(2, &[0.1, 0.2, 0.3, 0.4]).unwrap(), 1.1);
@@ -685,6 +814,7 @@ mod tests {
             seed: 4,
             validation: 50,
             validate_every: 20,
+            shots: None,
         }
         .check()
         .unwrap();

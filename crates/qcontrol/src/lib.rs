@@ -134,7 +134,8 @@
 //!   ([`feedback_value_and_gradient`]; the formula in the module's source docs). Like
 //!   robust GRAPE it knows the model and the perturbation distribution; unlike it, it
 //!   reacts to what it measures, so it bounds from below what feedback from those
-//!   observables can add. Closed problems only.
+//!   observables can add. With [`FeedbackGrapeParams::shots`] the law reads shot-noisy
+//!   observations ([`ShotNoise`]) in training too. Closed problems only.
 //! * **SGD** ([`sgd`], Zhang et al. 2019): `v ~ U(0,1)^T`,
 //!   `g = (J(a + h v) - J(a - h v)) / (2h)`, `a <- clip(a + eta g v)`, with `h = 0.01`,
 //!   `eta = 0.01`, 500 iterations by default.
@@ -189,8 +190,8 @@ mod tqa;
 pub use ensemble::{Ensemble, Perturbation, Stats, evaluate_open_loop, sample_perturbations};
 pub use error::QcontrolError;
 pub use feedback::{
-    FeedbackGrapeConfig, FeedbackGrapeParams, FeedbackGrapeResult, LinearFeedback, ValidationPoint,
-    feedback_grape, feedback_value_and_gradient,
+    FeedbackGrapeConfig, FeedbackGrapeParams, FeedbackGrapeResult, LinearFeedback, ShotNoise,
+    ValidationPoint, feedback_grape, feedback_value_and_gradient,
 };
 pub use grape::{
     GrapeConfig, GrapeParams, OptimResult, OptimStatus, clairvoyant_open_loop, grape,

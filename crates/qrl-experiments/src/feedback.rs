@@ -4,6 +4,10 @@
 //! environment beside the sequence it corrects, doing nothing and random durations, on
 //! the evaluation's perturbations.
 //!
+//! With `env.shots` set the law trains on observations with that many shots' noise
+//! ([`qcontrol::ShotNoise`], the Gaussian approximation; a readout error is not modelled
+//! in training) and is evaluated on the environment's finite-shot estimates.
+//!
 //! It is a model-based reference, privileged as robust GRAPE is (it knows the model and
 //! the perturbation distribution): what feedback from these observables can add to an
 //! open-loop sequence. An agent's result on the same problem reads against it.
@@ -21,8 +25,12 @@ use crate::eval::{self, EvalReport};
 pub struct FeedbackOptions {
     /// The sequence `c` (one duration per step), e.g. robust GRAPE's best.
     pub schedule: Vec<f64>,
-    /// Training settings; `delta` is replaced by the configuration's `env.delta`.
+    /// Training settings; `delta` and `shots` are replaced by the configuration's
+    /// `env.delta` and `env.shots`.
     pub params: qcontrol::FeedbackGrapeParams,
+    /// Train on exact expectations even when `env.shots` is set (to see what training
+    /// with the shot noise buys).
+    pub exact_training: bool,
 }
 
 /// The evaluation through the environment, all on the same perturbations.
@@ -172,8 +180,10 @@ pub fn run(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<Feedback
         .map(|l| qsim::PauliString::parse(l, problem.n_qubits()))
         .collect::<qsim::Result<Vec<_>>>()
         .map_err(|e| ExperimentError::invalid("env.observables", e.to_string()))?;
+    // The law trains on what it will read: with finite shots, their noise.
     let params = qcontrol::FeedbackGrapeParams {
         delta: config.env.delta,
+        shots: config.env.shots.filter(|_| !opts.exact_training),
         ..opts.params.clone()
     };
     let checked = params.clone().check()?;

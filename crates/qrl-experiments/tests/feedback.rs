@@ -136,3 +136,39 @@ fn bad_inputs_name_what_is_wrong() {
     assert!(!out.exists(), "no record is written for a refused run");
     std::fs::remove_dir_all(dir).ok();
 }
+
+#[test]
+fn finite_shots_train_the_law_on_their_noise_unless_told_not_to() {
+    let dir = tmp("shots");
+    let schedule = robust_grape_record();
+    let run = |extra: &[&str]| {
+        let out = dir.join("r.json");
+        let mut args = vec![
+            "feedback-grape",
+            "--preset",
+            "ghz3",
+            "--schedule",
+            &schedule,
+            "--set",
+            "env.shots=200",
+            "--output",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(SHORT);
+        args.extend_from_slice(extra);
+        let o = qrl(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&std::fs::read(&out).unwrap()).unwrap()
+    };
+    let noisy = run(&[]);
+    let exact = run(&["--exact-training"]);
+    assert_eq!(noisy["params"]["shots"], 200);
+    assert!(exact["params"]["shots"].is_null());
+    // The open-loop start ignores what it reads, so both curves start alike; the
+    // gradients, through noisy observations or not, then differ.
+    assert_eq!(noisy["curve"][0]["value"], exact["curve"][0]["value"]);
+    assert_ne!(noisy["law"], exact["law"]);
+    // Both are evaluated on the environment's 200-shot estimates.
+    assert!(noisy["eval"]["feedback"]["shots"].as_u64().unwrap() > 0);
+    std::fs::remove_dir_all(dir).ok();
+}

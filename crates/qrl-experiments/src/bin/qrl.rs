@@ -109,6 +109,10 @@ struct FeedbackGrapeArgs {
     /// Validation perturbations.
     #[arg(long, default_value_t = 1000)]
     validation: usize,
+    /// Train on exact expectations even when `env.shots` is set (by default the law trains
+    /// on observations with that shot noise).
+    #[arg(long)]
+    exact_training: bool,
     /// Threads for the training and the evaluation (default: every core); the numbers do
     /// not depend on it.
     #[arg(long)]
@@ -714,6 +718,7 @@ fn main() -> ExitCode {
                     validation: a.validation,
                     ..qcontrol::FeedbackGrapeParams::default()
                 },
+                exact_training: a.exact_training,
             };
             let threads = a
                 .threads
