@@ -133,6 +133,10 @@ fn bad_inputs_name_what_is_wrong() {
         "controls_of_best",
     );
     fails(&["--schedule", &schedule, "--lr=-1"], "learning_rate");
+    fails(
+        &["--schedule", &schedule, "--set", "env.t1=100"],
+        "needs a closed problem",
+    );
     assert!(!out.exists(), "no record is written for a refused run");
     std::fs::remove_dir_all(dir).ok();
 }
