@@ -2,7 +2,7 @@
 //! state (|000> + |111>)/sqrt2 from |000> with three controls applied in turn, under a fresh
 //! perturbation d = 0.05 each trajectory, seeing only five Pauli expectations (preset
 //! `ghz3`, `crates/qrl-experiments/presets/ghz3.toml`). Reports the fidelity beside doing
-//! nothing and random durations.
+//! nothing and random durations, and names the model-based references to compare with.
 //!
 //! ```text
 //! cargo run --example ghz3                       # the preset
@@ -29,6 +29,13 @@ fn main() -> ExitCode {
         );
         let dir = support::fresh_run_dir(&args.out, &format!("{}-s{}", config.name, config.seed));
         let outcome = run::train(&config, &TrainOptions::new(dir))?;
-        support::print_results(&outcome, "fidelity")
+        support::print_results(&outcome, "fidelity")?;
+        // The model-based references an agent's number reads against (docs/results.md).
+        println!(
+            "references: qrl baseline robust-grape --preset ghz3 --runs 8 (open loop); \
+             qrl feedback-grape --preset ghz3 --schedule docs/data/baselines/robust-grape_ghz3.json \
+             --output F.json (feedback from the same five observables)"
+        );
+        Ok(())
     })
 }
