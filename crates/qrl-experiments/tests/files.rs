@@ -1,5 +1,6 @@
 //! The files a run writes: plain safetensors that other tools read, and run directories of
-//! the earlier layout converted by `qrl upgrade` so they resume exactly.
+//! the earlier layout converted by `qrl upgrade` so they resume where they stopped (bit for
+//! bit on the fixtures' kind of CPU, to the last bits of the matrix kernels elsewhere).
 //!
 //! The fixtures in `tests/data/` were written by the `qrl` of the earlier layout:
 //! `legacy_run` is `qrl train --preset single_qubit_quick --run-dir half --stop-after 4
@@ -8,7 +9,8 @@
 //! `agent.cur_layers=[8]`, `agent.comb_layers=[8]`, `agent.batch_size=16`,
 //! `agent.buffer_capacity=100`, `agent.start_steps=20`, `agent.update_after=20`,
 //! `agent.update_every=10`, `eval.trajectories=20`; `legacy_full` holds `policy.ckpt` and
-//! `eval.json` of the same run trained to its end without stopping.
+//! `eval.json` of the same run trained to its end without stopping (on a 2-core AMD EPYC
+//! without AVX-512).
 //!
 //! The records under `docs/data` stay readable: every run configuration there loads with
 //! the current loader, so `qrl report`, `qrl eval` and reruns work on them.
@@ -92,11 +94,34 @@ fn an_old_run_directory_is_refused_with_the_fix_then_upgraded_and_resumed_exactl
     ok(&qrl(&["upgrade", full.to_str().unwrap()]));
     let a = rl_core_tensors(&dir.join("policy.safetensors"));
     let b = rl_core_tensors(&full.join("policy.safetensors"));
-    assert_eq!(a, b, "the resumed run's policy differs from the old run's");
-    assert_eq!(
-        agent_mean(&dir.join("eval.json")).to_bits(),
-        agent_mean(&full.join("eval.json")).to_bits()
+    // The fixtures were trained on a CPU without AVX-512; on one with it the matrix
+    // kernels round differently in the last bits (seen: 3e-8 per weight, 1e-7 on the
+    // mean), so the comparison allows 1e-6. A resume that lost any state (optimiser,
+    // replay buffer, random streams) moves weights by orders of magnitude more.
+    assert_eq!(a.len(), b.len());
+    for ((na, sa, da), (nb, sb, db)) in a.iter().zip(&b) {
+        assert_eq!((na, sa), (nb, sb));
+        let worst = f32s(da)
+            .zip(f32s(db))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0_f32, f32::max);
+        assert!(
+            worst <= 1e-6,
+            "{na}: the resumed run's weights differ by {worst}"
+        );
+    }
+    let (ma, mb) = (
+        agent_mean(&dir.join("eval.json")),
+        agent_mean(&full.join("eval.json")),
     );
+    assert!((ma - mb).abs() <= 1e-6, "{ma} vs {mb}");
+}
+
+/// Little-endian f32 values of a tensor's bytes.
+fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
 }
 
 /// The tensors of a safetensors file, by name: (shape, little-endian bytes).
