@@ -484,13 +484,10 @@ fn feedback_grape(
             ..qcontrol::FeedbackGrapeParams::default()
         },
         exact_training,
+        threads,
     };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.unwrap_or(0))
-        .build()
-        .map_err(|e| PyValueError::new_err(format!("threads: {e}")))?;
     let report = py
-        .detach(|| pool.install(|| feedback::run(&config, &opts)))
+        .detach(|| feedback::run(&config, &opts))
         .map_err(py_err)?;
     serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))
 }

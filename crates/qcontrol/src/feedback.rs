@@ -336,7 +336,7 @@ fn forward(
     tr: &mut Trace,
 ) -> Result<f64> {
     let n_obs = ops.len();
-    let bounds = problem.bounds();
+    let bounds = law.bounds;
     let per_member = n_obs * law.steps();
     for t in 0..law.steps() {
         let u = law.unclipped(t, &tr.obs[..n_obs * t]);
@@ -392,17 +392,13 @@ fn backward(
     m: usize,
     law: &LinearFeedback,
     ops: &[Hamiltonian],
+    w_offset: &[usize],
     tr: &mut Trace,
     grad: &mut [f64],
 ) -> Result<()> {
     let n_obs = ops.len();
     let steps = law.steps();
     tr.obar.iter_mut().for_each(|x| *x = 0.0);
-    // Offsets of W_t in the flat parameter vector.
-    let mut w_offset = vec![steps; steps];
-    for t in 1..steps {
-        w_offset[t] = w_offset[t - 1] + law.weights[t - 1].len();
-    }
     for t in (0..steps).rev() {
         let psi = &tr.states[t + 1];
         // What the observations after this step fed into later durations.
@@ -427,13 +423,13 @@ fn backward(
         }
         if t > 0 {
             // g_{t-1} = U_t^dagger g_t, through a unit vector (qsim propagates states).
+            // The buffer moves into the state and back: no allocation per step.
             let norm = tr.g.iter().map(C64::norm_sqr).sum::<f64>().sqrt();
             if norm > 0.0 {
-                let mut unit = StateVector::from_amplitudes_normalized(tr.g.clone())?;
+                let mut unit = StateVector::from_amplitudes_normalized(std::mem::take(&mut tr.g))?;
                 ensemble.apply_step(m, t, -tr.actions[t], &mut unit)?;
-                for (g, u) in tr.g.iter_mut().zip(unit.amplitudes()) {
-                    *g = u * norm;
-                }
+                tr.g = unit.into_amplitudes();
+                tr.g.iter_mut().for_each(|g| *g *= norm);
             }
         }
     }
@@ -467,9 +463,23 @@ pub fn feedback_value_and_gradient(
     observables: &[PauliString],
     law: &LinearFeedback,
     noise: Option<ShotNoise<'_>>,
-    mut grad: Option<&mut [f64]>,
+    grad: Option<&mut [f64]>,
 ) -> Result<f64> {
     let problem = ensemble.problem().clone();
+    let ops = observable_operators(&problem, observables)?;
+    evaluate(&problem, ensemble, &ops, law, noise, grad)
+}
+
+/// [`feedback_value_and_gradient`] with the observables already built as operators
+/// (once per run, not once per ensemble) and `problem` the ensemble's.
+fn evaluate(
+    problem: &ControlProblem,
+    ensemble: &mut Ensemble,
+    ops: &[Hamiltonian],
+    law: &LinearFeedback,
+    noise: Option<ShotNoise<'_>>,
+    mut grad: Option<&mut [f64]>,
+) -> Result<f64> {
     if problem.is_open() {
         return Err(QcontrolError::OpenSystemUnsupported {
             method: "feedback GRAPE",
@@ -481,7 +491,6 @@ pub fn feedback_value_and_gradient(
             found: law.steps(),
         });
     }
-    let ops = observable_operators(&problem, observables)?;
     if ops.len() != law.n_observables() {
         return Err(QcontrolError::WrongControlCount {
             expected: law.n_observables(),
@@ -509,12 +518,17 @@ pub fn feedback_value_and_gradient(
             return Err(invalid("shots", n.shots, "finite, >= 1"));
         }
     }
-    let mut tr = Trace::new(&problem, ops.len());
+    // Offsets of W_t in the flat parameter vector.
+    let mut w_offset = vec![law.steps(); law.steps()];
+    for t in 1..law.steps() {
+        w_offset[t] = w_offset[t - 1] + law.weights[t - 1].len();
+    }
+    let mut tr = Trace::new(problem, ops.len());
     let mut total = 0.0;
     for m in 0..ensemble.len() {
-        total += forward(&problem, ensemble, m, law, &ops, noise, &mut tr)?;
+        total += forward(problem, ensemble, m, law, ops, noise, &mut tr)?;
         if let Some(g) = grad.as_deref_mut() {
-            backward(ensemble, m, law, &ops, &mut tr, g)?;
+            backward(ensemble, m, law, ops, &w_offset, &mut tr, g)?;
         }
     }
     let inv = 1.0 / ensemble.len() as f64;
@@ -560,18 +574,19 @@ fn ensembles(
         .collect()
 }
 
-/// [`feedback_value_and_gradient`] over the members of all `chunks` (evaluated in
-/// parallel, summed in order).
+/// [`feedback_value_and_gradient`] over the members of all `chunks` (ensembles of
+/// `problem`, evaluated in parallel, summed in order).
 fn chunked_value(
+    problem: &ControlProblem,
     chunks: &mut [Ensemble],
-    observables: &[PauliString],
+    ops: &[Hamiltonian],
     law: &LinearFeedback,
     noise: Option<ShotNoise<'_>>,
     grad: Option<&mut [f64]>,
 ) -> Result<f64> {
     let n = law.n_parameters();
     let want_grad = grad.is_some();
-    let per_member = law.steps() * observables.len();
+    let per_member = law.steps() * ops.len();
     let parts = chunks
         .par_iter_mut()
         .enumerate()
@@ -582,13 +597,7 @@ fn chunked_value(
                 shots: nz.shots,
                 z: nz.z.get(start..start + e.len() * per_member).unwrap_or(&[]),
             });
-            let v = feedback_value_and_gradient(
-                e,
-                observables,
-                law,
-                noise,
-                want_grad.then_some(&mut g[..]),
-            )?;
+            let v = evaluate(problem, e, ops, law, noise, want_grad.then_some(&mut g[..]))?;
             Ok((e.len() as f64, v, g))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -622,6 +631,7 @@ pub fn feedback_grape(
     let p = config.params();
     problem.check_initial_controls(schedule)?;
     let mut law = LinearFeedback::open_loop(schedule, observables.len(), problem.bounds())?;
+    let ops = observable_operators(problem, observables)?;
     let (dim, k) = (problem.dim(), problem.n_controls());
     let draws = sample_perturbations(
         dim,
@@ -655,8 +665,9 @@ pub fn feedback_grape(
                 iteration: it,
                 trajectories: it * p.batch,
                 value: chunked_value(
+                    problem,
                     &mut validation,
-                    observables,
+                    &ops,
                     &law,
                     shots.map(|shots| ShotNoise {
                         shots,
@@ -677,7 +688,7 @@ pub fn feedback_grape(
             z = normals(&mut rng, p.batch * per_member);
         }
         let noise = shots.map(|shots| ShotNoise { shots, z: &z });
-        chunked_value(&mut batch, observables, &law, noise, Some(&mut grad))?;
+        chunked_value(problem, &mut batch, &ops, &law, noise, Some(&mut grad))?;
         // Adam, ascending; the step follows a cosine from learning_rate to 0.
         let lr = 0.5
             * p.learning_rate

@@ -168,10 +168,11 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
             "a custom problem needs env.target (state transfer) or env.cost (an energy task)",
         ));
     }
-    let target = match &section.target {
-        Some(t) => Some(state("env.target", t, n)?),
-        None => None,
-    };
+    let target = section
+        .target
+        .as_ref()
+        .map(|t| state("env.target", t, n))
+        .transpose()?;
     let (cost, observables, reward) = match &section.cost {
         None => {
             let observables = explicit.ok_or_else(|| {

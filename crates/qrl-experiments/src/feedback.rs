@@ -31,6 +31,9 @@ pub struct FeedbackOptions {
     /// Train on exact expectations even when `env.shots` is set (to see what training
     /// with the shot noise buys).
     pub exact_training: bool,
+    /// Threads for the training and the evaluation; `None`: every core. The numbers do
+    /// not depend on it.
+    pub threads: Option<usize>,
 }
 
 /// The evaluation through the environment, all on the same perturbations.
@@ -130,15 +133,28 @@ impl rl_core::Policy for FeedbackPolicy {
     }
 }
 
-/// Trains the law on `config`'s problem and evaluates it (see the module docs).
+/// Trains the law on `config`'s problem and evaluates it (see the module docs), on a
+/// thread pool of its own (`opts.threads`).
 ///
 /// # Errors
 /// [`ExperimentError::InvalidValue`] naming `env.action_offset` or `env.action_scale` when
 /// the environment plays corrections or scaled actions (the law plays durations), naming
 /// `env.observables` when the observation is not one number per observable (goal
-/// conditioning), and `--schedule` for a sequence of the wrong length; the problem's,
-/// training's or evaluation's error.
+/// conditioning), `--schedule` for a sequence of the wrong length, and `--threads` when
+/// the pool cannot be built; the problem's, training's or evaluation's error.
 pub fn run(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<FeedbackReport> {
+    let threads = opts
+        .threads
+        .or_else(|| std::thread::available_parallelism().ok().map(usize::from))
+        .unwrap_or(1);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| ExperimentError::invalid("--threads", e.to_string()))?
+        .install(|| train_and_evaluate(config, opts))
+}
+
+fn train_and_evaluate(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<FeedbackReport> {
     let env_cfg = crate::envs::env_config(&config.env)?;
     let ep = env_cfg.params();
     if !ep.action_offset.is_empty() {

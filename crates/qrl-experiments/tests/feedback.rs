@@ -1,7 +1,7 @@
 //! `qrl feedback-grape`: a short run on the GHZ problem writes a record whose evaluation
 //! went through the environment, and bad inputs name what is wrong.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn qrl(args: &[&str]) -> Output {
@@ -26,6 +26,20 @@ fn robust_grape_record() -> String {
     .to_owned()
 }
 
+/// `qrl feedback-grape --preset ghz3 --output OUT`, then `extra`, then [`SHORT`].
+fn feedback_grape(out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "feedback-grape",
+        "--preset",
+        "ghz3",
+        "--output",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(SHORT);
+    qrl(&args)
+}
+
 const SHORT: &[&str] = &[
     "--iterations",
     "60",
@@ -42,20 +56,9 @@ fn a_short_run_on_ghz3_improves_on_its_sequence_through_the_environment() {
     let dir = tmp("ok");
     let out = dir.join("record.json");
     let schedule = robust_grape_record();
-    let mut args = vec![
-        "feedback-grape",
-        "--preset",
-        "ghz3",
-        "--schedule",
-        &schedule,
-        "--output",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(SHORT);
     // A smaller first step than the default: with 60 updates Adam's first steps on all
     // 783 parameters would cost more than the short run gains back.
-    args.push("--lr=1e-3");
-    let o = qrl(&args);
+    let o = feedback_grape(&out, &["--schedule", &schedule, "--lr=1e-3"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(r["kind"], "feedback_grape");
@@ -101,16 +104,7 @@ fn bad_inputs_name_what_is_wrong() {
     let out = dir.join("r.json");
     let schedule = robust_grape_record();
     let fails = |extra: &[&str], needle: &str| {
-        let mut args = vec![
-            "feedback-grape",
-            "--preset",
-            "ghz3",
-            "--output",
-            out.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        args.extend_from_slice(SHORT);
-        let o = qrl(&args);
+        let o = feedback_grape(&out, extra);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(
             !o.status.success() && err.contains(needle),
@@ -147,20 +141,9 @@ fn finite_shots_train_the_law_on_their_noise_unless_told_not_to() {
     let schedule = robust_grape_record();
     let run = |extra: &[&str]| {
         let out = dir.join("r.json");
-        let mut args = vec![
-            "feedback-grape",
-            "--preset",
-            "ghz3",
-            "--schedule",
-            &schedule,
-            "--set",
-            "env.shots=200",
-            "--output",
-            out.to_str().unwrap(),
-        ];
-        args.extend_from_slice(SHORT);
+        let mut args = vec!["--schedule", &schedule, "--set", "env.shots=200"];
         args.extend_from_slice(extra);
-        let o = qrl(&args);
+        let o = feedback_grape(&out, &args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         serde_json::from_slice::<serde_json::Value>(&std::fs::read(&out).unwrap()).unwrap()
     };

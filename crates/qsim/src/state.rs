@@ -196,6 +196,12 @@ impl StateVector {
         &self.amps
     }
 
+    /// The amplitudes, giving up the state: a caller that propagates unnormalised vectors
+    /// (a co-state) through [`crate::Propagator::apply`] reuses the buffer this way.
+    pub fn into_amplitudes(self) -> Vec<C64> {
+        self.amps
+    }
+
     /// Mutable amplitudes for crate-internal unitary updates (keeps the norm invariant).
     pub(crate) fn amplitudes_mut(&mut self) -> &mut [C64] {
         &mut self.amps
@@ -268,6 +274,17 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn into_amplitudes_gives_back_the_normalised_buffer() {
+        let amps = vec![C64::new(3.0, 0.0), C64::new(0.0, 4.0)];
+        let state = StateVector::from_amplitudes_normalized(amps).unwrap();
+        let seen = state.amplitudes().to_vec();
+        let back = state.into_amplitudes();
+        assert_eq!(back, seen);
+        assert!((back[0] - C64::new(0.6, 0.0)).norm() < 1e-15);
+        assert!((back[1] - C64::new(0.0, 0.8)).norm() < 1e-15);
+    }
 
     #[test]
     fn product_labels() {

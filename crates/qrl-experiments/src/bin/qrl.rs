@@ -719,16 +719,9 @@ fn main() -> ExitCode {
                     ..qcontrol::FeedbackGrapeParams::default()
                 },
                 exact_training: a.exact_training,
+                threads: a.threads,
             };
-            let threads = a
-                .threads
-                .or_else(|| std::thread::available_parallelism().ok().map(usize::from))
-                .unwrap_or(1);
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .map_err(|e| ExperimentError::invalid("--threads", e.to_string()))?;
-            let report = pool.install(|| feedback::run(&c, &opts))?;
+            let report = feedback::run(&c, &opts)?;
             fsio::write_atomic(&a.output, serde_json::to_string_pretty(&report)?.as_bytes())?;
             let e = &report.eval;
             outln!(
