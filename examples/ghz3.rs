@@ -34,7 +34,9 @@ fn main() -> ExitCode {
         println!(
             "references: qrl baseline robust-grape --preset ghz3 --runs 8 (open loop); \
              qrl feedback-grape --preset ghz3 --schedule docs/data/baselines/robust-grape_ghz3.json \
-             --output F.json (feedback from the same five observables)"
+             --output F.json (feedback from the same five observables); the model-free \
+             linear feedback agent: qrl linear-pg --preset ghz3 --schedule \
+             docs/data/baselines/robust-grape_ghz3.json --output F.json (docs/results.md)"
         );
         Ok(())
     })

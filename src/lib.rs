@@ -15,8 +15,10 @@
 //! * [`td3`]: memory-based TD3 (LSTM-TD3) for any POMDP with continuous actions.
 //! * [`drl`]: deep Q-learning and REINFORCE for discrete actions (the deep-RL baselines of
 //!   Tables 1-2).
+//! * [`linear_pg`]: model-free policy gradient for causal linear feedback laws on the
+//!   observation history, for any environment with continuous actions.
 //! * [`qcontrol`]: model-based baselines on the same problems (GRAPE, ensemble-robust
-//!   GRAPE, SGD, Krotov, TQA).
+//!   GRAPE, SGD, Krotov, TQA, feedback GRAPE).
 //! * [`qdevice`]: devices behind the environments, in a child process speaking a JSON-lines
 //!   protocol (hardware, or the Qiskit Aer reference device).
 //! * [`qrl_experiments`]: the training loop, evaluation, presets, the `qrl` command line,
@@ -25,6 +27,7 @@
 //! The main job is `cargo run --example qaoa6`; see the README.
 
 pub use drl;
+pub use linear_pg;
 pub use qcontrol;
 pub use qdevice;
 pub use qenv;

@@ -36,6 +36,7 @@ __all__ = [
     "GYM_NAMESPACE",
     "feedback_grape",
     "gym_id",
+    "linear_pg",
     "load_policy",
     "make",
     "make_vec",
@@ -144,6 +145,59 @@ def feedback_grape(
         seed,
         validation,
         exact_training,
+        threads,
+    )
+    return json.loads(record)
+
+
+def linear_pg(
+    source: str | os.PathLike[str],
+    overrides: Iterable[str] | str | None = None,
+    *,
+    schedule: Iterable[float] | None = None,
+    iterations: int = 3000,
+    pairs: int = 256,
+    sigma: float = 0.02,
+    learning_rate: float = 4e-3,
+    memory: int | None = None,
+    common_draws: bool = True,
+    centre: bool = True,
+    seed: int = 1,
+    validation: int = 200,
+    validate_every: int = 100,
+    threads: int | None = None,
+    **settings: Any,
+) -> dict[str, Any]:
+    """The model-free linear feedback agent (``qrl linear-pg``) on the environment of
+    ``source`` (arguments as for ``make``): a causal linear law on the observation history,
+    trained by antithetic policy gradient from observations and rewards alone, then
+    evaluated beside doing nothing and random actions on the evaluation's perturbations.
+
+    With ``schedule`` (one duration per step, e.g. robust GRAPE's ``controls_of_best``; it
+    replaces ``action_offset``) or ``action_offset`` it learns corrections to that
+    sequence. Returns the record
+    ``qrl linear-pg --output`` writes (``eval``, ``curve``, ``policy``, ``shots_used``, ...).
+    ``common_draws=False`` draws the second episode of each pair afresh; ``centre=False``
+    feeds the raw observations. ``threads``: ``None`` for every core; the numbers do not
+    depend on it. Raises ``ValueError`` with ``qrl``'s message for a bad problem or setting."""
+    import json
+
+    text, is_file = resolve_source(source)
+    record = _native.linear_pg(
+        text,
+        is_file,
+        build_overrides(overrides, settings),
+        None if schedule is None else [float(a) for a in schedule],
+        iterations,
+        pairs,
+        sigma,
+        learning_rate,
+        memory,
+        common_draws,
+        centre,
+        seed,
+        validation,
+        validate_every,
         threads,
     )
     return json.loads(record)

@@ -45,3 +45,20 @@ def feedback_grape(
     exact_training: bool,
     threads: int | None,
 ) -> str: ...
+def linear_pg(
+    source: str,
+    is_file: bool,
+    overrides: list[str],
+    schedule: list[float] | None,
+    iterations: int,
+    pairs: int,
+    sigma: float,
+    learning_rate: float,
+    memory: int | None,
+    common_draws: bool,
+    centre: bool,
+    seed: int,
+    validation: int,
+    validate_every: int,
+    threads: int | None,
+) -> str: ...

@@ -492,8 +492,56 @@ fn feedback_grape(
     serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
+/// The model-free linear feedback agent on the environment of `source` with `overrides`
+/// (`qrl linear-pg`): the record, as JSON text, of a law trained from observations and
+/// rewards and evaluated beside doing nothing and random actions.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(name = "linear_pg", signature = (source, is_file, overrides, schedule, iterations, pairs, sigma, learning_rate, memory, common_draws, centre, seed, validation, validate_every, threads))]
+fn train_linear_pg(
+    py: Python<'_>,
+    source: &str,
+    is_file: bool,
+    overrides: Vec<String>,
+    schedule: Option<Vec<f64>>,
+    iterations: usize,
+    pairs: usize,
+    sigma: f64,
+    learning_rate: f64,
+    memory: Option<usize>,
+    common_draws: bool,
+    centre: bool,
+    seed: u64,
+    validation: usize,
+    validate_every: usize,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    use qrl_experiments::linear_pg as lpg;
+    let config = load_config(source, is_file, &overrides)?;
+    let opts = lpg::LinearPgOptions {
+        schedule,
+        params: ::linear_pg::LinearPgParams {
+            iterations,
+            pairs,
+            sigma,
+            learning_rate,
+            memory,
+            common_draws,
+            centre,
+            seed,
+            validation,
+            validate_every,
+        },
+        threads,
+    };
+    let report = py
+        .detach(|| lpg::run(&config, &opts, |_| {}))
+        .map_err(py_err)?;
+    serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
 /// The module: `Env`, `VecEnv`, `policy_actions`, `presets_list`, `show_config`,
-/// `feedback_grape`.
+/// `feedback_grape`, `linear_pg`.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeEnv>()?;
@@ -502,5 +550,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(presets_list, m)?)?;
     m.add_function(wrap_pyfunction!(show_config, m)?)?;
     m.add_function(wrap_pyfunction!(feedback_grape, m)?)?;
+    m.add_function(wrap_pyfunction!(train_linear_pg, m)?)?;
     Ok(())
 }

@@ -78,6 +78,9 @@ pub enum ExperimentError {
     /// A model-based baseline reported an error.
     #[error(transparent)]
     Control(#[from] qcontrol::QcontrolError),
+    /// The linear-feedback policy gradient failed.
+    #[error(transparent)]
+    LinearPg(#[from] linear_pg::LinearPgError),
     /// The training loop or the evaluation reported an error of its own (a setting out of
     /// range, a size mismatch, an unreadable tensor file).
     #[error(transparent)]

@@ -143,15 +143,7 @@ impl rl_core::Policy for FeedbackPolicy {
 /// conditioning), `--schedule` for a sequence of the wrong length, and `--threads` when
 /// the pool cannot be built; the problem's, training's or evaluation's error.
 pub fn run(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<FeedbackReport> {
-    let threads = opts
-        .threads
-        .or_else(|| std::thread::available_parallelism().ok().map(usize::from))
-        .unwrap_or(1);
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| ExperimentError::invalid("--threads", e.to_string()))?
-        .install(|| train_and_evaluate(config, opts))
+    crate::threads::on_pool(opts.threads, || train_and_evaluate(config, opts))
 }
 
 fn train_and_evaluate(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<FeedbackReport> {

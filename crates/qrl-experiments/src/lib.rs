@@ -49,6 +49,7 @@ pub mod eval;
 pub mod feedback;
 pub mod fsio;
 pub mod legacy;
+pub mod linear_pg;
 pub mod observers;
 pub mod plot;
 pub mod presets;

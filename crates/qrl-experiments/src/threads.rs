@@ -24,3 +24,23 @@ pub unsafe fn default_to_one_thread() -> String {
         }
     }
 }
+
+/// Runs `work` on a rayon pool of its own with `threads` threads (`None`: every core), for
+/// the commands whose numbers do not depend on the thread count.
+///
+/// # Errors
+/// [`crate::ExperimentError::InvalidValue`] naming `--threads` when the pool cannot be
+/// built; `work`'s error.
+pub(crate) fn on_pool<T: Send>(
+    threads: Option<usize>,
+    work: impl FnOnce() -> crate::Result<T> + Send,
+) -> crate::Result<T> {
+    let threads = threads
+        .or_else(|| std::thread::available_parallelism().ok().map(usize::from))
+        .unwrap_or(1);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| crate::ExperimentError::invalid("--threads", e.to_string()))?
+        .install(work)
+}

@@ -64,6 +64,11 @@ enum Command {
     /// robust GRAPE is), then run it through the environment beside the sequence it
     /// corrects, doing nothing and random durations; writes one JSON record.
     FeedbackGrape(FeedbackGrapeArgs),
+    /// Train a causal linear feedback law on the observations, model-free: antithetic
+    /// policy gradient from the environment's observations and rewards alone, then
+    /// evaluate it beside doing nothing and random actions; writes one JSON record. With
+    /// `env.action_offset` it learns corrections to that sequence.
+    LinearPg(LinearPgArgs),
     /// Convert run directories of the earlier layout (`checkpoint.bin`, `policy.ckpt`, loop
     /// settings under `[agent]`) to the current one; the old files are kept as `*.old`.
     Upgrade(UpgradeArgs),
@@ -113,6 +118,55 @@ struct FeedbackGrapeArgs {
     /// on observations with that shot noise).
     #[arg(long)]
     exact_training: bool,
+    /// Threads for the training and the evaluation (default: every core); the numbers do
+    /// not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Where to write the record (JSON).
+    #[arg(long)]
+    output: PathBuf,
+}
+
+#[derive(Args)]
+struct LinearPgArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// A `qrl baseline` record (JSON) whose `controls_of_best` the law corrects (it replaces
+    /// `env.action_offset`; narrow `env.action_low`/`env.action_high` to the corrections'
+    /// range).
+    #[arg(long)]
+    schedule: Option<PathBuf>,
+    /// Updates.
+    #[arg(long, default_value_t = 3000)]
+    iterations: usize,
+    /// Antithetic pairs of episodes per update.
+    #[arg(long, default_value_t = 256)]
+    pairs: usize,
+    /// Standard deviation of the exploration noise, in action units.
+    #[arg(long, default_value_t = 0.02)]
+    sigma: f64,
+    /// Adam's initial step (cosine decay to 0).
+    #[arg(long, default_value_t = 4e-3)]
+    lr: f64,
+    /// Read only the last this many observations (default: all).
+    #[arg(long)]
+    memory: Option<usize>,
+    /// Draw the second episode of each pair afresh instead of replaying the first's
+    /// perturbation (as on a device whose disorder cannot be replayed).
+    #[arg(long)]
+    fresh_draws: bool,
+    /// Feed the law the raw observations instead of centring each on its running mean.
+    #[arg(long)]
+    uncentred: bool,
+    /// Seed of the training episodes and the exploration (the validation derives from it).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Validation episodes.
+    #[arg(long, default_value_t = 200)]
+    validation: usize,
+    /// Validate every this many updates.
+    #[arg(long, default_value_t = 100)]
+    validate_every: usize,
     /// Threads for the training and the evaluation (default: every core); the numbers do
     /// not depend on it.
     #[arg(long)]
@@ -738,6 +792,41 @@ fn main() -> ExitCode {
             );
             Ok(())
         }),
+        Command::LinearPg(a) => load_config(&a.config).and_then(|c| {
+            use qrl_experiments::linear_pg;
+            let opts = linear_pg::LinearPgOptions {
+                schedule: a
+                    .schedule
+                    .as_deref()
+                    .map(qrl_experiments::feedback::schedule_from_record)
+                    .transpose()?,
+                params: linear_pg_params(&a),
+                threads: a.threads,
+            };
+            let report = linear_pg::run(&c, &opts, |p| {
+                let metric = p.mean_metric.map_or(String::new(), |m| format!(", fidelity {m:.4}"));
+                eprintln!(
+                    "update {:>5} ({} episodes): return {:.4}{metric}",
+                    p.iteration, p.trajectories, p.mean_return
+                );
+            })?;
+            fsio::write_atomic(&a.output, serde_json::to_string_pretty(&report)?.as_bytes())?;
+            let e = &report.eval;
+            outln!(
+                "linear feedback {:.4} ± {:.4}, doing nothing {:.4} ± {:.4}, random {:.4} ({} trajectories; trained on {} episodes, {} parameters, in {:.0} s); wrote {}",
+                e.agent.mean,
+                e.agent.std,
+                e.do_nothing.mean,
+                e.do_nothing.std,
+                e.random.mean,
+                e.agent.n,
+                report.trajectories,
+                report.parameters,
+                report.train_wall_s,
+                a.output.display()
+            );
+            Ok(())
+        }),
         Command::Upgrade(a) => a.dirs.iter().try_for_each(|dir| {
             let done = qrl_experiments::legacy::upgrade(dir)?;
             if done.written.is_empty() {
@@ -760,5 +849,20 @@ fn main() -> ExitCode {
             }
             ExitCode::FAILURE
         }
+    }
+}
+
+fn linear_pg_params(a: &LinearPgArgs) -> linear_pg::LinearPgParams {
+    linear_pg::LinearPgParams {
+        iterations: a.iterations,
+        pairs: a.pairs,
+        sigma: a.sigma,
+        learning_rate: a.lr,
+        memory: a.memory,
+        common_draws: !a.fresh_draws,
+        centre: !a.uncentred,
+        seed: a.seed,
+        validation: a.validation,
+        validate_every: a.validate_every,
     }
 }
