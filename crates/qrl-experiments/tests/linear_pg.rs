@@ -163,3 +163,37 @@ fn the_residual_preset_corrects_the_recorded_27_step_sequence() {
     assert_eq!(config.env.action_offset.as_deref(), Some(&recorded[..]));
     assert_eq!(config.env.steps, Some(27));
 }
+
+#[test]
+fn it_trains_on_an_open_system_where_feedback_grape_refuses() {
+    // Model-free, it needs nothing of the dynamics: T1/T2 Lindblad steps run behind the
+    // same environment. Decoherence costs the sequence alone fidelity on these episodes.
+    let dir = tmp("open");
+    let mean = |extra: &[&str]| {
+        let (out, config) = (dir.join("r.json"), residual_config());
+        let mut args = vec![
+            "linear-pg",
+            "--config",
+            &config,
+            "--output",
+            out.to_str().unwrap(),
+            "--iterations",
+            "2",
+            "--pairs",
+            "4",
+            "--validation",
+            "4",
+            "--set",
+            "eval.trajectories=12",
+        ];
+        args.extend_from_slice(extra);
+        let o = qrl(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        record_of(&out)["eval"]["do_nothing"]["mean"]
+            .as_f64()
+            .unwrap()
+    };
+    let closed = mean(&[]);
+    let open = mean(&["--set", "env.t1=20", "--set", "env.t2=10"]);
+    assert!(open < closed - 0.05, "open {open}, closed {closed}");
+}
