@@ -35,7 +35,10 @@
 //! ```
 //!
 //! estimates the gradient of the mean return with a bias of order `sigma^2`
-//! (`E[xi_t xi_s^T] = delta_ts`). Its variance grows with the number of action
+//! (`E[xi_t xi_s^T] = delta_ts`). Without common draws the two returns belong to different
+//! disorder and their difference means nothing; each episode then gives the
+//! likelihood-ratio term of a Gaussian policy, `(R - b) (+-xi_t / sigma) phi_t^T`, averaged
+//! over the two (unbiased; `b` the last update's mean return). Its variance grows with the number of action
 //! components times steps, not with the number of weights as parameter-space
 //! evolution strategies do: the law can have thousands of weights and still learn from
 //! a few hundred thousand episodes. Adam ascends it, the step decaying from

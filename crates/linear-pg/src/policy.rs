@@ -19,6 +19,9 @@ use crate::{LinearPgError, Result};
 /// action 0 at every step (or its clip into the bounds): on an environment that adds its
 /// actions to a reference sequence, that sequence.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+// Deserialising goes through the same checks as building, so a law read from a file is
+// always consistent.
+#[serde(try_from = "LinearPolicyFields")]
 pub struct LinearPolicy {
     obs_dim: usize,
     act_dim: usize,
@@ -187,7 +190,7 @@ impl LinearPolicy {
     pub fn action(&self, t: usize, history: &[f32]) -> Result<Vec<f64>> {
         if t >= self.horizon() {
             return Err(LinearPgError::Mismatch {
-                what: "the step index (the law's horizon)",
+                what: "steps taken (the law's horizon)",
                 expected: self.horizon(),
                 found: t + 1,
             });
@@ -225,6 +228,60 @@ impl LinearPolicy {
             }
             rest = tail;
         }
+    }
+}
+
+/// The fields of a serialised [`LinearPolicy`], before their checks.
+#[derive(Deserialize)]
+struct LinearPolicyFields {
+    obs_dim: usize,
+    act_dim: usize,
+    memory: Option<usize>,
+    low: Vec<f64>,
+    high: Vec<f64>,
+    weights: Vec<Vec<f64>>,
+    centres: Vec<f64>,
+}
+
+impl TryFrom<LinearPolicyFields> for LinearPolicy {
+    type Error = LinearPgError;
+
+    fn try_from(f: LinearPolicyFields) -> Result<Self> {
+        let spec = EnvSpec {
+            obs_dim: f.obs_dim,
+            act_dim: f.act_dim,
+            action_low: f.low,
+            action_high: f.high,
+            horizon: f.weights.len(),
+        };
+        let mut law = Self::zeros(&spec, f.memory)?;
+        for (t, w) in f.weights.iter().enumerate() {
+            if w.len() != law.weights[t].len() {
+                return Err(LinearPgError::Mismatch {
+                    what: "a step's weights",
+                    expected: law.weights[t].len(),
+                    found: w.len(),
+                });
+            }
+        }
+        if f.centres.len() != law.centres.len() {
+            return Err(LinearPgError::Mismatch {
+                what: "the centres",
+                expected: law.centres.len(),
+                found: f.centres.len(),
+            });
+        }
+        let values = f.weights.iter().flatten().chain(&f.centres);
+        if let Some((index, &value)) = values.enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(LinearPgError::NonFinite {
+                what: "weights and centres",
+                index,
+                value,
+            });
+        }
+        law.weights = f.weights;
+        law.centres = f.centres;
+        Ok(law)
     }
 }
 
@@ -331,6 +388,34 @@ mod tests {
             );
         }
         assert_eq!(law.centres(), &[0.2; 6]);
+    }
+
+    #[test]
+    fn a_law_reads_back_as_written_and_a_bad_one_is_refused() {
+        let mut law = LinearPolicy::zeros(&spec(), Some(2)).unwrap();
+        let dir: Vec<f64> = (0..law.n_parameters()).map(|i| i as f64 * 0.01).collect();
+        law.add_scaled(&dir, 1.0);
+        law.recentre(&[0.5; 6]);
+        let text = serde_json::to_string(&law).unwrap();
+        assert_eq!(serde_json::from_str::<LinearPolicy>(&text).unwrap(), law);
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["weights"][1] = serde_json::json!([1.0]);
+        let e = serde_json::from_value::<LinearPolicy>(v)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("a step's weights"), "{e}");
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["obs_dim"] = 0.into();
+        let e = serde_json::from_value::<LinearPolicy>(v)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("obs_dim"), "{e}");
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["centres"] = serde_json::json!([0.0]);
+        let e = serde_json::from_value::<LinearPolicy>(v)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("centres"), "{e}");
     }
 
     #[test]

@@ -77,7 +77,9 @@ fn the_estimate_agrees_with_the_exact_gradient() {
     };
     let policy = LinearPolicy::zeros(&drift(false, false).spec, None).unwrap();
     let mut env = drift(false, false);
-    let (g, _) = chunk_gradient(&mut env, &policy, &p, 0, 0..p.pairs).unwrap();
+    let g = chunk_gradient(&mut env, &policy, &p, 0, 0..p.pairs, 0.0)
+        .unwrap()
+        .gradient;
     let mut exact = [0.0; 5];
     for i in 0..p.pairs {
         let x = env.reset(rl_core::trajectory_seed(p.seed, i)).unwrap()[0] as f64;
@@ -89,6 +91,44 @@ fn the_estimate_agrees_with_the_exact_gradient() {
     for (k, (g, e)) in g.iter().zip(exact).enumerate() {
         let (g, e) = (g / p.pairs as f64, e / p.pairs as f64);
         // Monte Carlo error of the xi average, about sqrt(2 / P) |dR/dW| ~ 0.01.
+        assert!((g - e).abs() < 0.05, "weight {k}: estimate {g}, exact {e}");
+    }
+}
+
+#[test]
+fn the_fresh_draw_estimate_agrees_with_the_exact_gradient() {
+    // Without common draws the two episodes of a pair see different x_0; the likelihood-
+    // ratio estimate is unbiased for any sigma (no clipping here), so a wide sigma keeps
+    // its variance small. The exact mean is over both streams of x_0, as above.
+    let p = LinearPgParams {
+        pairs: 20_000,
+        sigma: 0.3,
+        common_draws: false,
+        ..Default::default()
+    };
+    let policy = LinearPolicy::zeros(&drift(false, false).spec, None).unwrap();
+    let mut env = drift(false, false);
+    let g = chunk_gradient(&mut env, &policy, &p, 0, 0..p.pairs, -1.0 / 3.0)
+        .unwrap()
+        .gradient;
+    let mut exact = [0.0; 5];
+    for i in 0..p.pairs {
+        for seed in [
+            rl_core::trajectory_seed(p.seed, i),
+            rl_core::trajectory_seed(p.seed ^ crate::train::ANTITHETIC_SEED, i),
+        ] {
+            let x = env.reset(seed).unwrap()[0] as f64;
+            let d = -2.0 * x;
+            // Under the noise, x_1 = x_0 + sigma xi_0 adds E[-2 sigma xi_0 * sigma xi_0] =
+            // -2 sigma^2 to the gradient on the weight of x_1.
+            let noise = -2.0 * p.sigma * p.sigma;
+            for (e, v) in exact.iter_mut().zip([d, d * x, d, d * x, d * x + noise]) {
+                *e += 0.5 * v;
+            }
+        }
+    }
+    for (k, (g, e)) in g.iter().zip(exact).enumerate() {
+        let (g, e) = (g / p.pairs as f64, e / p.pairs as f64);
         assert!((g - e).abs() < 0.05, "weight {k}: estimate {g}, exact {e}");
     }
 }

@@ -16,11 +16,11 @@ const CHUNK: usize = 8;
 /// Seed offsets of the exploration noise, the second episode of a pair without common
 /// draws, and the validation episodes: distinct streams.
 const NOISE_SEED: u64 = 0x006e_0153_e5ee_d001;
-const ANTITHETIC_SEED: u64 = 0x00a7_7151_e5ee_d002;
+pub(crate) const ANTITHETIC_SEED: u64 = 0x00a7_7151_e5ee_d002;
 const VALIDATION_SEED: u64 = 0x0076_a11d_e5ee_d003;
 
 /// Unchecked training settings (defaults: those of the GHZ result in the repository's
-/// docs).
+/// docs, which validated every 250 updates).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LinearPgParams {
@@ -33,11 +33,13 @@ pub struct LinearPgParams {
     pub sigma: f64,
     /// Adam's initial step, decayed to 0 by a cosine (finite, `> 0`; default 4e-3).
     pub learning_rate: f64,
-    /// How many recent observations the law reads (`None`, the default: all).
+    /// How many recent observations the law reads (`None`, the default: all; `Some(0)`:
+    /// none, an open-loop sequence of offsets).
     pub memory: Option<usize>,
     /// Run both episodes of a pair from the same seed (the same perturbation and shot
     /// noise), which removes their variation from the gradient estimate; `false` draws
-    /// the second episode afresh, as a device whose disorder cannot be replayed would.
+    /// the second episode afresh, as a device whose disorder cannot be replayed would, and
+    /// estimates by likelihood ratios against a baseline (the last update's mean return).
     /// Default `true`.
     pub common_draws: bool,
     /// Centre each observation component on the running mean of the training episodes'
@@ -144,8 +146,8 @@ pub struct LinearPgResult {
 /// # Errors
 /// The environment's error ([`LinearPgError::Env`]); [`LinearPgError::Mismatch`] when an
 /// observation has the wrong length or an episode outlasts the spec's horizon,
-/// [`LinearPgError::NonFinite`] for a non-finite observation or reward; the law's errors
-/// for a bad spec.
+/// [`LinearPgError::NonFinite`] for a non-finite observation or reward (wrapped in
+/// [`LinearPgError::Rl`] when a validation meets them); the law's errors for a bad spec.
 pub fn train<E, F>(
     make_env: F,
     config: &LinearPgConfig,
@@ -190,24 +192,30 @@ where
         })
     };
     let point = validate(&policy, 0, 0)?;
+    // The baseline of fresh draws: the last update's mean training return (at first the
+    // untrained law's validation mean).
+    let mut baseline = point.mean_return;
     observe(&point);
     curve.push(point);
     for it in 0..p.iterations {
-        let sums: Vec<(Vec<f64>, ObsSums)> = envs
+        let sums: Vec<ChunkSums> = envs
             .par_iter_mut()
             .enumerate()
             .map(|(c, env)| {
                 let pairs = c * CHUNK..((c + 1) * CHUNK).min(p.pairs);
-                chunk_gradient(env, &policy, p, it, pairs)
+                chunk_gradient(env, &policy, p, it, pairs, baseline)
             })
             .collect::<Result<_>>()?;
         let mut g = vec![0.0; n];
-        for (chunk, obs) in &sums {
-            for (g, s) in g.iter_mut().zip(chunk) {
+        let mut returns = 0.0;
+        for chunk in &sums {
+            for (g, s) in g.iter_mut().zip(&chunk.gradient) {
                 *g += s;
             }
-            stats.add(obs);
+            stats.add(&chunk.observations);
+            returns += chunk.returns;
         }
+        baseline = returns / (2 * p.pairs) as f64;
         trajectories += 2 * p.pairs as u64;
         // Adam, ascending the mean return; the step follows a cosine to 0.
         let k = i32::try_from(it + 1).unwrap_or(i32::MAX);
@@ -282,19 +290,32 @@ impl ObsSums {
     }
 }
 
-/// The summed gradient estimate of the pairs `pairs` of update `it`, and the sums of
-/// their observations.
+/// What the pairs of one work item add up to.
+pub(crate) struct ChunkSums {
+    /// The summed gradient estimates.
+    pub(crate) gradient: Vec<f64>,
+    /// The sums of the episodes' observations.
+    pub(crate) observations: ObsSums,
+    /// The sum of the episodes' returns.
+    pub(crate) returns: f64,
+}
+
+/// The summed gradient estimate of the pairs `pairs` of update `it`, the sums of their
+/// observations and returns; `baseline` is subtracted from the returns without common
+/// draws.
 pub(crate) fn chunk_gradient<E: Env>(
     env: &mut E,
     policy: &LinearPolicy,
     p: &LinearPgParams,
     it: usize,
     pairs: std::ops::Range<usize>,
-) -> Result<(Vec<f64>, ObsSums)> {
+    baseline: f64,
+) -> Result<ChunkSums> {
     let horizon = policy.horizon();
     let ad = policy.act_dim();
     let mut g = vec![0.0; policy.n_parameters()];
     let mut obs = ObsSums::new(horizon * policy.obs_dim());
+    let mut returns = 0.0;
     let mut plus = Rollout::new(horizon);
     let mut minus = Rollout::new(horizon);
     let mut xi = vec![0.0; horizon * ad];
@@ -314,33 +335,50 @@ pub(crate) fn chunk_gradient<E: Env>(
         minus.run(env, policy, seed_minus, &xi, -p.sigma)?;
         obs.observe(&plus.history);
         obs.observe(&minus.history);
-        // (R+ - R-) / (2 sigma) ~ sum_t xi_t . dR/da_t; dR/dW_t = dR/da_t phi_t^T.
-        let c = (plus.ret - minus.ret) / (2.0 * p.sigma);
+        returns += plus.ret + minus.ret;
+        let (fp, fm) = (&plus.phi, &minus.phi);
         let mut offset = 0;
         for t in 0..horizon {
             let nf = policy.n_features(t);
-            let (fp, fm) = (plus.phi.get(t), minus.phi.get(t));
             for j in 0..ad {
-                let cj = c * xi[t * ad + j];
+                let x = xi[t * ad + j];
                 let row = &mut g[offset + j * nf..offset + (j + 1) * nf];
-                match (fp, fm) {
-                    (Some(a), Some(b)) => {
-                        for ((g, a), b) in row.iter_mut().zip(a).zip(b) {
-                            *g += cj * 0.5 * (a + b);
+                if p.common_draws {
+                    // (R+ - R-) / (2 sigma) ~ sum_t xi_t . dR/da_t, times phibar.
+                    let cj = (plus.ret - minus.ret) / (2.0 * p.sigma) * x;
+                    match (fp.get(t), fm.get(t)) {
+                        (Some(a), Some(b)) => {
+                            for ((g, a), b) in row.iter_mut().zip(a).zip(b) {
+                                *g += cj * 0.5 * (a + b);
+                            }
+                        }
+                        (Some(a), None) | (None, Some(a)) => {
+                            for (g, a) in row.iter_mut().zip(a) {
+                                *g += cj * a;
+                            }
+                        }
+                        (None, None) => {}
+                    }
+                } else {
+                    // Two disorders: each episode's likelihood-ratio term
+                    // (R - baseline) (+-xi / sigma) phi^T, averaged over the two.
+                    let wp = (plus.ret - baseline) / (2.0 * p.sigma) * x;
+                    let wm = -(minus.ret - baseline) / (2.0 * p.sigma) * x;
+                    for (phi, w) in [(fp.get(t), wp), (fm.get(t), wm)] {
+                        for (g, f) in row.iter_mut().zip(phi.into_iter().flatten()) {
+                            *g += w * f;
                         }
                     }
-                    (Some(a), None) | (None, Some(a)) => {
-                        for (g, a) in row.iter_mut().zip(a) {
-                            *g += cj * a;
-                        }
-                    }
-                    (None, None) => {}
                 }
             }
             offset += ad * nf;
         }
     }
-    Ok((g, obs))
+    Ok(ChunkSums {
+        gradient: g,
+        observations: obs,
+        returns,
+    })
 }
 
 /// One exploring episode: its return, observations, and the features of each step.

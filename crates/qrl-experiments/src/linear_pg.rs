@@ -78,7 +78,8 @@ pub struct LinearPgReport {
 /// # Errors
 /// [`ExperimentError::InvalidValue`] naming `device.command` (training runs on the
 /// simulator; evaluate a law on a device through the policy seam), `--schedule` for a
-/// sequence of the wrong length and `--threads` when the pool cannot be built; the settings', the environment's and the evaluation's errors.
+/// sequence of the wrong length and `--threads` when the pool cannot be built; the
+/// settings', the environment's and the evaluation's errors.
 pub fn run(
     config: &ExperimentConfig,
     opts: &LinearPgOptions,

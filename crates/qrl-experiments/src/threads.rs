@@ -29,12 +29,15 @@ pub unsafe fn default_to_one_thread() -> String {
 /// the commands whose numbers do not depend on the thread count.
 ///
 /// # Errors
-/// [`crate::ExperimentError::InvalidValue`] naming `--threads` when the pool cannot be
-/// built; `work`'s error.
+/// [`crate::ExperimentError::InvalidValue`] naming `--threads` for 0 threads or when the
+/// pool cannot be built; `work`'s error.
 pub(crate) fn on_pool<T: Send>(
     threads: Option<usize>,
     work: impl FnOnce() -> crate::Result<T> + Send,
 ) -> crate::Result<T> {
+    if threads == Some(0) {
+        return Err(crate::ExperimentError::invalid("--threads", "must be >= 1"));
+    }
     let threads = threads
         .or_else(|| std::thread::available_parallelism().ok().map(usize::from))
         .unwrap_or(1);

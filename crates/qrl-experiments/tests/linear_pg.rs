@@ -136,6 +136,7 @@ fn bad_settings_are_named() {
     for (extra, field) in [
         (&["--pairs", "0"][..], "pairs"),
         (&["--sigma=-1"][..], "sigma"),
+        (&["--threads", "0"][..], "--threads"),
         (
             &["--set", "device.command=\"python3 device.py\""][..],
             "device.command",

@@ -148,7 +148,8 @@ struct LinearPgArgs {
     /// Adam's initial step (cosine decay to 0).
     #[arg(long, default_value_t = 4e-3)]
     lr: f64,
-    /// Read only the last this many observations (default: all).
+    /// Read only the last this many observations (default: all; 0: none, the offsets
+    /// alone).
     #[arg(long)]
     memory: Option<usize>,
     /// Draw the second episode of each pair afresh instead of replaying the first's
@@ -813,7 +814,7 @@ fn main() -> ExitCode {
             fsio::write_atomic(&a.output, serde_json::to_string_pretty(&report)?.as_bytes())?;
             let e = &report.eval;
             outln!(
-                "linear feedback {:.4} ± {:.4}, doing nothing {:.4} ± {:.4}, random {:.4} ({} trajectories; trained on {} episodes, {} parameters, in {:.0} s); wrote {}",
+                "linear feedback {:.4} ± {:.4}, doing nothing {:.4} ± {:.4}, random {:.4} (evaluated on {} episodes; trained on {} episodes, {} parameters, in {:.0} s); wrote {}",
                 e.agent.mean,
                 e.agent.std,
                 e.do_nothing.mean,
