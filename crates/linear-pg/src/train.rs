@@ -159,10 +159,11 @@ where
 {
     let p = config.params();
     let make = || make_env().map_err(LinearPgError::env);
-    let spec = make()?.spec().clone();
-    let mut policy = LinearPolicy::zeros(&spec, p.memory)?;
-    let mut envs: Vec<E> = (0..p.pairs.div_ceil(CHUNK))
-        .map(|_| make())
+    // The first environment tells the spec and then serves the first chunk.
+    let first = make()?;
+    let mut policy = LinearPolicy::zeros(first.spec(), p.memory)?;
+    let mut envs: Vec<E> = std::iter::once(Ok(first))
+        .chain((1..p.pairs.div_ceil(CHUNK)).map(|_| make()))
         .collect::<Result<_>>()?;
     let n = policy.n_parameters();
     let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);

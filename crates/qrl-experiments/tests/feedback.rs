@@ -1,20 +1,15 @@
 //! `qrl feedback-grape`: a short run on the GHZ problem writes a record whose evaluation
 //! went through the environment, and bad inputs name what is wrong.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn qrl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_qrl"))
-        .args(args)
-        .output()
-        .expect("qrl runs")
-}
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::qrl;
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("qrl-feedback-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::tmp_dir("feedback", name)
 }
 
 /// Robust GRAPE's 18-step sequence for the `ghz3` preset, as `qrl baseline` recorded it.

@@ -1,20 +1,15 @@
 //! `qrl linear-pg`: a short run on the GHZ problem writes a complete record, the numbers do
 //! not depend on the thread count, and bad inputs name what is wrong.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn qrl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_qrl"))
-        .args(args)
-        .output()
-        .expect("qrl runs")
-}
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::qrl;
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("qrl-linear-pg-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::tmp_dir("linear-pg", name)
 }
 
 /// The 18-step residual GHZ configuration of the results (corrections in [-0.3, 0.3] to
