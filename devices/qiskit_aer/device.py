@@ -24,7 +24,14 @@ variable AER_DEVICE_EXIT_AFTER=N set, the device exits (status 17) on request N 
 Protocol: docs/device-protocol.md. Usage:
 
     python3 devices/qiskit_aer/device.py [--t1 T1] [--t2 T2] [--readout P] [--seed S]
-                                         [--delta D] [--split] [--no-privileged]
+                                         [--delta D] [--detuning D] [--amplitude A]
+                                         [--zz Z] [--drift S] [--split] [--no-privileged]
+
+Model mismatch, each off by default: control k runs as
+a_k H_k + d H~_k + sum_q (delta_q + w_q) Z_q + zz sum_q Z_q Z_{q+1}, with a_k from
+--amplitude, delta_q from --detuning, w_q a Gaussian random walk of step --drift per episode
+(a slow drift of the detuning), and d from --delta when given (a strength other than the
+problem's). qenv's `MismatchParams` (`env.mismatch.*`) is the same model in process.
 """
 
 import argparse
@@ -69,6 +76,21 @@ def per_qubit(value, n, name):
     for p in parts:
         if not (np.isfinite(p) and p > 0):
             raise DeviceError(f"--{name} must be > 0, got {p}")
+    return parts
+
+
+def per_item(value, n, name, what, default):
+    """One finite value per qubit or control from a number or a comma-separated list."""
+    if value is None:
+        return [default] * n
+    parts = [float(x) for x in str(value).split(",")]
+    if len(parts) == 1:
+        parts = parts * n
+    if len(parts) != n:
+        raise DeviceError(f"--{name} has {len(parts)} values for {n} {what}")
+    for p in parts:
+        if not np.isfinite(p):
+            raise DeviceError(f"--{name} must be finite, got {p}")
     return parts
 
 
@@ -125,6 +147,9 @@ class Device:
         self.cost = complex_array(p["cost"]["matrix"], (dim, dim)) if p.get("cost") else None
         self.delta = self.args.delta if self.args.delta is not None else float(p["delta"])
         self.delta_low = None if self.args.delta is not None else p.get("delta_low")
+        self.delta_power = float(p.get("delta_power") or 1.0)
+        if not (np.isfinite(self.delta_power) and self.delta_power > 0):
+            raise DeviceError(f"delta_power must be finite and > 0, got {self.delta_power}")
         t1 = per_qubit(self.args.t1, n, "t1")
         t2 = per_qubit(self.args.t2, n, "t2")
         self.rates = []
@@ -139,6 +164,21 @@ class Device:
             self.rates.append((g1, gphi))
         self.t1 = t1
         self.t2 = t2
+        # Model mismatch: what this device does that the stated problem does not say.
+        self.detuning = per_item(self.args.detuning, n, "detuning", "qubits", 0.0)
+        self.amplitude = per_item(self.args.amplitude, len(self.controls), "amplitude",
+                                  "controls", 1.0)
+        self.zz = float(self.args.zz)
+        self.drift = float(self.args.drift)
+        if not np.isfinite(self.zz):
+            raise DeviceError(f"--zz must be finite, got {self.zz}")
+        if self.zz != 0 and n < 2:
+            raise DeviceError("--zz couples neighbouring qubits: the problem has one qubit")
+        if not (np.isfinite(self.drift) and self.drift >= 0):
+            raise DeviceError(f"--drift must be finite and >= 0, got {self.drift}")
+        # The drift's random walk: its own generator, one step per episode started.
+        self.drift_rng = np.random.default_rng([self.args.seed, 2])
+        self.drift_offset = np.zeros(n)
         self.open = any(g1 > 0 or gp > 0 for g1, gp in self.rates)
         self.readout = float(self.args.readout)
         if not (0.0 <= self.readout <= 0.5):
@@ -167,8 +207,11 @@ class Device:
 
     # -- episodes ----------------------------------------------------------------------
     def draw_perturbation(self, seed):
-        """The device's own H~_k: qsim's recipe (U(0,1) diagonal, U(0,1) real and imaginary
-        parts above it), from its own generator."""
+        """The device's own H~_k, from its own generator, with qsim's law
+        (`qsim::HermitianMatrix::random_perturbation`): U(0,1) diagonal; above it, entry
+        (i, j), i < j, is re + i im with re, im ~ U(0,1) (so the imaginary parts above the
+        diagonal have mean +1/2), and (j, i) its conjugate. A spread's strength is
+        low + (delta - low) u^(1/k), k the problem's `delta_power` (qenv's law)."""
         rng = np.random.default_rng([self.rng_seed, seed])
         out = []
         for _ in self.controls:
@@ -178,12 +221,15 @@ class Device:
             for i in range(self.dim):
                 for j in range(i + 1, self.dim):
                     re, im = rng.random(), rng.random()
-                    m[i, j] = re - 1j * im
-                    m[j, i] = re + 1j * im
+                    m[i, j] = re + 1j * im
+                    m[j, i] = re - 1j * im
             out.append(m)
         strength = self.delta
         if self.delta_low is not None:
-            strength = self.delta_low + (self.delta - self.delta_low) * rng.random()
+            u = rng.random()
+            if self.delta_power != 1.0:
+                u = u ** (1.0 / self.delta_power)
+            strength = self.delta_low + (self.delta - self.delta_low) * u
         return strength, out
 
     def start(self, msg):
@@ -202,9 +248,23 @@ class Device:
             strength, mats = self.draw_perturbation(int(msg["seed"]))
         else:
             strength, mats = 0.0, [np.zeros((self.dim, self.dim))] * len(self.controls)
-        self.hamiltonians = [h + strength * m for h, m in zip(self.controls, mats)]
+        if self.drift > 0:
+            self.drift_offset = self.drift_offset + self.drift * self.drift_rng.standard_normal(self.n)
+        error = self.error_hamiltonian()
+        self.hamiltonians = [a * h + strength * m + error
+                             for a, h, m in zip(self.amplitude, self.controls, mats)]
         self.episode = {"initial": initial, "steps": [], "cache": {}}
         return {"strength": strength}
+
+    def error_hamiltonian(self):
+        """sum_q (detuning_q + drift_q) Z_q + zz sum_q Z_q Z_{q+1}: added to every control."""
+        h = np.zeros((self.dim, self.dim), dtype=complex)
+        for q in range(self.n):
+            h += (self.detuning[q] + self.drift_offset[q]) * z_on(q, self.n)
+        if self.zz != 0:
+            for q in range(self.n - 1):
+                h += self.zz * (z_on(q, self.n) @ z_on(q + 1, self.n))
+        return h
 
     def apply(self, msg):
         if self.episode is None:
@@ -373,6 +433,17 @@ def main():
     parser.add_argument("--readout", type=float, default=0.0, help="symmetric readout flip probability")
     parser.add_argument("--seed", type=int, default=0, help="seed of the hidden perturbations and of the shots")
     parser.add_argument("--delta", type=float, help="hidden perturbation strength (default: the problem's)")
+    parser.add_argument("--detuning",
+                        help="model mismatch: a static detuning delta_q Z_q added to every control, "
+                             "one value or one per qubit (comma-separated); off by default")
+    parser.add_argument("--amplitude",
+                        help="model mismatch: control k runs as a_k H_k, one factor or one per "
+                             "control (e.g. 0.97 for a 3%% under-rotation); 1 by default")
+    parser.add_argument("--zz", type=float, default=0.0,
+                        help="model mismatch: a residual coupling zz Z_q Z_{q+1} between neighbours")
+    parser.add_argument("--drift", type=float, default=0.0,
+                        help="model mismatch: each qubit's detuning takes a Gaussian random-walk "
+                             "step of this size at every episode started")
     parser.add_argument("--split", action="store_true",
                         help="thermal relaxation after each unitary instead of the exact Lindblad channel")
     parser.add_argument("--no-privileged", action="store_true",

@@ -37,8 +37,8 @@ def qrl_json(qrl: pathlib.Path, *args: str) -> dict:
 
 
 def require(module: str, flag: str):
-    """``module`` imported, or the test skipped, unless ``$flag`` is set (CI), in which
-    case a missing module fails the test."""
+    """``module`` imported, or the test skipped with the reason, unless ``$flag`` is set
+    (``.ci/python`` sets it), in which case a missing module fails the test."""
     if os.environ.get(flag):
         return __import__(module)
-    return pytest.importorskip(module)
+    return pytest.importorskip(module, reason=f"needs {module} (pip install -r python/requirements-test.txt); CI sets {flag}")

@@ -8,7 +8,7 @@ import pytest
 
 import robust_qrl
 from robust_qrl import _native
-from conftest import run_qrl
+from conftest import require, run_qrl
 
 # A few trajectories and updates: enough to move the weights off their initial values.
 TINY = [
@@ -58,7 +58,7 @@ def native(path, obs, hist, lengths):
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
 def test_load_policy_gives_the_rust_actions(policy_file, backend):
     if backend == "torch":
-        torch = pytest.importorskip("torch")
+        torch = require("torch", "QRL_REQUIRE_SB3")
     policy = robust_qrl.load_policy(policy_file, backend=backend)
     spec = policy.spec
     rng = np.random.default_rng(1)

@@ -91,6 +91,7 @@ pub fn problem_of(config: &EnvConfig) -> qsim::Result<Problem> {
             .collect::<qsim::Result<_>>()?,
         delta: p.delta,
         delta_low: p.delta_low,
+        delta_power: p.delta_power,
         cost: config.cost().map(Operator::of).transpose()?,
         observables: config
             .observation()

@@ -85,6 +85,10 @@ impl Perturbation {
     }
 }
 
+fn uniform_power() -> f64 {
+    1.0
+}
+
 /// The problem as the environment states it in the handshake.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Problem {
@@ -98,6 +102,11 @@ pub struct Problem {
     pub delta: f64,
     /// The lower end of a spread of strengths, when the problem has one.
     pub delta_low: Option<f64>,
+    /// The law of a spread's strengths (`qenv::EnvParams::delta_power`): a strength is
+    /// `delta_low + (delta - delta_low) u^(1/k)`, `u ~ U[0, 1)`, `k` this power; 1 (the
+    /// default, and what an older environment that omits it means) is uniform.
+    #[serde(default = "uniform_power")]
+    pub delta_power: f64,
     /// The cost observable of the privileged energy, when the problem has one.
     pub cost: Option<Operator>,
     /// Every Pauli string the environment may ask for, as labels (qubit 1 first).

@@ -11,6 +11,7 @@
 
 use crate::Result;
 use crate::env::Privileged;
+use crate::mismatch::EpisodeMismatch;
 use crate::params::{EnvConfig, Perturbations};
 use qsim::{
     DensityMatrix, Hamiltonian, LindbladPropagator, PauliString, Propagator, PropagatorKind,
@@ -125,30 +126,34 @@ fn physics_for(
     })
 }
 
-/// The Hamiltonians `H_k + d H~_k` of one perturbation draw.
-fn perturbed(
+/// The true Hamiltonians of an episode: `a_k H_k + d H~_k + error` with the episode's
+/// perturbation (`None`: none, as at `d = 0`) and model mismatch.
+fn episode_hamiltonians(
     controls: &[Hamiltonian],
-    delta: f64,
-    perturbations: &Perturbations,
+    perturbation: Option<(f64, &Perturbations)>,
+    mismatch: &EpisodeMismatch,
 ) -> Result<Vec<Hamiltonian>> {
-    controls
-        .iter()
-        .zip(perturbations)
-        .map(|(h, p)| Ok(h.perturbed(delta, p)?))
-        .collect()
+    mismatch.apply(controls, |k, h| match perturbation {
+        Some((delta, matrices)) => Ok(h.perturbed(delta, &matrices[k])?),
+        None => Ok(h.clone()),
+    })
 }
 
 /// The in-process simulator (qsim): pure states with exact propagators, or density
 /// matrices with exact Lindblad steps when the configuration has T1/T2 decoherence. Its
 /// hidden perturbation is drawn from the episode seed (stream 0 of ChaCha8, one matrix per
-/// control in control order, then the strength of a spread).
+/// control in control order, then the strength of a spread), and its model mismatch, if
+/// the configuration has one, from stream 3 ([`crate::mismatch`]).
 pub struct QsimBackend {
     info: BackendInfo,
     config: EnvConfig,
-    /// True when the propagators are redrawn at every episode (fresh perturbation, `d > 0`).
+    /// True when the propagators are rebuilt at every episode (fresh perturbation at
+    /// `d > 0`, or a mismatch that is spread or drifts).
     fresh: bool,
     physics: Physics,
     strength: f64,
+    /// The mismatch's drift so far, one per qubit (zeros without drift).
+    drift: Vec<f64>,
 }
 
 impl std::fmt::Debug for QsimBackend {
@@ -171,11 +176,13 @@ impl QsimBackend {
             Some(state) => state.clone(),
             None => StateVector::zero(n)?,
         };
-        let hamiltonians = match (&config.fixed_perturbation, delta > 0.0) {
-            (Some(fixed), true) => perturbed(&config.controls, delta, fixed)?,
+        let perturbation = match (&config.fixed_perturbation, delta > 0.0) {
+            (Some(fixed), true) => Some((delta, fixed)),
             // d = 0: skip the perturbation. Fresh d > 0: placeholder until an episode starts.
-            _ => config.controls.clone(),
+            _ => None,
         };
+        let hamiltonians =
+            episode_hamiltonians(&config.controls, perturbation, &config.mismatch.nominal())?;
         let physics = physics_for(&hamiltonians, config.decoherence.as_ref(), &state)?;
         Ok(Self {
             info: BackendInfo {
@@ -188,9 +195,11 @@ impl QsimBackend {
                 observables: None,
             },
             config: config.clone(),
-            fresh: delta > 0.0 && config.fixed_perturbation.is_none(),
+            fresh: (delta > 0.0 && config.fixed_perturbation.is_none())
+                || config.mismatch.is_random(),
             physics,
             strength: delta,
+            drift: vec![0.0; n],
         })
     }
 
@@ -231,17 +240,28 @@ impl Backend for QsimBackend {
 
     fn start_episode(&mut self, seed: u64, initial: &StateVector) -> Result<Option<f64>> {
         // Everything is computed into locals first, so an error leaves `self` unchanged.
+        let delta = self.config.params().delta;
+        let mut drift = self.drift.clone();
         let (strength, physics) = if self.fresh {
-            match self.config.episode_perturbation(seed)? {
-                Some(drawn) => {
-                    let hs = perturbed(self.config.controls(), drawn.strength, &drawn.matrices)?;
-                    let physics = physics_for(&hs, self.config.decoherence(), initial)?;
-                    (drawn.strength, Some(physics))
-                }
-                None => (self.config.params().delta, None),
-            }
+            let drawn = match &self.config.fixed_perturbation {
+                Some(_) => None,
+                None => self.config.episode_perturbation(seed)?,
+            };
+            let perturbation = match (&drawn, &self.config.fixed_perturbation) {
+                (Some(p), _) => Some((p.strength, &p.matrices)),
+                (None, Some(fixed)) if delta > 0.0 => Some((delta, fixed)),
+                _ => None,
+            };
+            let strength = perturbation.map_or(delta, |(d, _)| d);
+            let mismatch = self.config.mismatch.draw(
+                &mut crate::control::stream_rng(seed, crate::control::STREAM_MISMATCH),
+                &mut drift,
+            );
+            let hs = episode_hamiltonians(self.config.controls(), perturbation, &mismatch)?;
+            let physics = physics_for(&hs, self.config.decoherence(), initial)?;
+            (strength, Some(physics))
         } else {
-            (self.config.params().delta, None)
+            (delta, None)
         };
         match (physics, &mut self.physics) {
             (Some(p), slot) => *slot = p,
@@ -249,6 +269,7 @@ impl Backend for QsimBackend {
             (None, Physics::Open { rho, .. }) => rho.set_pure(initial)?,
         }
         self.strength = strength;
+        self.drift = drift;
         Ok(Some(strength))
     }
 

@@ -17,6 +17,8 @@ pub(crate) const STREAM_PERTURBATION: u64 = 0;
 pub(crate) const STREAM_STATES: u64 = 1;
 /// ChaCha stream of observation noise (masked entries, shots).
 pub(crate) const STREAM_OBSERVATION: u64 = 2;
+/// ChaCha stream of the model mismatch's spreads and drift steps.
+pub(crate) const STREAM_MISMATCH: u64 = 3;
 
 /// A generator for one purpose of one episode. Separate streams keep the purposes
 /// independent: the same seed gives the same initial state whatever `d` or the estimator.

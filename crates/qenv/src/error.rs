@@ -72,6 +72,14 @@ pub enum QenvError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A model-mismatch setting ([`crate::MismatchParams`]) that cannot be used.
+    #[error("mismatch.{field}: {reason}")]
+    InvalidMismatch {
+        /// The field of [`crate::MismatchParams`].
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
     /// The masked fraction is outside [0, 1] or not finite.
     #[error("masked fraction {fraction} must lie in [0, 1]")]
     InvalidMaskedFraction {

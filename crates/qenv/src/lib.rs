@@ -119,6 +119,7 @@ mod batch;
 mod control;
 mod env;
 mod error;
+pub mod mismatch;
 pub mod observation;
 mod params;
 pub mod presets;
@@ -129,6 +130,7 @@ pub use batch::BatchEnv;
 pub use control::ControlEnv;
 pub use env::{Env, EnvSpec, Privileged, Step, StepInfo};
 pub use error::{BackendErrorKind, QenvError, Result};
+pub use mismatch::{MAX_MISMATCH, MismatchParams};
 pub use observation::{
     Estimator, FinalMeasurement, MAX_SHOTS, Mask, Measurement, ObservationModel, ObservationParams,
 };

@@ -321,6 +321,12 @@ pub struct EnvParams {
     /// at most [`qsim::MAX_LINDBLAD_QUBITS`] qubits.
     #[cfg_attr(feature = "serde", serde(default))]
     pub decoherence: Vec<qsim::CoherenceTimes>,
+    /// Model mismatch of the in-process simulator (beyond the paper; see
+    /// [`crate::mismatch`]): detuning, amplitude miscalibration, residual ZZ coupling,
+    /// drift, each optionally spread per episode. Off by default (the paper's model is the
+    /// truth). The hidden perturbation of a seed is the same with or without it.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub mismatch: crate::MismatchParams,
 }
 
 /// Where an initial or target state comes from, after checking.
@@ -375,6 +381,8 @@ pub struct EnvConfig {
     pub(crate) energy_bounds: Option<SpectrumBounds>,
     /// Checked decoherence; `None` for a closed system.
     pub(crate) decoherence: Option<qsim::Decoherence>,
+    /// Checked model mismatch.
+    pub(crate) mismatch: crate::mismatch::Mismatch,
 }
 
 fn check_sigma(sigma: f64) -> Result<()> {
@@ -585,6 +593,7 @@ impl EnvParams {
                 max: qsim::MAX_LINDBLAD_QUBITS,
             });
         }
+        let mismatch = self.mismatch.check(n, controls.len())?;
         let spec = EnvSpec {
             obs_dim: observation.obs_dim(),
             act_dim: 1,
@@ -604,6 +613,7 @@ impl EnvParams {
             reward,
             energy_bounds,
             decoherence,
+            mismatch,
         })
     }
 
@@ -734,6 +744,12 @@ impl EnvConfig {
     /// The checked decoherence, `None` for a closed system.
     pub fn decoherence(&self) -> Option<&qsim::Decoherence> {
         self.decoherence.as_ref()
+    }
+
+    /// Whether the in-process physics departs from the stated model
+    /// ([`EnvParams::mismatch`]).
+    pub fn has_mismatch(&self) -> bool {
+        !self.mismatch.is_none()
     }
 
     /// The hidden perturbation the in-process simulator runs episode seed `seed` at: the

@@ -90,6 +90,7 @@ fn base(
         action_scale: 1.0,
         cost: None,
         decoherence: Vec::new(),
+        mismatch: Default::default(),
     }
 }
 

@@ -255,6 +255,13 @@ fn custom_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem> {
 /// Runs a baseline on the problem of `config`'s `[env]` section.
 pub fn run(config: &ExperimentConfig, opts: &BaselineOptions) -> Result<BaselineOutput> {
     let env = &config.env;
+    if !env.mismatch.is_none() {
+        return Err(ExperimentError::invalid(
+            "env.mismatch",
+            "the model-based baselines are designed and scored on the stated model; score \
+             their sequence under the mismatch with `qrl rollout --actions`",
+        ));
+    }
     if env.delta_low.is_some() {
         return Err(ExperimentError::invalid(
             "env.delta_low",

@@ -181,6 +181,14 @@ pub struct EnvSection {
     /// Append the observed coordinates of the target to the observation.
     #[serde(default)]
     pub goal_conditioned: bool,
+    /// Model mismatch of the in-process simulator (beyond the paper): a table `[env.mismatch]`
+    /// of `detuning`, `detuning_spread`, `detuning_drift`, `amplitude`, `amplitude_spread`,
+    /// `zz`, `zz_spread` (see `qenv::MismatchParams`; `--set env.mismatch.detuning=[0.05]`).
+    /// Control `k` then runs as `a_k H_k + d H~_k + sum_q delta_q Z_q + zz sum_q Z_q
+    /// Z_{q+1}`; spreads draw each episode's values (domain randomisation). Absent: the
+    /// stated model is the truth. Not with a device, which has its own physics.
+    #[serde(default, skip_serializing_if = "qenv::MismatchParams::is_none")]
+    pub mismatch: qenv::MismatchParams,
 }
 
 impl EnvSection {

@@ -248,6 +248,7 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
         action_scale: 1.0,
         cost,
         decoherence: Vec::new(),
+        mismatch: Default::default(),
     })
 }
 

@@ -17,6 +17,13 @@ pub type AppEnv = qenv::ControlEnv<Box<dyn qenv::Backend>>;
 pub fn make_env(config: &qenv::EnvConfig, device: &DeviceSection) -> Result<AppEnv> {
     let backend: Box<dyn qenv::Backend> = match &device.command {
         None => Box::new(qenv::QsimBackend::new(config)?),
+        Some(_) if config.has_mismatch() => {
+            return Err(ExperimentError::invalid(
+                "env.mismatch",
+                "is the in-process simulator's physics; a device has its own (the reference \
+                 device takes --detuning, --amplitude, --zz and --drift)",
+            ));
+        }
         Some(command) => {
             let mut options = qdevice::DeviceOptions::new(command.clone());
             options.timeout = std::time::Duration::from_secs_f64(device.timeout_s);
@@ -214,6 +221,7 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         params.action_scale = scale;
     }
     params.decoherence = decoherence(section, params.n_qubits)?;
+    params.mismatch = section.mismatch.clone();
     Ok(params)
 }
 
@@ -282,7 +290,19 @@ fn decoherence(section: &EnvSection, n: usize) -> Result<Vec<qsim::CoherenceTime
 
 /// The checked environment configuration a section describes.
 pub fn env_config(section: &EnvSection) -> Result<qenv::EnvConfig> {
-    Ok(env_params(section)?.check()?)
+    check_params(&env_params(section)?)
+}
+
+/// `params.check()`, with an error of `env.mismatch` naming its key as a configuration
+/// spells it.
+pub fn check_params(params: &qenv::EnvParams) -> Result<qenv::EnvConfig> {
+    params.check().map_err(|e| match e {
+        // The key as a configuration spells it.
+        qenv::QenvError::InvalidMismatch { field, reason } => {
+            ExperimentError::invalid(format!("env.mismatch.{field}"), reason)
+        }
+        e => e.into(),
+    })
 }
 
 /// The name of the headline metric of an environment family.

@@ -83,7 +83,7 @@ pub fn rollout(
     if !clip {
         params.bounds_policy = qenv::BoundsPolicy::Error;
     }
-    let env_cfg = params.check()?;
+    let env_cfg = crate::envs::check_params(&params)?;
     let spec = env_cfg.spec().clone();
     if actions.len() != spec.horizon * spec.act_dim {
         return Err(ExperimentError::invalid(

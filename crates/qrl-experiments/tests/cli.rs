@@ -489,3 +489,56 @@ fn a_closed_stdout_is_silenced_and_the_command_goes_on() {
     assert!(run.join("eval.json").is_file());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The final fidelity `qrl rollout` prints for twenty steps of 0.5 on `single_qubit_d0`.
+fn rollout_fidelity(sets: &[&str]) -> Result<f64, String> {
+    let actions = vec!["0.5"; 20].join(",");
+    let mut args = vec![
+        "rollout",
+        "--preset",
+        "single_qubit_d0",
+        "--actions",
+        &actions,
+    ];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    let o = qrl(&args);
+    if !o.status.success() {
+        return Err(stderr(&o));
+    }
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    Ok(r["final"]["fidelity"].as_f64().unwrap())
+}
+
+#[test]
+fn a_mismatch_changes_the_physics_and_bad_keys_are_named() {
+    let nominal = rollout_fidelity(&[]).unwrap();
+    let detuned = rollout_fidelity(&["env.mismatch.detuning=0.1"]).unwrap();
+    // A number and a list of one are the same setting.
+    assert_eq!(
+        rollout_fidelity(&["env.mismatch.detuning=[0.1]"]).unwrap(),
+        detuned
+    );
+    assert!((detuned - nominal).abs() > 1e-3, "{nominal} vs {detuned}");
+    let e = rollout_fidelity(&["env.mismatch.zz=0.1"]).unwrap_err();
+    assert!(
+        e.contains("env.mismatch.zz") && e.contains("one qubit"),
+        "{e}"
+    );
+    let e = rollout_fidelity(&["env.mismatch.amplitude=[1, 1, 1]"]).unwrap_err();
+    assert!(e.contains("env.mismatch.amplitude"), "{e}");
+    let e = rollout_fidelity(&["env.mismatch.bogus=1"]).unwrap_err();
+    assert!(e.contains("bogus") && e.contains("env.mismatch"), "{e}");
+    // The baselines design and score on the stated model: a mismatch is refused by name.
+    let o = qrl(&[
+        "baseline",
+        "grape",
+        "--preset",
+        "single_qubit_d0",
+        "--set",
+        "env.mismatch.detuning=0.1",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("env.mismatch"), "{}", stderr(&o));
+}

@@ -1,8 +1,9 @@
 //! `qrl` with a device behind the environment (`--device`): training, evaluation and
 //! rollouts on the Qiskit Aer reference device, and a device that dies mid-run.
 //!
-//! Needs `python3` with `devices/qiskit_aer/requirements.txt`; without it the tests pass with
-//! a note on stderr unless `QRL_REQUIRE_QISKIT=1` (set by `.ci/run`).
+//! The tests that run the device need `python3` with `devices/qiskit_aer/requirements.txt`,
+//! so a plain `cargo test` ignores them; `.ci/run` installs the packages and runs them with
+//! `cargo test -- --ignored`, where a missing package fails the test.
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
@@ -10,20 +11,18 @@ use std::process::{Command, Output};
 mod common;
 use common::TINY;
 
-fn aer_available() -> bool {
+/// Fails with the install command when python3 cannot import the device's packages.
+fn require_aer() {
     let ok = Command::new("python3")
         .args(["-c", "import qiskit, qiskit_aer, scipy"])
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var_os("QRL_REQUIRE_QISKIT").is_none(),
-            "QRL_REQUIRE_QISKIT is set but python3 cannot import qiskit, qiskit_aer and scipy"
-        );
-        eprintln!("qiskit-aer not installed: device test skipped");
-    }
-    ok
+    assert!(
+        ok,
+        "python3 cannot import qiskit, qiskit_aer and scipy: \
+         pip install -r devices/qiskit_aer/requirements.txt"
+    );
 }
 
 fn device(flags: &str) -> String {
@@ -67,10 +66,9 @@ fn train_args<'a>(run_dir: &'a str, device: &'a str) -> Vec<&'a str> {
 }
 
 #[test]
+#[ignore = "needs python3 with devices/qiskit_aer/requirements.txt; .ci/run runs it"]
 fn a_run_on_a_device_that_dies_resumes_to_the_uninterrupted_result() {
-    if !aer_available() {
-        return;
-    }
+    require_aer();
     let dir = tmp("resume");
     // Exact observations, no noise: the device's episodes depend on the seeds only, so a
     // resumed run must end where the uninterrupted one does.
@@ -113,10 +111,9 @@ fn a_run_on_a_device_that_dies_resumes_to_the_uninterrupted_result() {
 }
 
 #[test]
+#[ignore = "needs python3 with devices/qiskit_aer/requirements.txt; .ci/run runs it"]
 fn rollout_on_the_device_matches_the_simulator_and_counts_circuits() {
-    if !aer_available() {
-        return;
-    }
+    require_aer();
     let actions = "0.5,-1,1,0.3,2,-0.4,1,1,0.2,0.1,0.5,-1,1,0.3,2,-0.4,1,1,0.2,0.1";
     let base = [
         "rollout",
@@ -177,4 +174,17 @@ fn a_device_that_does_not_fit_is_refused_before_a_run_directory_is_written() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("no-such-device-command"), "{e}");
     assert!(!run.join("checkpoint.safetensors").exists());
+}
+
+#[test]
+fn a_mismatch_with_a_device_is_refused_by_name_before_the_device_starts() {
+    let dir = tmp("mismatch");
+    let run = dir.join("run");
+    let mut args = train_args(run.to_str().unwrap(), "no-such-device-command");
+    args.extend(["--set", "env.mismatch.detuning=[0.05]"]);
+    let o = qrl(&args, None);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("env.mismatch"), "{e}");
+    assert!(!e.contains("could not be started"), "{e}");
 }

@@ -137,23 +137,18 @@ fn rl_core_tensors(path: &Path) -> Vec<(String, Vec<usize>, Vec<u8>)> {
 }
 
 /// Python's `safetensors` reads a policy written by `qrl train`: names, shapes and values
-/// as the Rust reader sees them. Needs `python3` with `safetensors` and `numpy`
-/// (`.ci/run` installs them); without them the test says so and passes, unless
-/// `QRL_REQUIRE_PYTHON=1` (set by `.ci/run`) makes it fail.
+/// as the Rust reader sees them. Needs `python3` with `safetensors` and `numpy`, so a plain
+/// `cargo test` ignores it; `.ci/run` installs them and runs it.
 #[test]
+#[ignore = "needs python3 with safetensors and numpy; .ci/run runs it"]
 fn a_policy_file_loads_in_python_safetensors() {
     let probe = Command::new("python3")
         .args(["-c", "import safetensors.numpy, numpy"])
         .output();
-    let available = probe.map(|o| o.status.success()).unwrap_or(false);
-    if !available {
-        assert!(
-            std::env::var("QRL_REQUIRE_PYTHON").is_err(),
-            "python3 with safetensors and numpy is required (QRL_REQUIRE_PYTHON is set)"
-        );
-        eprintln!("skipped: python3 with safetensors and numpy not found");
-        return;
-    }
+    assert!(
+        probe.map(|o| o.status.success()).unwrap_or(false),
+        "python3 cannot import safetensors and numpy: pip install safetensors numpy"
+    );
     let dir = tmp("python").join("run");
     let d = dir.to_str().unwrap();
     ok(&qrl(&[

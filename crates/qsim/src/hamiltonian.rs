@@ -253,6 +253,33 @@ impl Hamiltonian {
         self.perturbed(delta, &p)
     }
 
+    /// `factor * self` in the same representation (e.g. a miscalibrated drive amplitude);
+    /// `factor` must be finite.
+    pub fn scaled(&self, factor: f64) -> Result<Hamiltonian> {
+        if !factor.is_finite() {
+            return Err(QsimError::InvalidParameter {
+                name: "factor",
+                value: factor,
+                reason: "must be finite",
+            });
+        }
+        let repr = match &self.repr {
+            Repr::Dense(m) => Repr::Dense(m.scaled(factor)),
+            Repr::Diagonal(d) => Repr::Diagonal(d.iter().map(|x| x * factor).collect()),
+            Repr::PauliSum(sum) => {
+                let mut s = PauliSum::new(self.n_qubits)?;
+                for t in sum.terms() {
+                    s.push(factor * t.coeff, t.string.clone())?;
+                }
+                Repr::PauliSum(s)
+            }
+        };
+        Ok(Self {
+            n_qubits: self.n_qubits,
+            repr,
+        })
+    }
+
     /// `self + other` in the cheapest representation that holds both (Pauli sums stay
     /// symbolic, two diagonals stay diagonal, anything else becomes dense); e.g. the
     /// target `H0 + H1` of eq. 17. A dense result fails as [`to_dense`](Self::to_dense)
@@ -381,6 +408,36 @@ mod tests {
             .unwrap();
         s.push(0.25, PauliString::identity(n).unwrap()).unwrap();
         s
+    }
+
+    #[test]
+    fn scaled_multiplies_every_representation_and_keeps_it() {
+        let n = 3;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let psi = StateVector::haar_random(n, &mut rng).unwrap();
+        let pert = HermitianMatrix::random_perturbation(8, &mut rng).unwrap();
+        let cases = [
+            Hamiltonian::pauli_sum(mixed_sum(n)),
+            models::ising_chain(n, 0.7).unwrap(),
+            Hamiltonian::pauli_sum(mixed_sum(n))
+                .perturbed(0.3, &pert)
+                .unwrap(),
+        ];
+        for h in cases {
+            let s = h.scaled(-0.97).unwrap();
+            assert_eq!(s.as_pauli_sum().is_some(), h.as_pauli_sum().is_some());
+            assert_eq!(
+                s.diagonal_entries().is_some(),
+                h.diagonal_entries().is_some()
+            );
+            let (e, es) = (h.expectation(&psi).unwrap(), s.expectation(&psi).unwrap());
+            assert!((es + 0.97 * e).abs() < 1e-12, "{es} vs {}", -0.97 * e);
+        }
+        assert!(
+            Hamiltonian::pauli_sum(mixed_sum(n))
+                .scaled(f64::NAN)
+                .is_err()
+        );
     }
 
     #[test]

@@ -273,6 +273,17 @@ impl HermitianMatrix {
         Ok(Self { m })
     }
 
+    /// `factor * self` (`factor` real): Hermitian by construction.
+    pub(crate) fn scaled(&self, factor: f64) -> Self {
+        let mut m = self.m.clone();
+        for j in 0..self.dim() {
+            for a in m.col_mut(j).iter_mut() {
+                *a *= factor;
+            }
+        }
+        Self { m }
+    }
+
     pub(crate) fn from_trusted(m: DenseMatrix) -> Self {
         Self { m }
     }
