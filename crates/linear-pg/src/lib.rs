@@ -97,7 +97,9 @@ mod train;
 
 pub use error::{LinearPgError, Result};
 pub use policy::LinearPolicy;
-pub use train::{LinearPgConfig, LinearPgParams, LinearPgResult, ValidationPoint, train};
+pub use train::{
+    LinearPgConfig, LinearPgParams, LinearPgResult, MAX_PAIRS, ValidationPoint, train,
+};
 
 #[cfg(test)]
 mod tests;

@@ -19,6 +19,10 @@ const NOISE_SEED: u64 = 0x006e_0153_e5ee_d001;
 pub(crate) const ANTITHETIC_SEED: u64 = 0x00a7_7151_e5ee_d002;
 const VALIDATION_SEED: u64 = 0x0076_a11d_e5ee_d003;
 
+/// The most antithetic pairs per update: each pair keeps its two returns and its noise
+/// (`T` action components), so a million pairs of a 30-step task already hold about 250 MB.
+pub const MAX_PAIRS: usize = 1 << 20;
+
 /// Unchecked training settings (defaults: those of the GHZ result in the repository's
 /// docs, which validated every 250 updates).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -26,7 +30,7 @@ const VALIDATION_SEED: u64 = 0x0076_a11d_e5ee_d003;
 pub struct LinearPgParams {
     /// Updates (`>= 1`; default 3 000).
     pub iterations: usize,
-    /// Antithetic pairs of episodes per update (`>= 1`; default 256).
+    /// Antithetic pairs of episodes per update (`1..=`[`MAX_PAIRS`]; default 256).
     pub pairs: usize,
     /// Standard deviation `sigma` of the exploration noise, in action units (finite,
     /// `> 0`; default 0.02).
@@ -50,7 +54,8 @@ pub struct LinearPgParams {
     pub centre: bool,
     /// Seed of every draw (episodes, noise, validation).
     pub seed: u64,
-    /// Validation episodes of the deterministic law (`>= 1`; default 200).
+    /// Validation episodes of the deterministic law (`1..=`[`rl_core::MAX_EPISODES`];
+    /// default 200).
     pub validation: usize,
     /// Validate every this many updates, and after the last (`>= 1`; default 100).
     pub validate_every: usize,
@@ -82,17 +87,30 @@ pub struct LinearPgConfig {
 impl LinearPgParams {
     /// Validates every field; the error names the first bad one.
     pub fn check(self) -> Result<LinearPgConfig> {
-        let positive = |field, v: usize| {
-            if v == 0 {
-                Err(LinearPgError::invalid(field, "must be >= 1"))
-            } else {
+        let within = |field, v: usize, max: usize, why: &str| {
+            if (1..=max).contains(&v) {
                 Ok(())
+            } else {
+                Err(LinearPgError::invalid(
+                    field,
+                    format!("{v}: must be in 1..={max}{why}"),
+                ))
             }
         };
-        positive("iterations", self.iterations)?;
-        positive("pairs", self.pairs)?;
-        positive("validation", self.validation)?;
-        positive("validate_every", self.validate_every)?;
+        within("iterations", self.iterations, usize::MAX, "")?;
+        within(
+            "pairs",
+            self.pairs,
+            MAX_PAIRS,
+            " (the returns and noise of every pair of an update are kept)",
+        )?;
+        within(
+            "validation",
+            self.validation,
+            rl_core::MAX_EPISODES,
+            " (every validation episode's outcome is kept)",
+        )?;
+        within("validate_every", self.validate_every, usize::MAX, "")?;
         for (field, v) in [("sigma", self.sigma), ("learning_rate", self.learning_rate)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(LinearPgError::invalid(

@@ -37,16 +37,38 @@ impl Perturbation {
     }
 }
 
+/// The most memory an ensemble of perturbed systems may take, counted as three dense
+/// complex `dim x dim` matrices per member and control (the perturbation, the perturbed
+/// Hamiltonian and its eigenvectors): 16 GiB. A count beyond it (`--members`,
+/// `--eval-samples`) is refused before anything is drawn, instead of failing an allocation.
+pub const MAX_ENSEMBLE_BYTES: u64 = 16 << 30;
+
+/// The memory [`MAX_ENSEMBLE_BYTES`] counts for `n` members of `n_controls` controls.
+fn ensemble_bytes(dim: usize, n_controls: usize, n: usize) -> u64 {
+    let per = 3u64 * 16 * (dim as u64) * (dim as u64) * n_controls as u64;
+    per.saturating_mul(n as u64)
+}
+
 /// `n` perturbations of `n_controls` matrices each, from one
 /// `ChaCha8Rng::seed_from_u64(seed)` stream (member by member, each in control order).
 ///
-/// Fails as [`Perturbation::random`] does.
+/// Fails as [`Perturbation::random`] does, and with [`QcontrolError::TooLarge`] when the
+/// ensemble of `n` would pass [`MAX_ENSEMBLE_BYTES`].
 pub fn sample_perturbations(
     dim: usize,
     n_controls: usize,
     n: usize,
     seed: u64,
 ) -> Result<Vec<Perturbation>> {
+    let bytes = ensemble_bytes(dim, n_controls, n);
+    if bytes > MAX_ENSEMBLE_BYTES {
+        return Err(QcontrolError::TooLarge {
+            what: "perturbation samples",
+            count: n,
+            bytes,
+            max: MAX_ENSEMBLE_BYTES,
+        });
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|_| Perturbation::random(dim, n_controls, &mut rng))

@@ -132,6 +132,23 @@ pub enum QcontrolError {
         /// What was empty.
         what: &'static str,
     },
+    /// A count whose ensemble would not fit in memory (see
+    /// [`crate::MAX_ENSEMBLE_BYTES`]); refused before any work.
+    #[error(
+        "{count} {what} would take about {:.1} GiB (at most {:.0} GiB)",
+        *bytes as f64 / (1u64 << 30) as f64,
+        *max as f64 / (1u64 << 30) as f64
+    )]
+    TooLarge {
+        /// What is counted.
+        what: &'static str,
+        /// The count asked for.
+        count: usize,
+        /// The memory it would take.
+        bytes: u64,
+        /// The limit.
+        max: u64,
+    },
     /// A hyperparameter outside its legal range.
     #[error("invalid parameter {name} = {value}: {expected}")]
     InvalidParameter {

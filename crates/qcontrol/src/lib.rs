@@ -187,7 +187,9 @@ mod protocol;
 mod sgd;
 mod tqa;
 
-pub use ensemble::{Ensemble, Perturbation, Stats, evaluate_open_loop, sample_perturbations};
+pub use ensemble::{
+    Ensemble, MAX_ENSEMBLE_BYTES, Perturbation, Stats, evaluate_open_loop, sample_perturbations,
+};
 pub use error::QcontrolError;
 pub use feedback::{
     FeedbackGrapeConfig, FeedbackGrapeParams, FeedbackGrapeResult, LinearFeedback, ShotNoise,

@@ -341,6 +341,9 @@ impl TrainSection {
                 "must be > 0 when train.select_every is set",
             ));
         }
+        if self.select_every > 0 {
+            check_episode_count("train.select_trajectories", self.select_trajectories)?;
+        }
         self.trainer_config().map(|_| ())
     }
 }
@@ -605,9 +608,7 @@ impl ExperimentConfig {
                 ),
             ));
         }
-        if self.eval.trajectories == 0 {
-            return Err(ExperimentError::invalid("eval.trajectories", "must be > 0"));
-        }
+        check_episode_count("eval.trajectories", self.eval.trajectories)?;
         if self.eval.batch == 0 {
             return Err(ExperimentError::invalid("eval.batch", "must be > 0"));
         }
@@ -649,6 +650,23 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
             }
         }
     }
+}
+
+/// Refuses an evaluation count of 0 or above [`rl_core::MAX_EPISODES`] before any work,
+/// with the memory it would take.
+pub(crate) fn check_episode_count(key: &str, n: usize) -> Result<()> {
+    if (1..=rl_core::MAX_EPISODES).contains(&n) {
+        return Ok(());
+    }
+    Err(ExperimentError::invalid(
+        key,
+        format!(
+            "{n} trajectories: must be in 1..={} (every trajectory's outcome is kept, about \
+             8 (T + 8) bytes for T steps: {:.1e} bytes at 20 steps)",
+            rl_core::MAX_EPISODES,
+            n as f64 * 224.0
+        ),
+    ))
 }
 
 /// Applies one `dotted.key=value` override to a TOML table.

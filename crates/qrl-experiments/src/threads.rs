@@ -25,18 +25,32 @@ pub unsafe fn default_to_one_thread() -> String {
     }
 }
 
+/// The most threads a command's pool may have: far above any machine's cores that these
+/// workloads scale to, low enough that a typo (`--threads 100000`) is an error, not a
+/// machine brought to a crawl.
+pub const MAX_THREADS: usize = 256;
+
 /// Runs `work` on a rayon pool of its own with `threads` threads (`None`: every core), for
 /// the commands whose numbers do not depend on the thread count.
 ///
 /// # Errors
-/// [`crate::ExperimentError::InvalidValue`] naming `--threads` for 0 threads or when the
+/// [`crate::ExperimentError::InvalidValue`] naming `--threads` for 0 or more than
+/// [`MAX_THREADS`] threads or when the
 /// pool cannot be built; `work`'s error.
 pub(crate) fn on_pool<T: Send>(
     threads: Option<usize>,
     work: impl FnOnce() -> crate::Result<T> + Send,
 ) -> crate::Result<T> {
-    if threads == Some(0) {
-        return Err(crate::ExperimentError::invalid("--threads", "must be >= 1"));
+    if let Some(n) = threads
+        && !(1..=MAX_THREADS).contains(&n)
+    {
+        return Err(crate::ExperimentError::invalid(
+            "--threads",
+            format!(
+                "{n} threads: must be in 1..={MAX_THREADS} (the work is split into fixed \
+                 chunks, so threads beyond the cores only add switching)"
+            ),
+        ));
     }
     let threads = threads
         .or_else(|| std::thread::available_parallelism().ok().map(usize::from))

@@ -542,3 +542,104 @@ fn a_mismatch_changes_the_physics_and_bad_keys_are_named() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("env.mismatch"), "{}", stderr(&o));
 }
+
+#[test]
+fn huge_counts_are_refused_by_name_before_any_work() {
+    let huge = "100000000000";
+    let max = "9223372036854775807";
+    let eval_huge = format!("eval.trajectories={huge}");
+    let eval_max = format!("eval.trajectories={max}");
+    let select = format!("train.select_trajectories={huge}");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "train",
+                "--preset",
+                "single_qubit_quick",
+                "--set",
+                &eval_huge,
+            ],
+            "eval.trajectories",
+        ),
+        (
+            vec![
+                "train",
+                "--preset",
+                "single_qubit_quick",
+                "--set",
+                &eval_max,
+            ],
+            "eval.trajectories",
+        ),
+        (
+            vec!["train", "--preset", "single_qubit_fast", "--set", &select],
+            "train.select_trajectories",
+        ),
+        (
+            vec![
+                "baseline",
+                "robust-grape",
+                "--preset",
+                "single_qubit_d0.1",
+                "--members",
+                huge,
+            ],
+            "GiB",
+        ),
+        (
+            vec![
+                "baseline",
+                "grape",
+                "--preset",
+                "single_qubit_d0.1",
+                "--eval-samples",
+                huge,
+            ],
+            "GiB",
+        ),
+        (
+            vec![
+                "linear-pg",
+                "--preset",
+                "ghz3_residual27",
+                "--pairs",
+                huge,
+                "--output",
+                "unused.json",
+            ],
+            "pairs",
+        ),
+        (
+            vec![
+                "linear-pg",
+                "--preset",
+                "ghz3_residual27",
+                "--validation",
+                huge,
+                "--output",
+                "unused.json",
+            ],
+            "validation",
+        ),
+        (
+            vec![
+                "linear-pg",
+                "--preset",
+                "ghz3_residual27",
+                "--threads",
+                "100000",
+                "--output",
+                "unused.json",
+            ],
+            "--threads",
+        ),
+    ];
+    for (args, key) in cases {
+        let o = qrl(&args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        // Refused with a message, not a panic (101) or an abort (134).
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(key), "{args:?}: {}", stderr(&o));
+    }
+    assert!(!Path::new("unused.json").exists());
+}

@@ -23,6 +23,11 @@ pub struct EpisodeOutcome {
     pub samples: u64,
 }
 
+/// The most episodes one [`run_episodes`] call evaluates: every outcome is kept (its
+/// return, metric and applied actions, about `8 (T + 8)` bytes for a horizon `T`), so ten
+/// million episodes of the paper's longest horizon (30) already hold about 3 GB.
+pub const MAX_EPISODES: usize = 10_000_000;
+
 /// Runs `n` episodes of `policy`, `batch` at a time, on environments from `make_env`.
 ///
 /// Episode `i` is reset with [`episode_seed`]`(seed, i)`, so the same `seed` gives every
@@ -35,7 +40,8 @@ pub struct EpisodeOutcome {
 /// counts).
 ///
 /// # Errors
-/// [`RlError::InvalidConfig`] for `n == 0`; the environment's or the policy's error.
+/// [`RlError::InvalidConfig`] for `n == 0` or above [`MAX_EPISODES`]; the environment's or
+/// the policy's error.
 pub fn run_episodes<P, E, F>(
     policy: &mut P,
     make_env: F,
@@ -48,8 +54,11 @@ where
     E: Env + Send,
     F: Fn() -> std::result::Result<E, E::Error>,
 {
-    if n == 0 {
-        return Err(RlError::invalid("trajectories", "must be > 0"));
+    if n == 0 || n > MAX_EPISODES {
+        return Err(RlError::invalid(
+            "trajectories",
+            format!("{n}: must be in 1..={MAX_EPISODES}"),
+        ));
     }
     let batch = batch.clamp(1, n);
     let mut envs: Vec<E> = Vec::new();

@@ -121,7 +121,9 @@ mod trainer;
 pub use agent::{ActMode, Agent, Persist, Policy, Transition, UpdateStats};
 pub use env::{Env, EnvSpec, Step};
 pub use error::{BoxError, Result, RlError};
-pub use eval::{EpisodeOutcome, EvalStats, HistogramBin, RandomPolicy, ZeroPolicy, run_episodes};
+pub use eval::{
+    EpisodeOutcome, EvalStats, HistogramBin, MAX_EPISODES, RandomPolicy, ZeroPolicy, run_episodes,
+};
 pub use init::{fan_in_bound, uniform_init};
 pub use seed::{episode_seed, splitmix64, trajectory_seed};
 pub use tensors::{DIGEST_KEY, Tensor, TensorData, Tensors};
