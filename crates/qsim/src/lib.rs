@@ -112,6 +112,7 @@ pub mod models;
 mod pauli;
 mod propagator;
 mod state;
+mod trajectory;
 
 pub use chebyshev::{ChebyshevPropagator, MAX_CHEBYSHEV_TAU};
 pub use decoherence::{CoherenceTimes, Decoherence, QubitRates};
@@ -129,6 +130,7 @@ pub use pauli::{
 };
 pub use propagator::{CHEBYSHEV_MIN_QUBITS, Propagator, PropagatorKind};
 pub use state::{NORM_TOLERANCE, StateVector};
+pub use trajectory::{MAX_TRAJECTORY_QUBITS, Trajectory, TrajectoryPropagator};
 
 /// The crate's result type.
 pub type Result<T> = std::result::Result<T, QsimError>;

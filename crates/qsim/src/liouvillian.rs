@@ -483,7 +483,7 @@ macro_rules! gauss_jordan {
     ($name:ident, $t:ty, $zero:expr, $one:expr, $abs:expr) => {
         /// `A^-1` by Gauss-Jordan elimination with partial pivoting (small `A`), or
         /// faer's LU (large `A`); `None` if a pivot is zero or not finite.
-        fn $name(a: &Mat<$t>) -> Option<Mat<$t>> {
+        pub(crate) fn $name(a: &Mat<$t>) -> Option<Mat<$t>> {
             let n = a.nrows();
             if n >= SMALL_INVERSE {
                 let inv = a.partial_piv_lu().inverse();
