@@ -15,8 +15,10 @@ use crate::mismatch::EpisodeMismatch;
 use crate::params::{EnvConfig, Perturbations};
 use qsim::{
     DensityMatrix, Hamiltonian, LindbladPropagator, PauliString, Propagator, PropagatorKind,
-    SpectrumBounds, StateVector,
+    SpectrumBounds, StateVector, Trajectory, TrajectoryPropagator,
 };
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 /// What a backend is and can do, as it announces itself (a device's handshake).
 #[derive(Clone, Debug, PartialEq)]
@@ -100,15 +102,51 @@ enum Physics {
         /// One per control.
         props: Vec<LindbladPropagator>,
     },
+    /// Quantum trajectories of the open system, each with its own generator.
+    Trajectories {
+        trajectories: Vec<(Trajectory, ChaCha8Rng)>,
+        /// One per control.
+        props: Vec<TrajectoryPropagator>,
+    },
 }
 
-/// One propagator per control, unitary or with decoherence, for the given Hamiltonians.
+/// The ChaCha stream of quantum trajectory `i` of an episode: above the environment's
+/// own streams (`crate::control`), one per trajectory.
+fn trajectory_rng(seed: u64, i: usize) -> ChaCha8Rng {
+    crate::control::stream_rng(seed, TRAJECTORY_STREAM_BASE + i as u64)
+}
+
+/// The first trajectory stream.
+const TRAJECTORY_STREAM_BASE: u64 = 1 << 32;
+
+/// `count` trajectories starting in `state`, for episode `seed`.
+fn trajectories_for(state: &StateVector, count: usize, seed: u64) -> Vec<(Trajectory, ChaCha8Rng)> {
+    (0..count)
+        .map(|i| {
+            let mut rng = trajectory_rng(seed, i);
+            (Trajectory::new(state.clone(), &mut rng), rng)
+        })
+        .collect()
+}
+
+/// One propagator per control, unitary or with decoherence (density matrices, or
+/// `trajectories` quantum trajectories drawn from episode `seed`), for the given
+/// Hamiltonians.
 fn physics_for(
     hamiltonians: &[Hamiltonian],
     decoherence: Option<&qsim::Decoherence>,
+    trajectories: Option<usize>,
     state: &StateVector,
+    seed: u64,
 ) -> Result<Physics> {
     Ok(match decoherence {
+        Some(dec) if let Some(count) = trajectories => Physics::Trajectories {
+            trajectories: trajectories_for(state, count, seed),
+            props: hamiltonians
+                .iter()
+                .map(|h| Ok(TrajectoryPropagator::new(h, dec)?))
+                .collect::<Result<_>>()?,
+        },
         None => Physics::Closed {
             state: state.clone(),
             props: hamiltonians
@@ -183,7 +221,13 @@ impl QsimBackend {
         };
         let hamiltonians =
             episode_hamiltonians(&config.controls, perturbation, &config.mismatch.nominal())?;
-        let physics = physics_for(&hamiltonians, config.decoherence.as_ref(), &state)?;
+        let physics = physics_for(
+            &hamiltonians,
+            config.decoherence.as_ref(),
+            config.quantum_trajectories(),
+            &state,
+            0,
+        )?;
         Ok(Self {
             info: BackendInfo {
                 name: "qsim".to_owned(),
@@ -207,15 +251,26 @@ impl QsimBackend {
     pub fn state(&self) -> Option<&StateVector> {
         match &self.physics {
             Physics::Closed { state, .. } => Some(state),
-            Physics::Open { .. } => None,
+            Physics::Open { .. } | Physics::Trajectories { .. } => None,
         }
     }
 
-    /// The true density matrix with decoherence (`None` for a closed system).
+    /// The true density matrix with decoherence on density matrices (`None` for a closed
+    /// system or on trajectories).
     pub fn density(&self) -> Option<&DensityMatrix> {
         match &self.physics {
             Physics::Open { rho, .. } => Some(rho),
-            Physics::Closed { .. } => None,
+            Physics::Closed { .. } | Physics::Trajectories { .. } => None,
+        }
+    }
+
+    /// The quantum trajectories of the episode on trajectories (empty otherwise).
+    pub fn trajectories(&self) -> Vec<&Trajectory> {
+        match &self.physics {
+            Physics::Trajectories { trajectories, .. } => {
+                trajectories.iter().map(|(t, _)| t).collect()
+            }
+            _ => Vec::new(),
         }
     }
 
@@ -223,7 +278,7 @@ impl QsimBackend {
     pub fn propagator_kinds(&self) -> Vec<PropagatorKind> {
         match &self.physics {
             Physics::Closed { props, .. } => props.iter().map(Propagator::kind).collect(),
-            Physics::Open { .. } => Vec::new(),
+            Physics::Open { .. } | Physics::Trajectories { .. } => Vec::new(),
         }
     }
 
@@ -258,7 +313,13 @@ impl Backend for QsimBackend {
                 &mut drift,
             );
             let hs = episode_hamiltonians(self.config.controls(), perturbation, &mismatch)?;
-            let physics = physics_for(&hs, self.config.decoherence(), initial)?;
+            let physics = physics_for(
+                &hs,
+                self.config.decoherence(),
+                self.config.quantum_trajectories(),
+                initial,
+                seed,
+            )?;
             (strength, Some(physics))
         } else {
             (delta, None)
@@ -267,6 +328,12 @@ impl Backend for QsimBackend {
             (Some(p), slot) => *slot = p,
             (None, Physics::Closed { state, .. }) => state.copy_from(initial)?,
             (None, Physics::Open { rho, .. }) => rho.set_pure(initial)?,
+            (None, Physics::Trajectories { trajectories, .. }) => {
+                for (i, (t, rng)) in trajectories.iter_mut().enumerate() {
+                    *rng = trajectory_rng(seed, i);
+                    t.reset(initial, rng)?;
+                }
+            }
         }
         self.strength = strength;
         self.drift = drift;
@@ -283,6 +350,17 @@ impl Backend for QsimBackend {
                 let k = props.len();
                 props[control % k].apply(duration, rho)?;
             }
+            Physics::Trajectories {
+                trajectories,
+                props,
+            } => {
+                let prop = &props[control % props.len()];
+                // Each trajectory has its own generator: the same numbers on any thread
+                // count.
+                trajectories
+                    .par_iter_mut()
+                    .try_for_each(|(t, rng)| prop.apply(duration, t, rng))?;
+            }
         }
         Ok(())
     }
@@ -296,6 +374,18 @@ impl Backend for QsimBackend {
         match &self.physics {
             Physics::Closed { state, .. } => qsim::expectations(observables, state, out)?,
             Physics::Open { rho, .. } => rho.expectations(observables, out)?,
+            Physics::Trajectories { trajectories, .. } => {
+                out.fill(0.0);
+                let mut one = vec![0.0; out.len()];
+                for (t, _) in trajectories {
+                    qsim::expectations(observables, t.state(), &mut one)?;
+                    for (o, v) in out.iter_mut().zip(&one) {
+                        *o += v;
+                    }
+                }
+                let m = trajectories.len() as f64;
+                out.iter_mut().for_each(|o| *o /= m);
+            }
         }
         Ok(Readout::Exact)
     }
@@ -309,12 +399,18 @@ impl Backend for QsimBackend {
             (None, _) => None,
             (Some(t), Physics::Closed { state, .. }) => Some(qsim::fidelity(state, t)?),
             (Some(t), Physics::Open { rho, .. }) => Some(rho.fidelity(t)?),
+            (Some(t), Physics::Trajectories { trajectories, .. }) => {
+                Some(mean_of(trajectories, |s| qsim::fidelity(s, t))?)
+            }
         };
         let (energy, approximation_ratio) = match cost {
             Some((h, bounds)) => {
                 let e = match &self.physics {
                     Physics::Closed { state, .. } => h.expectation(state)?,
                     Physics::Open { rho, .. } => h.expectation_mixed(rho)?,
+                    Physics::Trajectories { trajectories, .. } => {
+                        mean_of(trajectories, |s| h.expectation(s))?
+                    }
                 };
                 (Some(e), Some(qsim::approximation_ratio(e, bounds)))
             }
@@ -323,6 +419,7 @@ impl Backend for QsimBackend {
         let purity = match &self.physics {
             Physics::Closed { .. } => None,
             Physics::Open { rho, .. } => Some(rho.purity()),
+            Physics::Trajectories { trajectories, .. } => Some(trajectory_purity(trajectories)?),
         };
         Ok(Privileged {
             fidelity,
@@ -331,6 +428,32 @@ impl Backend for QsimBackend {
             purity,
         })
     }
+}
+
+/// The mean of `f` over the trajectories' states.
+fn mean_of(
+    trajectories: &[(Trajectory, ChaCha8Rng)],
+    f: impl Fn(&StateVector) -> qsim::Result<f64>,
+) -> Result<f64> {
+    let mut sum = 0.0;
+    for (t, _) in trajectories {
+        sum += f(t.state())?;
+    }
+    Ok(sum / trajectories.len() as f64)
+}
+
+/// `Tr(rho^2)` of `rho = (1/M) sum_i |psi_i><psi_i|`: `(1/M^2) sum_ij |<psi_i|psi_j>|^2`.
+fn trajectory_purity(trajectories: &[(Trajectory, ChaCha8Rng)]) -> Result<f64> {
+    let m = trajectories.len();
+    let mut sum = 0.0;
+    for i in 0..m {
+        sum += 1.0;
+        for j in i + 1..m {
+            let overlap = trajectories[i].0.state().inner(trajectories[j].0.state())?;
+            sum += 2.0 * overlap.norm_sqr();
+        }
+    }
+    Ok(sum / (m * m) as f64)
 }
 
 /// A boxed backend is a backend: lets one environment type hold the simulator or a device

@@ -72,6 +72,15 @@ pub enum QenvError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A count of quantum trajectories outside `1..=MAX_QUANTUM_TRAJECTORIES`.
+    #[error(
+        "quantum_trajectories = {count}: must be in 1..={max}",
+        max = crate::MAX_QUANTUM_TRAJECTORIES
+    )]
+    InvalidQuantumTrajectories {
+        /// The rejected count.
+        count: usize,
+    },
     /// A model-mismatch setting ([`crate::MismatchParams`]) that cannot be used.
     #[error("mismatch.{field}: {reason}")]
     InvalidMismatch {

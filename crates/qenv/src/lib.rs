@@ -135,9 +135,9 @@ pub use observation::{
     Estimator, FinalMeasurement, MAX_SHOTS, Mask, Measurement, ObservationModel, ObservationParams,
 };
 pub use params::{
-    BoundsPolicy, EnvConfig, EnvParams, EpisodePerturbation, HamiltonianSpec, MAX_DELTA,
-    MAX_DENSE_QUBITS, MAX_STEPS, MatrixSpec, PauliTermSpec, PerturbationMode, RewardParams,
-    StateSpec,
+    AUTO_DENSITY_QUBITS, BoundsPolicy, DEFAULT_QUANTUM_TRAJECTORIES, EnvConfig, EnvParams,
+    EpisodePerturbation, HamiltonianSpec, MAX_DELTA, MAX_DENSE_QUBITS, MAX_QUANTUM_TRAJECTORIES,
+    MAX_STEPS, MatrixSpec, OpenMethod, PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
 };
 pub use presets::TwoQubitObservables;
 pub use reward::{ObservedEnergyReward, RewardInput, RewardModel, StateTransferReward};

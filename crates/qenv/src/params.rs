@@ -327,7 +327,52 @@ pub struct EnvParams {
     /// truth). The hidden perturbation of a seed is the same with or without it.
     #[cfg_attr(feature = "serde", serde(default))]
     pub mismatch: crate::MismatchParams,
+    /// How an open system (with [`EnvParams::decoherence`]) is simulated: exact density
+    /// matrices, quantum trajectories, or by qubit count (the default; see [`OpenMethod`]).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub open_method: OpenMethod,
+    /// Quantum trajectories per episode with [`OpenMethod::Trajectories`]: every
+    /// expectation and privileged metric is their mean (a sample whose standard error falls
+    /// as `1/sqrt(M)`). At least 1, at most [`MAX_QUANTUM_TRAJECTORIES`]; default 100.
+    #[cfg_attr(feature = "serde", serde(default = "default_quantum_trajectories"))]
+    pub quantum_trajectories: usize,
 }
+
+/// The largest [`EnvParams::quantum_trajectories`]: each trajectory holds a state of
+/// `2^N` amplitudes and its generator.
+pub const MAX_QUANTUM_TRAJECTORIES: usize = 1 << 16;
+
+/// The default [`EnvParams::quantum_trajectories`].
+pub const DEFAULT_QUANTUM_TRAJECTORIES: usize = 100;
+
+#[cfg(feature = "serde")]
+fn default_quantum_trajectories() -> usize {
+    DEFAULT_QUANTUM_TRAJECTORIES
+}
+
+/// How an open system is simulated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
+pub enum OpenMethod {
+    /// Density matrices up to [`AUTO_DENSITY_QUBITS`] qubits, trajectories beyond (the
+    /// density matrix's Liouvillian costs `O(16^N)` per step and `O(64^N)` to prepare;
+    /// one open trajectory took 6.9 s at 5 qubits and 310 s at 6).
+    #[default]
+    Auto,
+    /// Exact density matrices under Lindblad steps (`qsim::LindbladPropagator`), at most
+    /// `qsim::MAX_LINDBLAD_QUBITS` qubits.
+    Density,
+    /// The mean over [`EnvParams::quantum_trajectories`] Monte Carlo wave-function
+    /// trajectories (`qsim::TrajectoryPropagator`), at most `qsim::MAX_TRAJECTORY_QUBITS`.
+    Trajectories,
+}
+
+/// The most qubits [`OpenMethod::Auto`] simulates with density matrices.
+pub const AUTO_DENSITY_QUBITS: usize = 4;
 
 /// Where an initial or target state comes from, after checking.
 #[derive(Clone, Debug)]
@@ -383,6 +428,9 @@ pub struct EnvConfig {
     pub(crate) decoherence: Option<qsim::Decoherence>,
     /// Checked model mismatch.
     pub(crate) mismatch: crate::mismatch::Mismatch,
+    /// Quantum trajectories per episode when an open system runs on them (`None`: density
+    /// matrices, or a closed system).
+    pub(crate) trajectories: Option<usize>,
 }
 
 fn check_sigma(sigma: f64) -> Result<()> {
@@ -587,11 +635,23 @@ impl EnvParams {
             _ => Some(qsim::Decoherence::per_qubit(n, &self.decoherence)?),
         }
         .filter(|d| !d.is_closed());
-        if decoherence.is_some() && n > qsim::MAX_LINDBLAD_QUBITS {
-            return Err(QenvError::InvalidQubitCount {
-                n_qubits: n,
-                max: qsim::MAX_LINDBLAD_QUBITS,
+        if !(1..=MAX_QUANTUM_TRAJECTORIES).contains(&self.quantum_trajectories) {
+            return Err(QenvError::InvalidQuantumTrajectories {
+                count: self.quantum_trajectories,
             });
+        }
+        let trajectories = match self.open_method {
+            OpenMethod::Auto => n > AUTO_DENSITY_QUBITS,
+            OpenMethod::Density => false,
+            OpenMethod::Trajectories => true,
+        };
+        let max = if trajectories {
+            qsim::MAX_TRAJECTORY_QUBITS
+        } else {
+            qsim::MAX_LINDBLAD_QUBITS
+        };
+        if decoherence.is_some() && n > max {
+            return Err(QenvError::InvalidQubitCount { n_qubits: n, max });
         }
         let mismatch = self.mismatch.check(n, controls.len())?;
         let spec = EnvSpec {
@@ -614,6 +674,7 @@ impl EnvParams {
             energy_bounds,
             decoherence,
             mismatch,
+            trajectories: trajectories.then_some(self.quantum_trajectories),
         })
     }
 
@@ -744,6 +805,12 @@ impl EnvConfig {
     /// The checked decoherence, `None` for a closed system.
     pub fn decoherence(&self) -> Option<&qsim::Decoherence> {
         self.decoherence.as_ref()
+    }
+
+    /// Quantum trajectories per episode when the open system runs on them (`None`: a
+    /// closed system, or density matrices).
+    pub fn quantum_trajectories(&self) -> Option<usize> {
+        self.decoherence.as_ref().and(self.trajectories)
     }
 
     /// Whether the in-process physics departs from the stated model

@@ -91,6 +91,8 @@ fn base(
         cost: None,
         decoherence: Vec::new(),
         mismatch: Default::default(),
+        open_method: Default::default(),
+        quantum_trajectories: crate::DEFAULT_QUANTUM_TRAJECTORIES,
     }
 }
 

@@ -102,6 +102,16 @@ pub struct EnvSection {
     /// dephasing. Dephasing at `gamma_phi = 1/T2 - 1/(2 T1)` (qsim's model).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub t2: Option<TimesField>,
+    /// How an open system (`t1`/`t2`) is simulated: `"density"` (exact density matrices, at
+    /// most 6 qubits), `"trajectories"` (the mean over `quantum_trajectories` Monte Carlo
+    /// wave-function trajectories, at most 12 qubits) or `"auto"` (absent: density matrices
+    /// up to 4 qubits, trajectories beyond); see `qenv::OpenMethod`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub open_method: Option<qenv::OpenMethod>,
+    /// Quantum trajectories per episode on trajectories (absent: 100): every expectation
+    /// and privileged metric is their mean.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantum_trajectories: Option<usize>,
     /// (`custom`) Steps per trajectory `T`: step `t` applies control `(t - 1) mod K`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub steps: Option<usize>,

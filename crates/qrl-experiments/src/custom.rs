@@ -249,6 +249,8 @@ pub fn params(section: &EnvSection) -> Result<qenv::EnvParams> {
         cost,
         decoherence: Vec::new(),
         mismatch: Default::default(),
+        open_method: Default::default(),
+        quantum_trajectories: qenv::DEFAULT_QUANTUM_TRAJECTORIES,
     })
 }
 

@@ -222,6 +222,12 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     }
     params.decoherence = decoherence(section, params.n_qubits)?;
     params.mismatch = section.mismatch.clone();
+    if let Some(method) = section.open_method {
+        params.open_method = method;
+    }
+    if let Some(m) = section.quantum_trajectories {
+        params.quantum_trajectories = m;
+    }
     Ok(params)
 }
 
@@ -300,6 +306,9 @@ pub fn check_params(params: &qenv::EnvParams) -> Result<qenv::EnvConfig> {
         // The key as a configuration spells it.
         qenv::QenvError::InvalidMismatch { field, reason } => {
             ExperimentError::invalid(format!("env.mismatch.{field}"), reason)
+        }
+        e @ qenv::QenvError::InvalidQuantumTrajectories { .. } => {
+            ExperimentError::invalid("env.quantum_trajectories", e.to_string())
         }
         e => e.into(),
     })

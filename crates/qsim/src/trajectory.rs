@@ -17,7 +17,7 @@
 //!
 //! Between jumps the evolution is exact: `exp(-i t H_eff) = V exp(-i t Lambda) V^-1` from
 //! one non-Hermitian eigendecomposition per control and sign, and the jump time is found by
-//! bisection to a relative `1e-13` of the step. Where the eigenvectors are ill-conditioned
+//! safeguarded Newton iteration to a relative `1e-13`. Where the eigenvectors are ill-conditioned
 //! (near an exceptional point), a Taylor series with steps of norm at most 1/2 and
 //! [`crate::lindblad`]'s 18 terms replaces it (error below `1e-15` per substep).
 //!
@@ -43,8 +43,13 @@ use faer::dyn_stack::{MemBuffer, MemStack};
 /// `2^N x 2^N` matrix (256 MiB at 12 qubits) decomposed once per control and sign.
 pub const MAX_TRAJECTORY_QUBITS: usize = 12;
 
-/// Bisection steps for a jump time: `2^-50` of the step, below `1e-15` relative.
-const BISECTION_STEPS: usize = 50;
+/// The decay (relative to `1 + budget`) or bracket width (relative to the step) at which
+/// a jump time is taken as found.
+const JUMP_TOLERANCE: f64 = 1e-13;
+
+/// At most this many evaluations per jump time (Newton converges in a few; bisection alone
+/// would reach `2^-60` of the step).
+const MAX_JUMP_ITERATIONS: usize = 60;
 
 /// `exp(-i t M) x` for one non-Hermitian `M`.
 #[derive(Clone, Debug)]
@@ -127,15 +132,36 @@ impl Evolution {
         })
     }
 
+    /// What [`Evolution::evolve`] starts from for the state `x`: its coordinates `V^-1 x`
+    /// in the eigenbasis, or `x` itself for the Taylor series.
+    fn prepare(&self, x: &[C64], prepared: &mut [C64]) {
+        match self {
+            Self::Eigen { v_inv, .. } => matvec(v_inv, x, prepared),
+            Self::Taylor { .. } => prepared.copy_from_slice(x),
+        }
+    }
+
+    /// `out = exp(-i t M) x` for `t >= 0` from `prepared` ([`Evolution::prepare`] of `x`);
+    /// `work` has the length of `x`.
+    fn evolve(&self, t: f64, prepared: &[C64], out: &mut [C64], work: &mut [C64]) {
+        match self {
+            Self::Eigen { lambda, v, .. } => {
+                for ((w, &c), &l) in work.iter_mut().zip(prepared).zip(lambda) {
+                    *w = c * (C64::new(0.0, -t) * l).exp();
+                }
+                matvec(v, work, out);
+            }
+            Self::Taylor { .. } => self.apply(t, prepared, out, work),
+        }
+    }
+
     /// `out = exp(-i t M) x` for `t >= 0`; `work` has the length of `x`.
     fn apply(&self, t: f64, x: &[C64], out: &mut [C64], work: &mut [C64]) {
         match self {
-            Self::Eigen { lambda, v, v_inv } => {
-                matvec(v_inv, x, work);
-                for (w, &l) in work.iter_mut().zip(lambda) {
-                    *w *= (C64::new(0.0, -t) * l).exp();
-                }
-                matvec(v, work, out);
+            Self::Eigen { .. } => {
+                let mut prepared = vec![C64::new(0.0, 0.0); x.len()];
+                self.prepare(x, &mut prepared);
+                self.evolve(t, &prepared, out, work);
             }
             Self::Taylor { m, norm1 } => {
                 let substeps = ((t * norm1 / 0.5).ceil() as usize).max(1);
@@ -240,8 +266,22 @@ impl Trajectory {
 pub struct TrajectoryPropagator {
     n_qubits: usize,
     forward: Evolution,
-    backward: Evolution,
+    /// Built at the first negative duration (many problems have none).
+    backward: std::sync::OnceLock<Evolution>,
+    /// `H` (column-major) and the diagonal `D`, for the backward evolution.
+    h: Vec<C64>,
+    d: Vec<f64>,
     jumps: Vec<Jump>,
+}
+
+/// `s H - (i/2) D` for a column-major `H` and a diagonal `D`.
+fn effective(h: &[C64], d: &[f64], sign: f64) -> Evolution {
+    let dim = d.len();
+    let mut m: Vec<C64> = h.iter().map(|z| z * sign).collect();
+    for (i, di) in d.iter().enumerate() {
+        m[i * dim + i] += C64::new(0.0, -0.5 * di);
+    }
+    Evolution::new(m, dim)
 }
 
 impl TrajectoryPropagator {
@@ -290,17 +330,12 @@ impl TrajectoryPropagator {
             }
         }
         let hm = h.to_dense()?.as_matrix().col_major();
-        let effective = |sign: f64| {
-            let mut m: Vec<C64> = hm.iter().map(|z| z * sign).collect();
-            for (i, di) in d.iter().enumerate() {
-                m[i * dim + i] += C64::new(0.0, -0.5 * di);
-            }
-            Evolution::new(m, dim)
-        };
         Ok(Self {
             n_qubits: n,
-            forward: effective(1.0),
-            backward: effective(-1.0),
+            forward: effective(&hm, &d, 1.0),
+            backward: std::sync::OnceLock::new(),
+            h: hm,
+            d,
             jumps,
         })
     }
@@ -314,7 +349,12 @@ impl TrajectoryPropagator {
     /// (`true`) or the Taylor fallback.
     pub fn is_exact(&self) -> (bool, bool) {
         let exact = |e: &Evolution| matches!(e, Evolution::Eigen { .. });
-        (exact(&self.forward), exact(&self.backward))
+        (exact(&self.forward), exact(self.backward()))
+    }
+
+    fn backward(&self) -> &Evolution {
+        self.backward
+            .get_or_init(|| effective(&self.h, &self.d, -1.0))
     }
 
     /// Applies a step of duration `a` (evolution under `sign(a) H` for `|a|`, dissipation
@@ -342,16 +382,24 @@ impl TrajectoryPropagator {
         let evolution = if a >= 0.0 {
             &self.forward
         } else {
-            &self.backward
+            self.backward()
         };
         let zero = C64::new(0.0, 0.0);
-        let mut start = trajectory.state.amplitudes().to_vec();
-        let mut out = vec![zero; dim];
+        let mut prepared = vec![zero; dim];
+        let mut out = trajectory.state.amplitudes().to_vec();
         let mut work = vec![zero; dim];
         let mut remaining = a.abs();
         let decay = |y: &[C64]| -y.iter().map(|z| z.norm_sqr()).sum::<f64>().ln();
+        // d/dt of the decay: <psi|D|psi> / <psi|psi>.
+        let rate = |y: &[C64]| {
+            let (num, den) = y.iter().zip(&self.d).fold((0.0, 0.0), |(n, d), (z, di)| {
+                (n + di * z.norm_sqr(), d + z.norm_sqr())
+            });
+            num / den
+        };
         loop {
-            evolution.apply(remaining, &start, &mut out, &mut work);
+            evolution.prepare(&out, &mut prepared);
+            evolution.evolve(remaining, &prepared, &mut out, &mut work);
             let total = decay(&out);
             if !total.is_finite() {
                 return Err(QsimError::NonFinite { what: "trajectory" });
@@ -360,25 +408,39 @@ impl TrajectoryPropagator {
                 trajectory.budget -= total;
                 break;
             }
-            // A jump within the remaining time: -ln ||psi~(t)||^2 is non-decreasing in t
-            // (its derivative is <psi|D|psi>/<psi|psi> >= 0), so bisect for the budget.
+            // A jump within the remaining time: the decay -ln ||psi~(t)||^2 is
+            // non-decreasing in t (its derivative is <psi|D|psi>/<psi|psi> >= 0). Newton's
+            // method on it, kept inside a bracket that bisection shrinks when a Newton step
+            // would leave it.
+            let budget = trajectory.budget;
             let (mut lo, mut hi) = (0.0, remaining);
-            for _ in 0..BISECTION_STEPS {
-                let mid = 0.5 * (lo + hi);
-                evolution.apply(mid, &start, &mut out, &mut work);
-                if decay(&out) < trajectory.budget {
-                    lo = mid;
+            let mut t = remaining * (budget / total).clamp(0.0, 1.0);
+            for _ in 0..MAX_JUMP_ITERATIONS {
+                evolution.evolve(t, &prepared, &mut out, &mut work);
+                let f = decay(&out) - budget;
+                if f < 0.0 {
+                    lo = t;
                 } else {
-                    hi = mid;
+                    hi = t;
                 }
+                if f.abs() <= JUMP_TOLERANCE * (1.0 + budget)
+                    || hi - lo <= JUMP_TOLERANCE * remaining
+                {
+                    break;
+                }
+                let slope = rate(&out);
+                let newton = t - f / slope;
+                t = if slope > 0.0 && newton > lo && newton < hi {
+                    newton
+                } else {
+                    0.5 * (lo + hi)
+                };
             }
-            evolution.apply(hi, &start, &mut out, &mut work);
             self.jump(&mut out, rng);
             trajectory.jumps += 1;
             trajectory.budget = exponential(rng);
-            remaining -= hi;
+            remaining -= t;
             normalise(&mut out);
-            start.copy_from_slice(&out);
             if remaining <= 0.0 {
                 break;
             }
