@@ -76,13 +76,25 @@ fn a_device_error_message_is_passed_on() {
 
 #[test]
 fn a_device_that_hangs_times_out_and_is_not_asked_again() {
-    let t0 = std::time::Instant::now();
     let e = ProcessDevice::spawn(scripted(&["hang"], 300), &config()).unwrap_err();
     assert!(
         matches!(e, DeviceError::Timeout { op: "hello", .. }),
         "{e:?}"
     );
-    assert!(t0.elapsed() < Duration::from_secs(10));
+    // After the handshake, a hang on `start`: the device is stopped, and every later
+    // request, of any kind, gets that first error back. Had it been sent to the stopped
+    // device, the reply would be an i/o or exit error, not the timeout of `start`.
+    let mut device = ProcessDevice::spawn(scripted(&[HELLO_1Q, "hang"], 300), &config()).unwrap();
+    let initial = qsim::StateVector::zero(1).unwrap();
+    let first = qenv::Backend::start_episode(&mut device, 1, &initial).unwrap_err();
+    assert!(
+        first.to_string().contains("did not answer `start`"),
+        "{first}"
+    );
+    let again = qenv::Backend::start_episode(&mut device, 2, &initial).unwrap_err();
+    let apply = qenv::Backend::apply(&mut device, 0, 0.5).unwrap_err();
+    assert_eq!(again, first);
+    assert_eq!(apply, first);
 }
 
 #[test]

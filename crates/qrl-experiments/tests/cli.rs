@@ -262,8 +262,10 @@ fn help_is_available_for_every_command() {
 
 #[test]
 fn deep_rl_baselines_print_rows_and_write_json() {
-    // A tiny budget (about a second per method in the dev profile); doing nothing gives
-    // F = 1/3 on this task (|0> against eq. 8's target), so both must beat that.
+    // A tiny budget (about a second per method in the dev profile). Doing nothing gives
+    // F = 1/3 on this task (|0> against eq. 8's target) and random durations about 0.48
+    // (the random row `qrl train` prints for it); both methods must pass 0.9 (they reach
+    // 0.99 and 0.97 with these seeds).
     let dir = tmp("deep");
     for (method, episodes) in [("dql", "150"), ("pg", "3000")] {
         let json = dir.join(format!("{method}.json"));
@@ -287,7 +289,7 @@ fn deep_rl_baselines_print_rows_and_write_json() {
             "{out}"
         );
         let mean: f64 = row.split('|').nth(5).unwrap().trim().parse().unwrap();
-        assert!(mean > 1.0 / 3.0, "{out}");
+        assert!(mean > 0.9, "{out}");
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
         assert_eq!(v["kind"], "deep");
         assert_eq!(v["outcomes"].as_array().unwrap().len(), 2);

@@ -163,10 +163,14 @@ fn the_residual_preset_corrects_the_recorded_27_step_sequence() {
 #[test]
 fn it_trains_on_an_open_system_where_feedback_grape_refuses() {
     // Model-free, it needs nothing of the dynamics: T1/T2 Lindblad steps run behind the
-    // same environment. Decoherence costs the sequence alone fidelity on these episodes.
+    // same environment, its updates happen (episodes counted, the validation curve
+    // written, the law moved off the sequence), and decoherence costs the sequence alone
+    // fidelity on these episodes. Feedback GRAPE, whose gradient is written for closed
+    // dynamics, refuses the same problem by name.
     let dir = tmp("open");
-    let mean = |extra: &[&str]| {
-        let (out, config) = (dir.join("r.json"), residual_config());
+    let config = residual_config();
+    let run = |extra: &[&str]| {
+        let out = dir.join("r.json");
         let mut args = vec![
             "linear-pg",
             "--config",
@@ -185,11 +189,43 @@ fn it_trains_on_an_open_system_where_feedback_grape_refuses() {
         args.extend_from_slice(extra);
         let o = qrl(&args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        record_of(&out)["eval"]["do_nothing"]["mean"]
-            .as_f64()
-            .unwrap()
+        record_of(&out)
     };
-    let closed = mean(&[]);
-    let open = mean(&["--set", "env.t1=20", "--set", "env.t2=10"]);
-    assert!(open < closed - 0.05, "open {open}, closed {closed}");
+    let open_set = ["--set", "env.t1=20", "--set", "env.t2=10"];
+    let closed = run(&[]);
+    let open = run(&open_set);
+    assert_eq!(open["trajectories"], 2 * 4 * 2);
+    assert_eq!(open["curve"].as_array().unwrap().len(), 2);
+    let weights = |r: &serde_json::Value| r["policy"].to_string();
+    assert_ne!(
+        weights(&open),
+        weights(&closed),
+        "the open run's law is the closed run's"
+    );
+    let nothing = |r: &serde_json::Value| r["eval"]["do_nothing"]["mean"].as_f64().unwrap();
+    assert!(
+        nothing(&open) < nothing(&closed) - 0.05,
+        "open {}, closed {}",
+        nothing(&open),
+        nothing(&closed)
+    );
+    let schedule = robust_grape_record(false);
+    let unused = dir.join("feedback.json");
+    let mut args = vec![
+        "feedback-grape",
+        "--preset",
+        "ghz3",
+        "--schedule",
+        &schedule,
+        "--output",
+        unused.to_str().unwrap(),
+    ];
+    args.extend_from_slice(&open_set);
+    let o = qrl(&args);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("needs a closed problem"),
+        "{e}"
+    );
+    assert!(!unused.exists());
 }

@@ -240,9 +240,32 @@ fn a_finished_sweep_job_is_skipped_only_if_it_is_the_same_run() {
         "sweep", args[1], "--out", args[3], "--quiet", "--shard", "0/2",
     ]);
     ok(&o);
+    // Every file under the sweep's output, with its bytes and modification time.
+    fn snapshot(dir: &Path, into: &mut Vec<(PathBuf, Vec<u8>, std::time::SystemTime)>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                snapshot(&path, into);
+            } else {
+                let modified = std::fs::metadata(&path).unwrap().modified().unwrap();
+                into.push((path.clone(), std::fs::read(&path).unwrap(), modified));
+            }
+        }
+        into.sort();
+    }
+    let mut before = Vec::new();
+    snapshot(&out, &mut before);
+    assert!(
+        before.iter().any(|(p, _, _)| p.ends_with("summary.json")),
+        "the first run finished a job"
+    );
     ok(&qrl(&[
         "sweep", args[1], "--out", args[3], "--quiet", "--shard", "0/2",
     ]));
+    // Skipped: not one file of the finished job was written again.
+    let mut after = Vec::new();
+    snapshot(&out, &mut after);
+    assert_eq!(before, after);
     // The same job name with another configuration: refused, not skipped.
     write("eval.seed=2");
     let o = qrl(&[

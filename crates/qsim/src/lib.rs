@@ -78,6 +78,14 @@
 //! # }
 //! ```
 //!
+//! For larger problems, [`TrajectoryPropagator`] unravels the same master equation into
+//! quantum trajectories ([`Trajectory`], the Monte Carlo wave-function method): each
+//! trajectory is a pure state that evolves under `s H - (i/2) sum_L L^+ L` between jumps
+//! (exact, from one non-Hermitian eigendecomposition per Hamiltonian and sign) and jumps
+//! by the waiting-time method, so a step costs `O(4^N)` per trajectory and the mean of
+//! many is the density matrix's (checked in its tests); up to [`MAX_TRAJECTORY_QUBITS`] =
+//! 12.
+//!
 //! Model Hamiltonians ([`models`]): eq. 9 (single qubit), eq. 12-13 (Ising chain and
 //! transverse field), eq. 6-1 (weighted all-to-all `Z_j Z_k`). The QAOA figure of merit is
 //! [`approximation_ratio`] `R = 1 - (E - E_min) / (E_max - E_min)`.
