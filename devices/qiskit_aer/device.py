@@ -66,15 +66,9 @@ def complex_array(pairs, shape=None):
 
 def per_qubit(value, n, name):
     """One time per qubit (qubit 1 first) from a number or a comma-separated list."""
-    if value is None:
-        return [None] * n
-    parts = [float(x) for x in str(value).split(",")]
-    if len(parts) == 1:
-        parts = parts * n
-    if len(parts) != n:
-        raise DeviceError(f"--{name} has {len(parts)} values for {n} qubits")
+    parts = per_item(value, n, name, "qubits", None)
     for p in parts:
-        if not (np.isfinite(p) and p > 0):
+        if p is not None and not p > 0:
             raise DeviceError(f"--{name} must be > 0, got {p}")
     return parts
 

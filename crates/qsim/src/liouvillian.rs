@@ -110,6 +110,51 @@ impl Generator {
     }
 }
 
+/// The eigendecomposition `A = V diag(s) V^-1` of a complex square matrix from faer's
+/// complex solver, with unit columns of `V`: `(s, V, V^-1, cond_1(V))`, or `None` when the
+/// solver fails, a value is not finite, or `V` is singular or worse conditioned than
+/// [`MAX_EIGEN_CONDITION`].
+pub(crate) fn complex_eigen(a: MatRef<'_, faer::c64>) -> Option<ComplexEigen> {
+    let n = a.nrows();
+    let par = parallelism(n);
+    let mut s = faer::diag::Diag::<faer::c64>::zeros(n);
+    let mut u = Mat::<faer::c64>::zeros(n, n);
+    let scratch = faer::linalg::evd::evd_scratch::<faer::c64>(
+        n,
+        faer::linalg::evd::ComputeEigenvectors::No,
+        faer::linalg::evd::ComputeEigenvectors::Yes,
+        par,
+        Default::default(),
+    );
+    faer::linalg::evd::evd_cplx(
+        a,
+        s.as_mut(),
+        None,
+        Some(u.as_mut()),
+        par,
+        MemStack::new(&mut MemBuffer::new(scratch)),
+        Default::default(),
+    )
+    .ok()?;
+    for j in 0..n {
+        let ss: f64 = u.col(j).iter().map(|z| z.norm_sqr()).sum();
+        if !(ss > 0.0 && ss.is_finite() && s[j].re.is_finite() && s[j].im.is_finite()) {
+            return None;
+        }
+        let inv = 1.0 / ss.sqrt();
+        u.col_mut(j).iter_mut().for_each(|z| *z *= inv);
+    }
+    let u_inv = inverse_complex(&u)?;
+    let condition = mat_norm1_c(u.as_ref()) * mat_norm1_c(u_inv.as_ref());
+    if condition > MAX_EIGEN_CONDITION || condition.is_nan() {
+        return None;
+    }
+    Some(((0..n).map(|j| s[j]).collect(), u, u_inv, condition))
+}
+
+/// `(s, V, V^-1, cond_1(V))` of [`complex_eigen`].
+pub(crate) type ComplexEigen = (Vec<faer::c64>, Mat<faer::c64>, Mat<faer::c64>, f64);
+
 pub(crate) fn parallelism(n: usize) -> Par {
     if n >= 256 {
         faer::get_global_parallelism()
@@ -220,44 +265,8 @@ impl Modes {
     /// conjugate eigenvalues of a real matrix are conjugate.
     pub(crate) fn from_complex_evd(m: &[f64], n: usize) -> Option<Self> {
         let a = Mat::<faer::c64>::from_fn(n, n, |i, j| faer::c64::new(m[j * n + i], 0.0));
-        let par = parallelism(n);
-        let mut s = faer::diag::Diag::<faer::c64>::zeros(n);
-        let mut u = Mat::<faer::c64>::zeros(n, n);
-        let scratch = faer::linalg::evd::evd_scratch::<faer::c64>(
-            n,
-            faer::linalg::evd::ComputeEigenvectors::No,
-            faer::linalg::evd::ComputeEigenvectors::Yes,
-            par,
-            Default::default(),
-        );
-        faer::linalg::evd::evd_cplx(
-            a.as_ref(),
-            s.as_mut(),
-            None,
-            Some(u.as_mut()),
-            par,
-            MemStack::new(&mut MemBuffer::new(scratch)),
-            Default::default(),
-        )
-        .ok()?;
-        for j in 0..n {
-            let ss: f64 = u.col(j).iter().map(|z| z.norm_sqr()).sum();
-            if !(ss > 0.0 && ss.is_finite() && s[j].re.is_finite() && s[j].im.is_finite()) {
-                return None;
-            }
-            let inv = 1.0 / ss.sqrt();
-            u.col_mut(j).iter_mut().for_each(|z| *z *= inv);
-        }
-        let u_inv = inverse_complex(&u)?;
-        let condition = mat_norm1_c(u.as_ref()) * mat_norm1_c(u_inv.as_ref());
-        if condition > MAX_EIGEN_CONDITION || condition.is_nan() {
-            return None;
-        }
-        let scale = s
-            .column_vector()
-            .iter()
-            .map(|z| z.norm())
-            .fold(1.0, f64::max);
+        let (s, u, u_inv, condition) = complex_eigen(a.as_ref())?;
+        let scale = s.iter().map(|z| z.norm()).fold(1.0, f64::max);
         let tol = 1e-9 * scale;
         let upper = (0..n).filter(|&j| s[j].im > tol).count();
         let lower = (0..n).filter(|&j| s[j].im < -tol).count();
@@ -267,8 +276,8 @@ impl Modes {
             ..Default::default()
         };
         let mut kept = Vec::new();
-        for j in 0..n {
-            let im = s[j].im;
+        for (j, sj) in s.iter().enumerate() {
+            let im = sj.im;
             let weight = if !halve || im.abs() <= tol {
                 1.0
             } else if im > 0.0 {
@@ -277,7 +286,7 @@ impl Modes {
                 continue;
             };
             kept.push((j, weight));
-            modes.cl.push(C64::new(s[j].re, im));
+            modes.cl.push(C64::new(sj.re, im));
             modes.cv_re.extend(u.col(j).iter().map(|z| z.re));
             modes.cv_im.extend(u.col(j).iter().map(|z| z.im));
         }
@@ -483,7 +492,7 @@ macro_rules! gauss_jordan {
     ($name:ident, $t:ty, $zero:expr, $one:expr, $abs:expr) => {
         /// `A^-1` by Gauss-Jordan elimination with partial pivoting (small `A`), or
         /// faer's LU (large `A`); `None` if a pivot is zero or not finite.
-        pub(crate) fn $name(a: &Mat<$t>) -> Option<Mat<$t>> {
+        fn $name(a: &Mat<$t>) -> Option<Mat<$t>> {
             let n = a.nrows();
             if n >= SMALL_INVERSE {
                 let inv = a.partial_piv_lu().inverse();

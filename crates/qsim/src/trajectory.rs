@@ -32,12 +32,11 @@ use rand::Rng;
 use crate::C64;
 use crate::decoherence::Decoherence;
 use crate::hamiltonian::Hamiltonian;
-use crate::lindblad::{MAX_EIGEN_CONDITION, TAYLOR_TERMS};
-use crate::liouvillian::{inverse_complex, mat_norm1_c, parallelism};
+use crate::lindblad::TAYLOR_TERMS;
+use crate::liouvillian::{complex_eigen, mat_norm1_c};
 use crate::state::StateVector;
 use crate::{QsimError, Result};
 use faer::Mat;
-use faer::dyn_stack::{MemBuffer, MemStack};
 
 /// The largest qubit count for trajectories: the effective Hamiltonian is a dense
 /// `2^N x 2^N` matrix (256 MiB at 12 qubits) decomposed once per control and sign.
@@ -89,44 +88,11 @@ impl Evolution {
     }
 
     fn eigen(m: &[C64], n: usize) -> Option<Self> {
-        let a = faer::MatRef::from_column_major_slice(m, n, n);
-        let par = parallelism(n);
-        let mut s = faer::diag::Diag::<C64>::zeros(n);
-        let mut u = Mat::<C64>::zeros(n, n);
-        let scratch = faer::linalg::evd::evd_scratch::<C64>(
-            n,
-            faer::linalg::evd::ComputeEigenvectors::No,
-            faer::linalg::evd::ComputeEigenvectors::Yes,
-            par,
-            Default::default(),
-        );
-        faer::linalg::evd::evd_cplx(
-            a,
-            s.as_mut(),
-            None,
-            Some(u.as_mut()),
-            par,
-            MemStack::new(&mut MemBuffer::new(scratch)),
-            Default::default(),
-        )
-        .ok()?;
-        for j in 0..n {
-            let ss: f64 = u.col(j).iter().map(|z| z.norm_sqr()).sum();
-            if !(ss > 0.0 && ss.is_finite() && s[j].re.is_finite() && s[j].im.is_finite()) {
-                return None;
-            }
-            let inv = 1.0 / ss.sqrt();
-            u.col_mut(j).iter_mut().for_each(|z| *z *= inv);
-        }
-        let u_inv = inverse_complex(&u)?;
-        let condition = mat_norm1_c(u.as_ref()) * mat_norm1_c(u_inv.as_ref());
-        if condition > MAX_EIGEN_CONDITION || condition.is_nan() {
-            return None;
-        }
+        let (lambda, u, u_inv, _) = complex_eigen(faer::MatRef::from_column_major_slice(m, n, n))?;
         let col_major =
             |a: &Mat<C64>| -> Vec<C64> { (0..n).flat_map(|j| a.col(j).iter().copied()).collect() };
         Some(Self::Eigen {
-            lambda: (0..n).map(|j| s[j]).collect(),
+            lambda,
             v: col_major(&u),
             v_inv: col_major(&u_inv),
         })
@@ -468,7 +434,7 @@ impl TrajectoryPropagator {
         };
         let weights: Vec<f64> = self.jumps.iter().map(weight).collect();
         let total: f64 = weights.iter().sum();
-        if self.jumps.is_empty() || !(total > 0.0) {
+        if self.jumps.is_empty() || total.is_nan() || total <= 0.0 {
             return;
         }
         let mut u = rng.random::<f64>() * total;
