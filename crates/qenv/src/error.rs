@@ -110,6 +110,21 @@ pub enum QenvError {
         /// The label as given.
         label: String,
     },
+    /// A control that is zero or a multiple of the identity (a global phase): it cannot
+    /// steer the state.
+    #[error("control {index} is zero or a multiple of the identity: it cannot steer the state")]
+    TrivialControl {
+        /// Its position among the controls (0-based).
+        index: usize,
+    },
+    /// The same Pauli string observed twice (`"X, X"`, or `"X1"` beside `"XI"`).
+    #[error("observables `{first}` and `{second}` are the same Pauli string")]
+    DuplicateObservable {
+        /// The first spelling.
+        first: String,
+        /// The repeat.
+        second: String,
+    },
     /// The readout error probability is outside [0, 1/2].
     #[error("readout error {value} must lie in [0, 0.5]")]
     InvalidReadoutError {

@@ -201,6 +201,14 @@ impl ObservationParams {
                 label: label.clone(),
             });
         }
+        for (i, s) in strings.iter().enumerate() {
+            if let Some(j) = strings[..i].iter().position(|t| t == s) {
+                return Err(QenvError::DuplicateObservable {
+                    first: self.observables[j].clone(),
+                    second: self.observables[i].clone(),
+                });
+            }
+        }
         let m = strings.len();
         let real = match &self.mask {
             Mask::None => vec![true; m],

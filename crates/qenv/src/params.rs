@@ -552,6 +552,18 @@ impl EnvParams {
                     found: h.n_qubits(),
                 });
             }
+            // Zero, or a multiple of the identity: a global phase that steers nothing.
+            let trivial = match (h.as_pauli_sum(), h.diagonal_entries()) {
+                (Some(sum), _) => sum
+                    .terms()
+                    .iter()
+                    .all(|t| t.coeff == 0.0 || t.string.weight() == 0),
+                (None, Some(d)) => d.iter().all(|&x| x == d[0]),
+                (None, None) => false,
+            };
+            if trivial {
+                return Err(QenvError::TrivialControl { index });
+            }
         }
         let cost = match &self.cost {
             Some(spec) => Some(spec.build(n)?),

@@ -223,9 +223,11 @@ pub fn strength_label(delta: f64, delta_low: Option<f64>, delta_power: Option<f6
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainSection {
-    /// Number of training trajectories (the paper: 20 000).
+    /// Number of training trajectories (the paper: 20 000; absent: 4 000).
+    #[serde(default = "default_train_trajectories")]
     pub trajectories: usize,
     /// Trajectories per epoch for the per-epoch averages (the paper: 200, or 400 for QAOA).
+    #[serde(default = "default_epoch_trajectories")]
     pub epoch_trajectories: usize,
     /// Save a resumable checkpoint every this many trajectories (0: only at the end).
     #[serde(default)]
@@ -277,6 +279,30 @@ pub struct TrainSection {
     /// selection saw.
     #[serde(default = "default_select_seed")]
     pub select_seed: u64,
+}
+
+/// The training of a configuration that has no `[train]` (a problem file with `name`, `seed`
+/// and `[env]` alone): every field's own default, as when a `[train]` table leaves it out
+/// (4 000 trajectories in epochs of 200, a checkpoint at the end).
+impl Default for TrainSection {
+    fn default() -> Self {
+        Self {
+            trajectories: default_train_trajectories(),
+            epoch_trajectories: default_epoch_trajectories(),
+            checkpoint_every: 0,
+            log_trajectories: default_true(),
+            start_steps: default_start_steps(),
+            update_after: default_update_after(),
+            update_every: default_update_every(),
+            updates_per_step: default_one(),
+            lr_schedule: LrSchedule::default(),
+            lr_final_fraction: default_lr_final_fraction(),
+            select_every: 0,
+            select_by: SelectBy::default(),
+            select_trajectories: default_select_trajectories(),
+            select_seed: default_select_seed(),
+        }
+    }
 }
 
 /// What policy selection maximises ([`TrainSection::select_by`]).
@@ -366,17 +392,48 @@ fn default_lr_final_fraction() -> f64 {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalSection {
-    /// Number of evaluation trajectories, each with a fresh perturbation.
+    /// Number of evaluation trajectories, each with a fresh perturbation (absent: 1 000).
+    #[serde(default = "default_eval_trajectories")]
     pub trajectories: usize,
-    /// Seed of the evaluation perturbations (kept apart from training seeds).
+    /// Seed of the evaluation perturbations (kept apart from training seeds; absent:
+    /// 424 242, every preset's).
+    #[serde(default = "default_eval_seed")]
     pub seed: u64,
     /// Environments stepped together (rayon) during evaluation.
     #[serde(default = "default_eval_batch")]
     pub batch: usize,
 }
 
+/// The evaluation of a configuration that has no `[eval]`: 1 000 trajectories from seed
+/// 424 242 (every preset's), batches of the default size.
+impl Default for EvalSection {
+    fn default() -> Self {
+        Self {
+            trajectories: default_eval_trajectories(),
+            seed: default_eval_seed(),
+            batch: default_eval_batch(),
+        }
+    }
+}
+
 fn default_true() -> bool {
     true
+}
+
+fn default_train_trajectories() -> usize {
+    4000
+}
+
+fn default_epoch_trajectories() -> usize {
+    200
+}
+
+fn default_eval_trajectories() -> usize {
+    1000
+}
+
+fn default_eval_seed() -> u64 {
+    424_242
 }
 
 fn default_one() -> f64 {
@@ -501,11 +558,15 @@ pub struct ExperimentConfig {
     pub seed: u64,
     /// The environment.
     pub env: EnvSection,
-    /// The agent's hyperparameters (validated by [`td3::Td3Params::check`]).
+    /// The agent's hyperparameters (validated by [`td3::Td3Params::check`]); absent: td3's
+    /// defaults.
+    #[serde(default)]
     pub agent: td3::Td3Params,
-    /// Training length and logging.
+    /// Training length and logging; absent: [`TrainSection::default`].
+    #[serde(default)]
     pub train: TrainSection,
-    /// Evaluation after training.
+    /// Evaluation after training; absent: [`EvalSection::default`].
+    #[serde(default)]
     pub eval: EvalSection,
     /// The device behind the environment (`[device]`); absent: the in-process simulator.
     #[serde(default, skip_serializing_if = "DeviceSection::is_simulator")]

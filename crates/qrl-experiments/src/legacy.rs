@@ -37,6 +37,16 @@ pub fn upgrade(dir: &Path) -> Result<Upgraded> {
     let paths = RunPaths::new(dir);
     let mut out = Upgraded::default();
     let config = paths.config();
+    // Not a run directory of either layout: say so instead of "already current".
+    if !dir.is_dir() || !(config.exists() || dir.join(OLD_CHECKPOINT).exists()) {
+        return Err(ExperimentError::invalid(
+            "DIR",
+            format!(
+                "{} is not a run directory (no config.toml or {OLD_CHECKPOINT} in it)",
+                dir.display()
+            ),
+        ));
+    }
     if config.exists() {
         let text = fsio::read_to_string(&config)?;
         if let Some(new) = upgrade_config(&text, &config)? {

@@ -645,3 +645,71 @@ fn huge_counts_are_refused_by_name_before_any_work() {
     }
     assert!(!Path::new("unused.json").exists());
 }
+
+#[test]
+fn a_problem_file_of_name_seed_and_env_alone_rolls_out_trains_and_has_baselines() {
+    let dir = tmp("problem-file");
+    let file = dir.join("ising.toml");
+    let write = |controls: &str, observables: &str| {
+        std::fs::write(
+            &file,
+            format!(
+                "name = \"ising\"\nseed = 1\n[env]\npreset = \"custom\"\ndelta = 0.0\n\
+                 n_qubits = 2\nsteps = 4\ncontrols = [{controls}]\ntarget = \"11\"\n\
+                 observables = \"{observables}\"\n"
+            ),
+        )
+        .unwrap();
+    };
+    write(r#""1 Z1 Z2", "1 X1 + 1 X2""#, "Z1, Z2");
+    let f = file.to_str().unwrap();
+    let o = qrl(&["rollout", "--config", f, "--actions", "0.1,0.2,0.3,0.4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = qrl(&["baseline", "grape", "--config", f, "--runs", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = dir.join("run");
+    let mut args = vec![
+        "train",
+        "--config",
+        f,
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(TINY);
+    let o = qrl(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The sections it left out were filled in with their defaults and written down.
+    let saved = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        saved.contains("[agent]") && saved.contains("[eval]"),
+        "{saved}"
+    );
+    assert!(saved.contains("seed = 424242"), "{saved}");
+    // Meaningless problems are refused by name: a control that is zero or the identity, an
+    // observable given twice.
+    for (controls, observables, needle) in [
+        (r#""0 Z1", "1 X1 + 1 X2""#, "Z1, Z2", "control 0 is zero"),
+        (
+            r#""2 II", "1 X1 + 1 X2""#,
+            "Z1, Z2",
+            "multiple of the identity",
+        ),
+        (r#""1 Z1 Z2", "1 X1 + 1 X2""#, "Z1, ZI", "same Pauli string"),
+    ] {
+        write(controls, observables);
+        let o = qrl(&["rollout", "--config", f, "--actions", "0.1,0.2,0.3,0.4"]);
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains(needle), "{needle}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn upgrade_refuses_what_is_not_a_run_directory() {
+    let dir = tmp("upgrade-refuses");
+    for path in [dir.join("missing"), dir.clone()] {
+        let o = qrl(&["upgrade", path.to_str().unwrap()]);
+        assert!(!o.status.success(), "{}", path.display());
+        assert!(stderr(&o).contains("not a run directory"), "{}", stderr(&o));
+    }
+}
