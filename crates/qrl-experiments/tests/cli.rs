@@ -713,3 +713,42 @@ fn upgrade_refuses_what_is_not_a_run_directory() {
         assert!(stderr(&o).contains("not a run directory"), "{}", stderr(&o));
     }
 }
+
+#[test]
+fn a_rollout_on_quantum_trajectories_agrees_with_the_density_matrix() {
+    // One qubit at T1 = 20, T2 = 10: the mean of 4 000 trajectories against the exact
+    // density matrix; the fidelity's standard error is at most 0.5 / sqrt(4000) = 0.008, so
+    // 0.03 is over 3.5 standard errors.
+    let final_of = |method: &str| {
+        let actions = vec!["0.5"; 20].join(",");
+        let method = format!("env.open_method={method}");
+        let o = qrl(&[
+            "rollout",
+            "--preset",
+            "single_qubit_d0.1",
+            "--set",
+            "env.t1=20",
+            "--set",
+            "env.t2=10",
+            "--set",
+            &method,
+            "--set",
+            "env.quantum_trajectories=4000",
+            "--actions",
+            &actions,
+            "--seed",
+            "3",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        (
+            r["final"]["fidelity"].as_f64().unwrap(),
+            r["final"]["purity"].as_f64().unwrap(),
+        )
+    };
+    let (fd, pd) = final_of("density");
+    let (ft, pt) = final_of("trajectories");
+    assert!((fd - ft).abs() < 0.03, "fidelity {ft} vs {fd}");
+    assert!((pd - pt).abs() < 0.03, "purity {pt} vs {pd}");
+    assert!(pd < 0.9, "decoherence matters here: purity {pd}");
+}
