@@ -45,8 +45,9 @@ pub const MAX_ENSEMBLE_BYTES: u64 = 16 << 30;
 
 /// The memory [`MAX_ENSEMBLE_BYTES`] counts for `n` members of `n_controls` controls.
 fn ensemble_bytes(dim: usize, n_controls: usize, n: usize) -> u64 {
-    let per = 3u64 * 16 * (dim as u64) * (dim as u64) * n_controls as u64;
-    per.saturating_mul(n as u64)
+    [dim, dim, n_controls, n]
+        .iter()
+        .fold(48u64, |acc, &x| acc.saturating_mul(x as u64))
 }
 
 /// `n` perturbations of `n_controls` matrices each, from one
@@ -61,7 +62,8 @@ pub fn sample_perturbations(
     seed: u64,
 ) -> Result<Vec<Perturbation>> {
     let bytes = ensemble_bytes(dim, n_controls, n);
-    if bytes > MAX_ENSEMBLE_BYTES {
+    // A dimension beyond qsim's dense limit is refused as such by the first draw.
+    if dim <= 1 << qsim::MAX_DENSE_QUBITS && bytes > MAX_ENSEMBLE_BYTES {
         return Err(QcontrolError::TooLarge {
             what: "perturbation samples",
             count: n,
@@ -779,6 +781,14 @@ mod tests {
             sample_perturbations(usize::MAX, 2, 2, 0),
             Err(QcontrolError::Qsim(qsim::QsimError::TooManyQubits { .. }))
         ));
+        // 10^7 members of two 64 x 64 controls: about 3.7 TiB by MAX_ENSEMBLE_BYTES's count,
+        // refused before anything is drawn.
+        let e = sample_perturbations(64, 2, 10_000_000, 0).unwrap_err();
+        assert!(
+            matches!(e, QcontrolError::TooLarge { count: 10_000_000, .. }),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("GiB"), "{e}");
         assert_eq!(sample_perturbations(4, 2, 3, 0).unwrap().len(), 3);
     }
 

@@ -38,11 +38,19 @@ pub fn upgrade(dir: &Path) -> Result<Upgraded> {
     let mut out = Upgraded::default();
     let config = paths.config();
     // Not a run directory of either layout: say so instead of "already current".
-    if !dir.is_dir() || !(config.exists() || dir.join(OLD_CHECKPOINT).exists()) {
+    let known = [
+        config.clone(),
+        paths.checkpoint(),
+        paths.policy(),
+        dir.join(OLD_CHECKPOINT),
+        dir.join(OLD_POLICY),
+    ];
+    if !dir.is_dir() || !known.iter().any(|p| p.exists()) {
         return Err(ExperimentError::invalid(
             "DIR",
             format!(
-                "{} is not a run directory (no config.toml or {OLD_CHECKPOINT} in it)",
+                "{} is not a run directory (none of config.toml, a checkpoint or a policy \
+                 file in it)",
                 dir.display()
             ),
         ));
