@@ -387,13 +387,26 @@ fn tridiagonal_ql<const F: bool>(
     // which skips the structural zeros of the early sweeps.
     let mut lo: Vec<usize> = (0..n).collect();
     let mut hi: Vec<usize> = (0..n).collect();
+    // The normwise test that backs up the relative one on a stalled block: where
+    // neighbouring diagonal entries are themselves of rounding size (the many zero
+    // eigenvalues of a YY chain), `eps (|d_m| + |d_m+1|)` is below any off-diagonal the
+    // sweeps can produce and the block never splits. After `STALLED` sweeps an
+    // off-diagonal below `eps ||T||` counts as zero too, which moves the eigenvalues by no
+    // more than that (the usual backward-stable bound); blocks that split within `STALLED`
+    // sweeps, as all of them did before this test existed, are untouched.
+    const STALLED: usize = 30;
+    let norm_floor = eps
+        * d.iter()
+            .zip(&e)
+            .map(|(x, y)| x.abs() + y.abs())
+            .fold(0.0, f64::max);
     for l in 0..n {
         let mut iter = 0;
         loop {
             let mut m = l;
             while m < n - 1 {
                 let dd = d[m].abs() + d[m + 1].abs();
-                if e[m].abs() <= eps * dd {
+                if e[m].abs() <= eps * dd || (iter >= STALLED && e[m].abs() <= norm_floor) {
                     break;
                 }
                 m += 1;

@@ -271,6 +271,30 @@ mod tests {
     }
 
     #[test]
+    fn a_yy_chain_of_nine_qubits_decomposes_and_agrees_with_chebyshev() {
+        // 0.5 sum_j Y_j Y_j+1 on 9 qubits: a spectrum with a large zero eigenspace, whose
+        // QL sweeps once stalled on rounding-size diagonals (EigenFailed).
+        let n = 9;
+        let text: Vec<String> = (1..n).map(|j| format!("+ 0.5 Y{j} Y{}", j + 1)).collect();
+        let h = Hamiltonian::pauli_sum(crate::PauliSum::parse(&text.join(" "), n).unwrap());
+        let mut exact = Propagator::new(&h).unwrap();
+        assert_eq!(exact.kind(), PropagatorKind::Eigen);
+        let mut cheb = crate::ChebyshevPropagator::new(&h).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let start = StateVector::haar_random(n, &mut rng).unwrap();
+        let (mut a, mut b) = (start.clone(), start);
+        exact.apply(1.3, &mut a).unwrap();
+        cheb.apply(1.3, &mut b).unwrap();
+        let gap = a
+            .amplitudes()
+            .iter()
+            .zip(b.amplitudes())
+            .map(|(x, y)| (x - y).norm())
+            .fold(0.0, f64::max);
+        assert!(gap < 1e-10, "{gap}");
+    }
+
+    #[test]
     fn large_dense_hamiltonians_use_the_chebyshev_series() {
         // exp(-i t X1 X2) = cos t - i sin t X1 X2 on 11 qubits: X1 X2 flips the two most
         // significant bits.
