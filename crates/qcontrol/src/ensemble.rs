@@ -785,7 +785,13 @@ mod tests {
         // refused before anything is drawn.
         let e = sample_perturbations(64, 2, 10_000_000, 0).unwrap_err();
         assert!(
-            matches!(e, QcontrolError::TooLarge { count: 10_000_000, .. }),
+            matches!(
+                e,
+                QcontrolError::TooLarge {
+                    count: 10_000_000,
+                    ..
+                }
+            ),
             "{e:?}"
         );
         assert!(e.to_string().contains("GiB"), "{e}");
