@@ -72,6 +72,14 @@ pub enum QenvError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A duration beyond [`crate::MAX_DURATION`].
+    #[error("{what} {value}: a duration of magnitude at most {max}", max = crate::MAX_DURATION)]
+    DurationTooLarge {
+        /// What it is.
+        what: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
     /// A count of quantum trajectories outside `1..=MAX_QUANTUM_TRAJECTORIES`.
     #[error(
         "quantum_trajectories = {count}: must be in 1..={max}",
@@ -205,16 +213,24 @@ pub enum QenvError {
         /// The rejected value.
         sigma: f64,
     },
-    /// Action bounds that are not finite or not ordered (`low < high`).
-    #[error("invalid action bounds [{low}, {high}]")]
+    /// Action bounds that are not finite, not ordered (`low < high`) or beyond
+    /// [`crate::MAX_DURATION`].
+    #[error(
+        "invalid action bounds [{low}, {high}]: finite, low < high, magnitudes at most {max}",
+        max = crate::MAX_DURATION
+    )]
     InvalidBounds {
         /// Lower bound.
         low: f64,
         /// Upper bound.
         high: f64,
     },
-    /// The action scale is not finite and positive.
-    #[error("action scale {scale} must be finite and > 0")]
+    /// The action scale is not finite and positive, or makes a bound's duration larger than
+    /// [`crate::MAX_DURATION`].
+    #[error(
+        "action scale {scale} must be finite, > 0, and keep scale x bound within {max}",
+        max = crate::MAX_DURATION
+    )]
     InvalidActionScale {
         /// The scale given.
         scale: f64,

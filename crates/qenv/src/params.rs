@@ -25,6 +25,11 @@ pub const MAX_STEPS: usize = 1 << 21;
 /// the durations' phases lose all precision.
 pub const MAX_DELTA: f64 = 1e3;
 
+/// The largest magnitude of an action bound, a reference schedule's duration or an applied
+/// duration (`action_scale` times a bound): far beyond any experiment's durations (the
+/// paper's are at most 5), small enough that a step's phases `t E` keep their precision.
+pub const MAX_DURATION: f64 = 1e6;
+
 /// What to do with an action outside `[action_low, action_high]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -520,7 +525,14 @@ impl EnvParams {
                 high: self.action_high,
             });
         }
-        if !(self.action_scale.is_finite() && self.action_scale > 0.0) {
+        if self.action_low.abs().max(self.action_high.abs()) > MAX_DURATION {
+            return Err(QenvError::InvalidBounds {
+                low: self.action_low,
+                high: self.action_high,
+            });
+        }
+        let widest = self.action_scale * self.action_low.abs().max(self.action_high.abs());
+        if !(self.action_scale.is_finite() && self.action_scale > 0.0 && widest <= MAX_DURATION) {
             return Err(QenvError::InvalidActionScale {
                 scale: self.action_scale,
             });
@@ -536,6 +548,12 @@ impl EnvParams {
             if self.action_offset.iter().any(|x| !x.is_finite()) {
                 return Err(QenvError::NonFiniteParameter {
                     what: "action offset",
+                });
+            }
+            if let Some(x) = self.action_offset.iter().find(|x| x.abs() > MAX_DURATION) {
+                return Err(QenvError::DurationTooLarge {
+                    what: "action offset",
+                    value: *x,
                 });
             }
         }

@@ -145,6 +145,13 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         ));
     }
     if section.random_states {
+        if section.initial.is_some() || section.target.is_some() {
+            return Err(ExperimentError::invalid(
+                "env.random_states",
+                "draws the initial and target states per trajectory: remove env.initial and \
+                 env.target, or random_states",
+            ));
+        }
         if params.target.is_none() {
             return Err(ExperimentError::invalid(
                 "env.random_states",
@@ -207,6 +214,15 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
         }
         (Some(offset), None) => params.action_offset = offset.clone(),
         (None, Some(dt)) => {
+            if !(dt.is_finite() && dt > 0.0 && dt <= qenv::MAX_DURATION) {
+                return Err(ExperimentError::invalid(
+                    "env.tqa_offset_dt",
+                    format!(
+                        "{dt}: must be finite, > 0 and at most {}",
+                        qenv::MAX_DURATION
+                    ),
+                ));
+            }
             if params.controls.len() != 2 || params.steps % 2 != 0 {
                 return Err(ExperimentError::invalid(
                     "env.tqa_offset_dt",

@@ -200,6 +200,14 @@ impl SweepSpec {
                 "needs at least one value",
             ));
         }
+        if self.grid.contains_key("name") {
+            // Each job's name is made from the grid's values: a gridded name would be
+            // replaced silently.
+            return Err(ExperimentError::invalid(
+                "grid.name",
+                "job names are made from the grid's values; set `name` in `set` or the base",
+            ));
+        }
         self.grid
             .values()
             .try_fold(1usize, |acc, v| acc.checked_mul(v.len()))
@@ -307,6 +315,15 @@ mod tests {
         assert!(Shard::parse("a/2").is_err());
         assert_eq!(Shard::parse("1/3").unwrap(), Shard::new(1, 3).unwrap());
         assert!(Shard::new(0, 0).is_err());
+    }
+
+    #[test]
+    fn a_gridded_name_is_refused() {
+        let spec =
+            SweepSpec::from_toml_str("t", "base = \"qaoa6\"\n[grid]\nname = [\"a\", \"b\"]\n")
+                .unwrap();
+        let e = spec.job_count().unwrap_err().to_string();
+        assert!(e.contains("grid.name"), "{e}");
     }
 
     #[test]

@@ -290,6 +290,10 @@ fn inputs_that_would_be_ignored_or_meaningless_are_refused_before_any_file_is_wr
         ("env.shots=9223372036854775807", "env.shots"),
         ("env.shots=18446744073709551616", "64-bit integer range"),
         ("agent.start_steps=5", "train.start_steps"),
+        ("env.action_scale=1e300", "action scale"),
+        ("env.tqa_offset_dt=-1e300", "env.tqa_offset_dt"),
+        ("env.action_bound=1e300", "action bounds"),
+        (HUGE_OFFSET, "action offset"),
     ] {
         let o = qrl(&[
             "train",
@@ -318,7 +322,21 @@ fn inputs_that_would_be_ignored_or_meaningless_are_refused_before_any_file_is_wr
         let o = qrl(&["show-config", "--preset", preset, "--set", set]);
         assert!(!o.status.success(), "{preset} {set}");
     }
+    // Random states would silently replace a problem's own initial and target states.
+    let o = qrl(&[
+        "show-config",
+        "--preset",
+        "ghz3",
+        "--set",
+        "env.random_states=true",
+    ]);
+    fails_naming(&o, "env.random_states");
 }
+
+/// Twenty reference durations of 1e300 (the one-qubit task has 20 steps).
+const HUGE_OFFSET: &str = "env.action_offset=[1e300, 1e300, 1e300, 1e300, 1e300, 1e300, \
+    1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e300, \
+    1e300, 1e300]";
 
 #[test]
 fn slurm_variables_must_describe_one_array() {
