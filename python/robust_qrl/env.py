@@ -49,7 +49,9 @@ class RobustQrlEnv(gym.Env[np.ndarray, np.ndarray]):
     ``shots`` and ``circuits`` (this episode so far, the first observation included),
     ``shots_this_step``, ``circuits_this_step`` and, where the task has them,
     ``fidelity``, ``energy``, ``approximation_ratio``, ``purity`` (with decoherence),
-    ``metric`` (the headline one) and ``strength`` (the perturbation strength drawn).
+    ``metric`` (the headline one) and ``strength`` (the perturbation strength drawn); on
+    quantum trajectories also ``fidelity_se``, ``energy_se`` and
+    ``approximation_ratio_se``, the standard errors of those means.
 
     Seeding: ``reset(seed=s)`` plays episode seed ``s``, the one ``qrl rollout --seed s``
     plays, and seeds the generator from which later ``reset()`` calls draw their episode

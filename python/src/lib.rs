@@ -98,6 +98,13 @@ fn info_dict<'py>(
         ("purity", p.purity),
         ("metric", p.headline()),
         ("strength", strength),
+        // Standard errors of means over quantum trajectories (env.open_method).
+        ("fidelity_se", p.standard_errors.and_then(|e| e.fidelity)),
+        ("energy_se", p.standard_errors.and_then(|e| e.energy)),
+        (
+            "approximation_ratio_se",
+            p.standard_errors.and_then(|e| e.approximation_ratio),
+        ),
     ] {
         if let Some(v) = value {
             d.set_item(key, v)?;

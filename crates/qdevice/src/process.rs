@@ -479,6 +479,7 @@ impl Backend for ProcessDevice {
             energy: reply.energy,
             approximation_ratio,
             purity: reply.purity,
+            standard_errors: None,
         })
     }
 }

@@ -395,51 +395,85 @@ impl Backend for QsimBackend {
         target: Option<&StateVector>,
         cost: Option<(&Hamiltonian, SpectrumBounds)>,
     ) -> Result<Privileged> {
-        let fidelity = match (target, &self.physics) {
-            (None, _) => None,
-            (Some(t), Physics::Closed { state, .. }) => Some(qsim::fidelity(state, t)?),
-            (Some(t), Physics::Open { rho, .. }) => Some(rho.fidelity(t)?),
-            (Some(t), Physics::Trajectories { trajectories, .. }) => {
-                Some(mean_of(trajectories, |s| qsim::fidelity(s, t))?)
+        let (fidelity, energy, purity) = match &self.physics {
+            Physics::Trajectories { trajectories, .. } => {
+                return trajectory_privileged(trajectories, target, cost);
             }
+            Physics::Closed { state, .. } => (
+                target.map(|t| qsim::fidelity(state, t)).transpose()?,
+                cost.map(|(h, _)| h.expectation(state)).transpose()?,
+                None,
+            ),
+            Physics::Open { rho, .. } => (
+                target.map(|t| rho.fidelity(t)).transpose()?,
+                cost.map(|(h, _)| h.expectation_mixed(rho)).transpose()?,
+                Some(rho.purity()),
+            ),
         };
-        let (energy, approximation_ratio) = match cost {
-            Some((h, bounds)) => {
-                let e = match &self.physics {
-                    Physics::Closed { state, .. } => h.expectation(state)?,
-                    Physics::Open { rho, .. } => h.expectation_mixed(rho)?,
-                    Physics::Trajectories { trajectories, .. } => {
-                        mean_of(trajectories, |s| h.expectation(s))?
-                    }
-                };
-                (Some(e), Some(qsim::approximation_ratio(e, bounds)))
-            }
-            None => (None, None),
-        };
-        let purity = match &self.physics {
-            Physics::Closed { .. } => None,
-            Physics::Open { rho, .. } => Some(rho.purity()),
-            Physics::Trajectories { trajectories, .. } => Some(trajectory_purity(trajectories)?),
-        };
+        let approximation_ratio = energy
+            .zip(cost)
+            .map(|(e, (_, bounds))| qsim::approximation_ratio(e, bounds));
         Ok(Privileged {
             fidelity,
             energy,
             approximation_ratio,
             purity,
+            standard_errors: None,
         })
     }
 }
 
-/// The mean of `f` over the trajectories' states.
+/// The mean of `f` over the trajectories' states and its standard error (`None` for one
+/// trajectory).
 fn mean_of(
     trajectories: &[(Trajectory, ChaCha8Rng)],
     f: impl Fn(&StateVector) -> qsim::Result<f64>,
-) -> Result<f64> {
-    let mut sum = 0.0;
-    for (t, _) in trajectories {
-        sum += f(t.state())?;
-    }
-    Ok(sum / trajectories.len() as f64)
+) -> Result<(f64, Option<f64>)> {
+    let values = trajectories
+        .iter()
+        .map(|(t, _)| f(t.state()))
+        .collect::<qsim::Result<Vec<f64>>>()?;
+    let m = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / m;
+    let se = (values.len() > 1).then(|| {
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (m - 1.0);
+        (var / m).sqrt()
+    });
+    Ok((mean, se))
+}
+
+/// The privileged metrics of a mixture of trajectories: means with their standard errors,
+/// and the mixture's purity.
+fn trajectory_privileged(
+    trajectories: &[(Trajectory, ChaCha8Rng)],
+    target: Option<&StateVector>,
+    cost: Option<(&Hamiltonian, SpectrumBounds)>,
+) -> Result<Privileged> {
+    let fidelity = target
+        .map(|t| mean_of(trajectories, |s| qsim::fidelity(s, t)))
+        .transpose()?;
+    let energy = cost
+        .map(|(h, _)| mean_of(trajectories, |s| h.expectation(s)))
+        .transpose()?;
+    // R is affine in E: its standard error is E's over the spectrum's width.
+    let ratio = energy.zip(cost).map(|((e, se), (_, bounds))| {
+        (
+            qsim::approximation_ratio(e, bounds),
+            se.zip(Some(bounds.max - bounds.min).filter(|w| *w > 0.0))
+                .map(|(s, width)| s / width),
+        )
+    });
+    Ok(Privileged {
+        fidelity: fidelity.map(|f| f.0),
+        energy: energy.map(|e| e.0),
+        approximation_ratio: ratio.map(|r| r.0),
+        purity: Some(trajectory_purity(trajectories)?),
+        standard_errors: Some(crate::StandardErrors {
+            fidelity: fidelity.and_then(|f| f.1),
+            energy: energy.and_then(|e| e.1),
+            approximation_ratio: ratio.and_then(|r| r.1),
+        }),
+    })
 }
 
 /// `Tr(rho^2)` of `rho = (1/M) sum_i |psi_i><psi_i|`: `(1/M^2) sum_ij |<psi_i|psi_j>|^2`.

@@ -46,6 +46,27 @@ pub struct Privileged {
         serde(default, skip_serializing_if = "Option::is_none")
     )]
     pub purity: Option<f64>,
+    /// Standard errors of the estimates above when they are means over quantum trajectories
+    /// (`EnvParams::open_method`); `None` for exact values. The purity has none: its
+    /// estimate from `M` trajectories is biased upwards by at most `1/M`.
+    #[cfg_attr(
+        feature = "serde",
+        serde(default, skip_serializing_if = "Option::is_none")
+    )]
+    pub standard_errors: Option<StandardErrors>,
+}
+
+/// Standard errors (sample standard deviation over `sqrt(M)`) of privileged means over `M`
+/// quantum trajectories.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct StandardErrors {
+    /// Of the fidelity.
+    pub fidelity: Option<f64>,
+    /// Of the energy.
+    pub energy: Option<f64>,
+    /// Of the approximation ratio.
+    pub approximation_ratio: Option<f64>,
 }
 
 /// The environment interface: `rl-core`'s Gymnasium-shaped [`rl_core::Env`].

@@ -128,7 +128,7 @@ pub mod reward;
 pub use backend::{Backend, BackendInfo, QsimBackend, Readout};
 pub use batch::BatchEnv;
 pub use control::ControlEnv;
-pub use env::{Env, EnvSpec, Privileged, Step, StepInfo};
+pub use env::{Env, EnvSpec, Privileged, StandardErrors, Step, StepInfo};
 pub use error::{BackendErrorKind, QenvError, Result};
 pub use mismatch::{MAX_MISMATCH, MismatchParams};
 pub use observation::{

@@ -69,6 +69,10 @@ fn compare(mut params: EnvParams, times: CoherenceTimes, m: usize, seed: u64) {
             (fd - ft).abs() <= 4.5 * se(&f, ft) + 1e-9,
             "{n} qubits: fidelity {ft} vs {fd}"
         );
+        // The privileged channel carries that standard error; exact values carry none.
+        assert_eq!(pd.standard_errors, None);
+        let reported = pt.standard_errors.and_then(|e| e.fidelity).unwrap();
+        assert!((reported - se(&f, ft)).abs() < 1e-12, "{reported}");
         // The purity of the trajectories' mixture estimates the density matrix's (biased
         // upwards by 1/M at most: the i = j terms).
         let (qd, qt) = (pd.purity.unwrap(), pt.purity.unwrap());

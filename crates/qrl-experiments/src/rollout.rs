@@ -21,6 +21,10 @@ pub struct FinalMetrics {
     /// Purity `Tr(rho^2)` of the final state, reported with decoherence (`env.t1`, `env.t2`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub purity: Option<f64>,
+    /// The standard errors of the figures above when they are means over quantum
+    /// trajectories (`env.open_method`); absent for exact values.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standard_errors: Option<qenv::StandardErrors>,
 }
 
 /// What a rollout produced.
@@ -127,6 +131,7 @@ pub fn rollout(
             energy: p.energy,
             approximation_ratio: p.approximation_ratio,
             purity: p.purity,
+            standard_errors: p.standard_errors,
         },
         shots: env.shots_total(),
         circuits: env.circuits_total(),

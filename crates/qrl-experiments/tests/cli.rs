@@ -744,11 +744,15 @@ fn a_rollout_on_quantum_trajectories_agrees_with_the_density_matrix() {
         (
             r["final"]["fidelity"].as_f64().unwrap(),
             r["final"]["purity"].as_f64().unwrap(),
+            r["final"]["standard_errors"]["fidelity"].as_f64(),
         )
     };
-    let (fd, pd) = final_of("density");
-    let (ft, pt) = final_of("trajectories");
-    assert!((fd - ft).abs() < 0.03, "fidelity {ft} vs {fd}");
+    let (fd, pd, exact_se) = final_of("density");
+    let (ft, pt, se) = final_of("trajectories");
+    assert_eq!(exact_se, None, "an exact fidelity has no standard error");
+    let se = se.expect("the trajectories' mean comes with its standard error");
+    assert!(se > 0.0 && se < 0.008, "{se}");
+    assert!((fd - ft).abs() < 4.5 * se, "fidelity {ft} ± {se} vs {fd}");
     assert!((pd - pt).abs() < 0.03, "purity {pt} vs {pd}");
     assert!(pd < 0.9, "decoherence matters here: purity {pd}");
 }
