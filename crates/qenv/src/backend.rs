@@ -87,6 +87,18 @@ pub trait Backend: Send {
         target: Option<&StateVector>,
         cost: Option<(&Hamiltonian, SpectrumBounds)>,
     ) -> Result<Privileged>;
+    /// For a backend whose state is a mixture of pure quantum trajectories: the exact
+    /// expectations of `observables` on each trajectory, one row per trajectory. The
+    /// environment's finite-shot estimates then draw shot `s` from trajectory `s mod M`,
+    /// which samples the open system's outcomes exactly when there are at least as many
+    /// trajectories as shots. `None` (the default): not a mixture.
+    fn trajectory_expectations(
+        &mut self,
+        observables: &[PauliString],
+    ) -> Result<Option<Vec<Vec<f64>>>> {
+        let _ = observables;
+        Ok(None)
+    }
 }
 
 /// The true state and the evolution of the steps: a pure state with unitary propagators
@@ -421,6 +433,23 @@ impl Backend for QsimBackend {
             standard_errors: None,
         })
     }
+
+    fn trajectory_expectations(
+        &mut self,
+        observables: &[PauliString],
+    ) -> Result<Option<Vec<Vec<f64>>>> {
+        let Physics::Trajectories { trajectories, .. } = &self.physics else {
+            return Ok(None);
+        };
+        let rows = trajectories
+            .iter()
+            .map(|(t, _)| {
+                let mut row = vec![0.0; observables.len()];
+                qsim::expectations(observables, t.state(), &mut row).map(|()| row)
+            })
+            .collect::<qsim::Result<_>>()?;
+        Ok(Some(rows))
+    }
 }
 
 /// The mean of `f` over the trajectories' states and its standard error (`None` for one
@@ -520,5 +549,12 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
         cost: Option<(&Hamiltonian, SpectrumBounds)>,
     ) -> Result<Privileged> {
         (**self).privileged(target, cost)
+    }
+
+    fn trajectory_expectations(
+        &mut self,
+        observables: &[PauliString],
+    ) -> Result<Option<Vec<Vec<f64>>>> {
+        (**self).trajectory_expectations(observables)
     }
 }

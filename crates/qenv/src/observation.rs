@@ -364,13 +364,13 @@ impl ObservationModel {
             Estimator::Shots { shots, .. } => Some(shots),
         };
         let n_real = out.real.iter().filter(|&&r| r).count();
+        let which: Vec<PauliString> = (0..m)
+            .filter(|&i| out.real[i])
+            .map(|i| self.strings[i].clone())
+            .collect();
         let readout = if n_real == m {
             backend.measure(&self.strings, shots, &mut out.values)?
         } else {
-            let which: Vec<PauliString> = (0..m)
-                .filter(|&i| out.real[i])
-                .map(|i| self.strings[i].clone())
-                .collect();
             let mut values = vec![0.0; n_real];
             let readout = backend.measure(&which, shots, &mut values)?;
             for (i, v) in (0..m).filter(|&i| out.real[i]).zip(values) {
@@ -378,26 +378,40 @@ impl ObservationModel {
             }
             readout
         };
+        // A mixture of trajectories: each shot from one trajectory (exact sampling).
+        let rows = match (readout, shots) {
+            (Readout::Exact, Some(_)) => backend.trajectory_expectations(&which)?,
+            _ => None,
+        };
         let mut cost = match readout {
             Readout::Estimated { shots, circuits } => MeasureCost { shots, circuits },
             Readout::Exact => MeasureCost::default(),
         };
         let sample_here = readout == Readout::Exact;
+        let mut real_index = 0;
         for i in 0..m {
             if !out.real[i] {
                 out.values[i] = rng.random_range(-1.0..1.0);
                 continue;
             }
+            let column = real_index;
+            real_index += 1;
             if let (true, Estimator::Shots { shots, .. }) = (sample_here, self.estimator) {
-                let mean = self.readout_factor[i] * out.values[i];
-                // Rounding can push (1 + <P>)/2 a hair outside [0, 1]; Binomial rejects that.
-                let p_plus = (0.5 * (1.0 + mean)).clamp(0.0, 1.0);
-                // Only a NaN expectation (impossible for a normalised state) is rejected here.
-                let k = Binomial::new(shots, p_plus)
-                    .map_err(|_| QenvError::NonFiniteParameter {
-                        what: "expectation value",
-                    })?
-                    .sample(rng);
+                let k = match &rows {
+                    // Shot s from trajectory s mod M: trajectory j gets n_j of them.
+                    Some(rows) => {
+                        let mt = rows.len() as u64;
+                        let mut k = 0;
+                        for (j, row) in rows.iter().enumerate() {
+                            let n_j = shots / mt + u64::from((j as u64) < shots % mt);
+                            if n_j > 0 {
+                                k += plus_count(n_j, self.readout_factor[i] * row[column], rng)?;
+                            }
+                        }
+                        k
+                    }
+                    None => plus_count(shots, self.readout_factor[i] * out.values[i], rng)?,
+                };
                 out.values[i] = (2.0 * k as f64 - shots as f64) / shots as f64;
                 cost.shots = cost.shots.saturating_add(shots);
                 // Each estimate is its own preparation and measurement.
@@ -417,4 +431,16 @@ impl ObservationModel {
         }
         obs
     }
+}
+/// The number of `+1` outcomes among `shots` measurements of an observable whose outcome
+/// mean (readout error included) is `mean`.
+fn plus_count(shots: u64, mean: f64, rng: &mut ChaCha8Rng) -> Result<u64> {
+    // Rounding can push (1 + <P>)/2 a hair outside [0, 1]; Binomial rejects that.
+    let p_plus = (0.5 * (1.0 + mean)).clamp(0.0, 1.0);
+    // Only a NaN expectation (impossible for a normalised state) is rejected here.
+    Ok(Binomial::new(shots, p_plus)
+        .map_err(|_| QenvError::NonFiniteParameter {
+            what: "expectation value",
+        })?
+        .sample(rng))
 }

@@ -163,3 +163,54 @@ fn the_method_follows_the_qubit_count_and_limits_are_named() {
     closed.open_method = OpenMethod::Trajectories;
     assert_eq!(closed.check().unwrap().quantum_trajectories(), None);
 }
+
+#[test]
+fn on_trajectories_each_shot_is_one_trajectory_measured_once() {
+    // |1> under H = Z/2 with T1 = 1: every trajectory stays |1> until it jumps to |0>, so
+    // each one's <Z> is exactly -1 or +1. With as many shots as trajectories, shot s
+    // measures trajectory s: the estimate has no noise beyond the trajectories' own and
+    // equals their exact mean at every step. (Drawn from the mean alone, a binomial of 200
+    // shots would miss it by about 0.07.)
+    let z_half = qenv::HamiltonianSpec::PauliSum {
+        terms: vec![qenv::PauliTermSpec {
+            coeff: 0.5,
+            label: "Z".to_owned(),
+        }],
+    };
+    let mut params = presets::single_qubit(0.0);
+    params.controls = vec![z_half.clone(), z_half];
+    params.initial = qenv::StateSpec::Basis { index: 1 };
+    params.observation = qenv::ObservationParams::exact(&["Z"]);
+    params.decoherence = vec![CoherenceTimes {
+        t1: Some(1.0),
+        t2: None,
+    }];
+    params.open_method = OpenMethod::Trajectories;
+    params.quantum_trajectories = 200;
+    let exact_cfg = params.check().unwrap();
+    params.observation.estimator = qenv::Estimator::Shots {
+        shots: 200,
+        readout_error: 0.0,
+    };
+    let shots_cfg = params.check().unwrap();
+    let (mut exact, mut shots) = (
+        qenv::ControlEnv::new(exact_cfg).unwrap(),
+        qenv::ControlEnv::new(shots_cfg).unwrap(),
+    );
+    use qenv::Env;
+    exact.reset(7).unwrap();
+    shots.reset(7).unwrap();
+    let mut seen = Vec::new();
+    for _ in 0..6 {
+        let (a, b) = (exact.step(&[0.2]).unwrap(), shots.step(&[0.2]).unwrap());
+        assert!(
+            (a.observation[0] - b.observation[0]).abs() < 1e-6,
+            "{} vs {}",
+            a.observation[0],
+            b.observation[0]
+        );
+        seen.push(a.observation[0]);
+    }
+    // The population decayed: <Z> rose from -1 over the steps.
+    assert!(seen[5] > seen[0] + 0.3, "{seen:?}");
+}
