@@ -13,32 +13,13 @@
 
 use std::time::Instant;
 
-use qenv::{Env, EnvParams, HamiltonianSpec, OpenMethod, PauliTermSpec, presets};
+use qenv::{Env, EnvParams, OpenMethod};
+
+mod common;
 use qsim::CoherenceTimes;
 
-fn chain(n: usize, pauli: char, coeff: f64) -> HamiltonianSpec {
-    HamiltonianSpec::PauliSum {
-        terms: (1..n)
-            .map(|j| PauliTermSpec {
-                coeff,
-                label: format!("{pauli}{j} {pauli}{}", j + 1),
-            })
-            .collect(),
-    }
-}
-
 fn problem(n: usize, method: Option<(OpenMethod, usize)>) -> EnvParams {
-    let mut p = presets::spin_chain(n, 1, 0.0);
-    p.controls = vec![
-        chain(n, 'Z', -1.0),
-        HamiltonianSpec::TransverseField,
-        chain(n, 'Y', 0.5),
-    ];
-    p.steps = 3 * n;
-    let mut labels: Vec<String> = (1..=n).map(|j| format!("Z{j}")).collect();
-    labels.extend((1..n).map(|j| format!("Z{j} Z{}", j + 1)));
-    p.observation = qenv::ObservationParams::exact(&labels);
-    p.target = Some(qenv::StateSpec::Plus);
+    let mut p = common::problem(n, 0.0);
     if let Some((method, m)) = method {
         p.decoherence = vec![CoherenceTimes::new(40.0, 30.0)];
         p.open_method = method;

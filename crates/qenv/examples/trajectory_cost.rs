@@ -11,33 +11,10 @@
 
 use std::time::Instant;
 
-use qenv::{Env, EnvParams, HamiltonianSpec, PauliTermSpec, presets};
+use qenv::Env;
 
-fn chain(n: usize, pauli: char, coeff: f64) -> HamiltonianSpec {
-    HamiltonianSpec::PauliSum {
-        terms: (1..n)
-            .map(|j| PauliTermSpec {
-                coeff,
-                label: format!("{pauli}{j} {pauli}{}", j + 1),
-            })
-            .collect(),
-    }
-}
-
-fn problem(n: usize, delta: f64) -> EnvParams {
-    let mut p = presets::spin_chain(n, 1, delta);
-    p.controls = vec![
-        chain(n, 'Z', -1.0),
-        HamiltonianSpec::TransverseField,
-        chain(n, 'Y', 0.5),
-    ];
-    p.steps = 3 * n;
-    let mut labels: Vec<String> = (1..=n).map(|j| format!("Z{j}")).collect();
-    labels.extend((1..n).map(|j| format!("Z{j} Z{}", j + 1)));
-    p.observation = qenv::ObservationParams::exact(&labels);
-    p.target = Some(qenv::StateSpec::Plus);
-    p
-}
+mod common;
+use common::problem;
 
 fn main() -> Result<(), qenv::QenvError> {
     let sizes: Vec<usize> = std::env::args()

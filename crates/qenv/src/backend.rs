@@ -88,10 +88,11 @@ pub trait Backend: Send {
         cost: Option<(&Hamiltonian, SpectrumBounds)>,
     ) -> Result<Privileged>;
     /// For a backend whose state is a mixture of pure quantum trajectories: the exact
-    /// expectations of `observables` on each trajectory, one row per trajectory. The
-    /// environment's finite-shot estimates then draw shot `s` from trajectory `s mod M`,
-    /// which samples the open system's outcomes exactly when there are at least as many
-    /// trajectories as shots. `None` (the default): not a mixture.
+    /// expectations of `observables` on each trajectory, one row per trajectory. With
+    /// finite shots the environment asks this first and, when it answers, draws shot `s`
+    /// from trajectory `s mod M` instead of calling [`Backend::measure`], which samples the
+    /// open system's outcomes exactly when there are at least as many trajectories as
+    /// shots. `None` (the default): not a mixture.
     fn trajectory_expectations(
         &mut self,
         observables: &[PauliString],

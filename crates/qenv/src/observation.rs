@@ -364,24 +364,32 @@ impl ObservationModel {
             Estimator::Shots { shots, .. } => Some(shots),
         };
         let n_real = out.real.iter().filter(|&&r| r).count();
-        let which: Vec<PauliString> = (0..m)
-            .filter(|&i| out.real[i])
-            .map(|i| self.strings[i].clone())
-            .collect();
-        let readout = if n_real == m {
+        // The strings to request: all of them, or (only then built) the real ones.
+        let which: Option<Vec<PauliString>> = (n_real < m).then(|| {
+            (0..m)
+                .filter(|&i| out.real[i])
+                .map(|i| self.strings[i].clone())
+                .collect()
+        });
+        let requested = which.as_deref().unwrap_or(&self.strings);
+        // A mixture of trajectories with shots: each shot from one trajectory (exact
+        // sampling), so the per-trajectory expectations replace the mean's request; every
+        // real value below is then a shot estimate.
+        let rows = match shots {
+            Some(_) => backend.trajectory_expectations(requested)?,
+            None => None,
+        };
+        let readout = if rows.is_some() {
+            Readout::Exact
+        } else if n_real == m {
             backend.measure(&self.strings, shots, &mut out.values)?
         } else {
             let mut values = vec![0.0; n_real];
-            let readout = backend.measure(&which, shots, &mut values)?;
+            let readout = backend.measure(requested, shots, &mut values)?;
             for (i, v) in (0..m).filter(|&i| out.real[i]).zip(values) {
                 out.values[i] = v;
             }
             readout
-        };
-        // A mixture of trajectories: each shot from one trajectory (exact sampling).
-        let rows = match (readout, shots) {
-            (Readout::Exact, Some(_)) => backend.trajectory_expectations(&which)?,
-            _ => None,
         };
         let mut cost = match readout {
             Readout::Estimated { shots, circuits } => MeasureCost { shots, circuits },

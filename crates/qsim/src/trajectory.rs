@@ -169,6 +169,9 @@ pub struct Trajectory {
     state: StateVector,
     budget: f64,
     jumps: u64,
+    /// Three vectors of the state's length for a step's work (kept, so that a step
+    /// allocates nothing).
+    scratch: Vec<C64>,
 }
 
 /// An exponential `-ln(1 - u)`, `u ~ U[0, 1)`: finite and `>= 0`.
@@ -179,10 +182,12 @@ fn exponential<R: Rng + ?Sized>(rng: &mut R) -> f64 {
 impl Trajectory {
     /// A trajectory starting in `state`, with its first budget drawn from `rng`.
     pub fn new<R: Rng + ?Sized>(state: StateVector, rng: &mut R) -> Self {
+        let scratch = vec![C64::new(0.0, 0.0); 3 * state.dim()];
         Self {
             state,
             budget: exponential(rng),
             jumps: 0,
+            scratch,
         }
     }
 
@@ -350,10 +355,10 @@ impl TrajectoryPropagator {
         } else {
             self.backward()
         };
-        let zero = C64::new(0.0, 0.0);
-        let mut prepared = vec![zero; dim];
-        let mut out = trajectory.state.amplitudes().to_vec();
-        let mut work = vec![zero; dim];
+        trajectory.scratch.resize(3 * dim, C64::new(0.0, 0.0));
+        let (prepared, rest) = trajectory.scratch.split_at_mut(dim);
+        let (out, work) = rest.split_at_mut(dim);
+        out.copy_from_slice(trajectory.state.amplitudes());
         let mut remaining = a.abs();
         let decay = |y: &[C64]| -y.iter().map(|z| z.norm_sqr()).sum::<f64>().ln();
         // d/dt of the decay: <psi|D|psi> / <psi|psi>.
@@ -364,9 +369,9 @@ impl TrajectoryPropagator {
             num / den
         };
         loop {
-            evolution.prepare(&out, &mut prepared);
-            evolution.evolve(remaining, &prepared, &mut out, &mut work);
-            let total = decay(&out);
+            evolution.prepare(out, prepared);
+            evolution.evolve(remaining, prepared, out, work);
+            let total = decay(out);
             if !total.is_finite() {
                 return Err(QsimError::NonFinite { what: "trajectory" });
             }
@@ -382,8 +387,8 @@ impl TrajectoryPropagator {
             let (mut lo, mut hi) = (0.0, remaining);
             let mut t = remaining * (budget / total).clamp(0.0, 1.0);
             for _ in 0..MAX_JUMP_ITERATIONS {
-                evolution.evolve(t, &prepared, &mut out, &mut work);
-                let f = decay(&out) - budget;
+                evolution.evolve(t, prepared, out, work);
+                let f = decay(out) - budget;
                 if f < 0.0 {
                     lo = t;
                 } else {
@@ -394,7 +399,7 @@ impl TrajectoryPropagator {
                 {
                     break;
                 }
-                let slope = rate(&out);
+                let slope = rate(out);
                 let newton = t - f / slope;
                 t = if slope > 0.0 && newton > lo && newton < hi {
                     newton
@@ -402,17 +407,17 @@ impl TrajectoryPropagator {
                     0.5 * (lo + hi)
                 };
             }
-            self.jump(&mut out, rng);
+            self.jump(out, rng);
             trajectory.jumps += 1;
             trajectory.budget = exponential(rng);
             remaining -= t;
-            normalise(&mut out);
+            normalise(out);
             if remaining <= 0.0 {
                 break;
             }
         }
-        normalise(&mut out);
-        trajectory.state.amplitudes_mut().copy_from_slice(&out);
+        normalise(out);
+        trajectory.state.amplitudes_mut().copy_from_slice(out);
         Ok(())
     }
 
