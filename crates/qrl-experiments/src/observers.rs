@@ -7,6 +7,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+#[cfg(feature = "progress")]
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -197,7 +198,23 @@ pub enum Verbosity {
     Json,
 }
 
-/// The progress bar (indicatif) and per-epoch console lines.
+/// Without the `progress` feature there is no bar: the epoch lines alone.
+#[cfg(not(feature = "progress"))]
+struct ProgressBar;
+
+#[cfg(not(feature = "progress"))]
+impl ProgressBar {
+    fn finish(&self) {}
+    fn set_position(&self, _: u64) {}
+    fn set_message(&self, _: String) {}
+    fn is_hidden(&self) -> bool {
+        true
+    }
+    fn println(&self, _: String) {}
+}
+
+/// The progress bar (indicatif, feature `progress`, on by default) and per-epoch console
+/// lines.
 pub struct ConsoleProgress {
     bar: Option<ProgressBar>,
     verbosity: Verbosity,
@@ -208,6 +225,12 @@ pub struct ConsoleProgress {
 impl ConsoleProgress {
     /// A progress display for a run of `total` trajectories of which `done` are done.
     pub fn new(total: usize, done: usize, verbosity: Verbosity, metric_name: &'static str) -> Self {
+        #[cfg(not(feature = "progress"))]
+        let bar: Option<ProgressBar> = {
+            let _ = (total, done);
+            None
+        };
+        #[cfg(feature = "progress")]
         let bar = (verbosity == Verbosity::Normal).then(|| {
             let bar = ProgressBar::new(total as u64);
             // The template is a constant checked by the progress-bar tests, so it parses.
