@@ -756,3 +756,23 @@ fn a_rollout_on_quantum_trajectories_agrees_with_the_density_matrix() {
     assert!((pd - pt).abs() < 0.03, "purity {pt} vs {pd}");
     assert!(pd < 0.9, "decoherence matters here: purity {pd}");
 }
+
+#[test]
+fn eval_metric_names_a_plot_label_and_nothing_else() {
+    let dir = tmp("metric");
+    let saved = dir.join("saved.json");
+    std::fs::write(&saved, "[]").unwrap();
+    let saved = saved.to_str().unwrap();
+    let stem = dir.join("fig");
+    let stem = stem.to_str().unwrap();
+    // A label that is no metric, and a label without a plot to put it on, are refused.
+    let o = qrl(&["eval", "--from", saved, "--metric", "bogus", "--plot", stem]);
+    assert_fails_naming(&o, "approximation ratio");
+    let o = qrl(&["eval", "--from", saved, "--metric", "fidelity"]);
+    assert_fails_naming(&o, "--plot");
+    let o = qrl(&[
+        "eval", "--from", saved, "--metric", "fidelity", "--plot", stem,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::remove_dir_all(dir).ok();
+}

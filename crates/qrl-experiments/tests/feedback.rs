@@ -53,7 +53,7 @@ fn a_short_run_on_ghz3_improves_on_its_sequence_through_the_environment() {
     let schedule = robust_grape_record();
     // A smaller first step than the default: with 60 updates Adam's first steps on all
     // 783 parameters would cost more than the short run gains back.
-    let o = feedback_grape(&out, &["--schedule", &schedule, "--lr=1e-3"]);
+    let o = feedback_grape(&out, &["--schedule", &schedule, "--learning-rate=1e-3"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(r["kind"], "feedback_grape");
@@ -105,6 +105,7 @@ fn bad_inputs_name_what_is_wrong() {
             !o.status.success() && err.contains(needle),
             "{extra:?}: {err}"
         );
+        o
     };
     fails(
         &["--schedule", &schedule, "--set", "env.steps=9"],
@@ -121,7 +122,17 @@ fn bad_inputs_name_what_is_wrong() {
         &["--schedule", not_a_record.to_str().unwrap()],
         "controls_of_best",
     );
-    fails(&["--schedule", &schedule, "--lr=-1"], "learning_rate");
+    fails(
+        &["--schedule", &schedule, "--learning-rate=-1"],
+        "learning_rate",
+    );
+    // The deprecated spelling still reaches the same check, and says it is deprecated.
+    let o = fails(&["--schedule", &schedule, "--lr=-1"], "learning_rate");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("`--lr` is deprecated"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     fails(
         &["--schedule", &schedule, "--set", "env.t1=100"],
         "needs a closed problem",

@@ -84,7 +84,9 @@ struct RolloutArgs {
     /// The episode seed: it picks the perturbation (and the shot noise) when there is any.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Clip out-of-bounds actions to the bounds (as training does) instead of refusing them.
+    /// Clip out-of-bounds actions to the bounds (as training and the Python environments
+    /// do) instead of refusing them: a rollout states the durations it plays, so by
+    /// default a duration it would not play is an error.
     #[arg(long)]
     clip: bool,
     #[command(flatten)]
@@ -107,7 +109,10 @@ struct FeedbackGrapeArgs {
     batch: usize,
     /// Adam's initial step (cosine decay to 0).
     #[arg(long, default_value_t = 4e-3)]
-    lr: f64,
+    learning_rate: f64,
+    /// The deprecated spelling of `--learning-rate`.
+    #[arg(long, hide = true, conflicts_with = "learning_rate")]
+    lr: Option<f64>,
     /// Seed of the training perturbations (the validation draws derive from it).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -147,7 +152,10 @@ struct LinearPgArgs {
     sigma: f64,
     /// Adam's initial step (cosine decay to 0).
     #[arg(long, default_value_t = 4e-3)]
-    lr: f64,
+    learning_rate: f64,
+    /// The deprecated spelling of `--learning-rate`.
+    #[arg(long, hide = true, conflicts_with = "learning_rate")]
+    lr: Option<f64>,
     /// Read only the last this many observations (default: all; 0: none, the offsets
     /// alone).
     #[arg(long)]
@@ -287,9 +295,9 @@ struct EvalArgs {
     /// their lists joined in order) and print and plot them: figures again from records.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["run_dirs", "deltas", "set"])]
     from: Vec<PathBuf>,
-    /// The plots' name of the metric (`fidelity`, `approximation ratio`), for saved
-    /// evaluations that do not record it; by default the runs' own.
-    #[arg(long, value_name = "NAME")]
+    /// The plots' name of the metric, for saved evaluations that do not record it; by
+    /// default the runs' own. Only with `--plot` (it names nothing else).
+    #[arg(long, value_name = "NAME", requires = "plot", value_parser = ["fidelity", "approximation ratio"])]
     metric: Option<String>,
     /// Perturbation strengths to test at (d_test); the run's own when absent.
     #[arg(long = "delta", value_name = "D")]
@@ -768,7 +776,7 @@ fn main() -> ExitCode {
                 params: qcontrol::FeedbackGrapeParams {
                     iterations: a.iterations,
                     batch: a.batch,
-                    learning_rate: a.lr,
+                    learning_rate: learning_rate(a.lr, a.learning_rate),
                     seed: a.seed,
                     validation: a.validation,
                     ..qcontrol::FeedbackGrapeParams::default()
@@ -853,12 +861,23 @@ fn main() -> ExitCode {
     }
 }
 
+/// The learning rate of `--learning-rate`, or of the deprecated `--lr` with a warning.
+fn learning_rate(deprecated: Option<f64>, value: f64) -> f64 {
+    match deprecated {
+        Some(lr) => {
+            eprintln!("warning: `--lr` is deprecated: use `--learning-rate`");
+            lr
+        }
+        None => value,
+    }
+}
+
 fn linear_pg_params(a: &LinearPgArgs) -> linear_pg::LinearPgParams {
     linear_pg::LinearPgParams {
         iterations: a.iterations,
         pairs: a.pairs,
         sigma: a.sigma,
-        learning_rate: a.lr,
+        learning_rate: learning_rate(a.lr, a.learning_rate),
         memory: a.memory,
         common_draws: !a.fresh_draws,
         centre: !a.uncentred,
