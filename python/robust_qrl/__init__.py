@@ -7,32 +7,43 @@ policies ``qrl train`` writes as PyTorch modules.
 >>> obs, info = env.reset(seed=1)
 >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-Every shipped preset is also registered with Gymnasium as ``robust_qrl/NAME-v0``:
+Every shipped preset is also registered with Gymnasium as ``robust_qrl/NAME-v0``, with a
+vector entry point, so ``gymnasium.make_vec`` gives the Rust-batched environments:
 
 >>> import gymnasium
 >>> env = gymnasium.make("robust_qrl/single_qubit_quick-v0", delta=0.1)
+>>> envs = gymnasium.make_vec("robust_qrl/single_qubit_quick-v0", num_envs=64, delta=0.1)
+
+Stable-Baselines3: ``make_vec_env("robust_qrl/NAME-v0", n_envs=8)`` (with
+``SubprocVecEnv``, whose workers are fresh interpreters, the id
+``"robust_qrl:robust_qrl/NAME-v0"``, ``gym_id(NAME, importing=True)``) or
+``robust_qrl.sb3.RobustQrlSb3VecEnv`` (the batched step as an SB3 ``VecEnv``); a policy
+from ``load_policy`` has SB3's ``predict``, for ``evaluate_policy``.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterable
 from typing import Any
 
 from gymnasium.vector import AutoresetMode
 
 from . import _native
-from .env import RobustQrlEnv
-from .policy import NumpyPolicy, PolicyEpisode, PolicySpec, load_policy, read_policy_file
+from .env import RobustQrlEnv, StepInfo
+from .policy import LoadedPolicy, NumpyPolicy, PolicyEpisode, PolicySpec, load_policy, read_policy_file
 from .vector import RobustQrlVectorEnv
 from ._config import build_overrides, resolve_source
 
 __all__ = [
+    "LoadedPolicy",
     "NumpyPolicy",
     "PolicyEpisode",
     "PolicySpec",
     "RobustQrlEnv",
     "RobustQrlVectorEnv",
+    "StepInfo",
     "GYM_NAMESPACE",
     "feedback_grape",
     "gym_id",
@@ -75,18 +86,19 @@ def make_vec(
     source: str | os.PathLike[str],
     num_envs: int,
     overrides: Iterable[str] | str | None = None,
-    num_threads: int | None = None,
+    threads: int | None = None,
     autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     **settings: Any,
 ) -> RobustQrlVectorEnv:
     """``num_envs`` environments of one configuration (arguments as for ``make``) as a
-    Gymnasium ``VectorEnv`` stepped in Rust on ``num_threads`` threads (``None``: rayon's
-    global pool, ``RAYON_NUM_THREADS``); the results do not depend on the thread count.
-    The in-process simulator only (no device). ``autoreset_mode``: Gymnasium's
-    ``NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED``; partial resets with
-    ``reset(options={"reset_mask": mask})``. See ``RobustQrlVectorEnv`` for seeding,
-    autoreset and partial resets."""
-    return RobustQrlVectorEnv(source, num_envs, overrides, num_threads, autoreset_mode, **settings)
+    Gymnasium ``VectorEnv`` stepped in Rust on ``threads`` threads (``None``: rayon's
+    global pool, ``RAYON_NUM_THREADS``; ``qrl --threads``); the results do not depend on
+    the thread count. The in-process simulator only (no device). ``autoreset_mode``:
+    Gymnasium's ``NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED`` (the enum, its value
+    or its name in any case); partial resets with ``reset(options={"reset_mask": mask})``.
+    See ``RobustQrlVectorEnv`` for seeding, autoreset and partial resets. ``num_threads``
+    is accepted as the deprecated name of ``threads``."""
+    return RobustQrlVectorEnv(source, num_envs, overrides, threads, autoreset_mode, **settings)
 
 
 def presets() -> dict[str, str]:
@@ -160,8 +172,8 @@ def linear_pg(
     sigma: float = 0.02,
     learning_rate: float = 4e-3,
     memory: int | None = None,
-    common_draws: bool = True,
-    centre: bool = True,
+    fresh_draws: bool = False,
+    uncentred: bool = False,
     seed: int = 1,
     validation: int = 200,
     validate_every: int = 100,
@@ -177,10 +189,27 @@ def linear_pg(
     replaces ``action_offset``) or ``action_offset`` it learns corrections to that
     sequence. Returns the record
     ``qrl linear-pg --output`` writes (``eval``, ``curve``, ``policy``, ``shots_used``, ...).
-    ``common_draws=False`` draws the second episode of each pair afresh; ``centre=False``
-    feeds the raw observations. ``threads``: ``None`` for every core; the numbers do not
-    depend on it. Raises ``ValueError`` with ``qrl``'s message for a bad problem or setting."""
+    The keywords are ``qrl linear-pg``'s flags: ``fresh_draws=True`` (``--fresh-draws``)
+    draws the second episode of each pair afresh; ``uncentred=True`` (``--uncentred``)
+    feeds the raw observations; ``learning_rate`` is ``--learning-rate``. ``threads``:
+    ``None`` for every core; the numbers do not depend on it. The earlier keywords
+    ``common_draws`` and ``centre`` (their negations) are accepted with a
+    ``DeprecationWarning``. Raises ``ValueError`` with ``qrl``'s message for a bad problem
+    or setting."""
     import json
+
+    for old, new in (("common_draws", "fresh_draws"), ("centre", "uncentred")):
+        if old in settings:
+            warnings.warn(
+                f"`{old}` is deprecated: use `{new}={not settings[old]}`",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            value = not settings.pop(old)
+            if old == "common_draws":
+                fresh_draws = value
+            else:
+                uncentred = value
 
     text, is_file = resolve_source(source)
     record = _native.linear_pg(
@@ -193,8 +222,8 @@ def linear_pg(
         sigma,
         learning_rate,
         memory,
-        common_draws,
-        centre,
+        not fresh_draws,
+        not uncentred,
         seed,
         validation,
         validate_every,
@@ -203,9 +232,13 @@ def linear_pg(
     return json.loads(record)
 
 
-def gym_id(preset: str) -> str:
-    """The Gymnasium id of a shipped preset: ``robust_qrl/NAME-v0``."""
-    return f"{GYM_NAMESPACE}/{preset}-v0"
+def gym_id(preset: str, importing: bool = False) -> str:
+    """The Gymnasium id of a shipped preset: ``robust_qrl/NAME-v0``; with ``importing``,
+    ``robust_qrl:robust_qrl/NAME-v0``, which makes ``gymnasium.make`` import this package
+    first: the id to give a fresh interpreter (SB3's ``SubprocVecEnv``, whose workers
+    start by spawning)."""
+    name = f"{GYM_NAMESPACE}/{preset}-v0"
+    return f"robust_qrl:{name}" if importing else name
 
 
 def _register_presets() -> None:
@@ -217,7 +250,10 @@ def _register_presets() -> None:
         env_id = gym_id(name)
         if env_id not in gymnasium.registry:
             gymnasium.register(
-                id=env_id, entry_point="robust_qrl.env:RobustQrlEnv", kwargs={"source": name}
+                id=env_id,
+                entry_point="robust_qrl.env:RobustQrlEnv",
+                vector_entry_point="robust_qrl.vector:RobustQrlVectorEnv",
+                kwargs={"source": name},
             )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -84,3 +85,15 @@ def build_overrides(
             full = f"env.{key}"
         out.append(f"{full}={toml_value(value)}")
     return out
+
+
+def _deprecated_alias(settings: dict[str, Any], old: str, new: str, value: Any) -> Any:
+    """Pops the deprecated keyword ``old`` from ``settings``: its value, with a
+    ``DeprecationWarning`` naming ``new``, unless ``new`` was given too (an error)."""
+    if old not in settings:
+        return value
+    old_value = settings.pop(old)
+    if value is not None:
+        raise TypeError(f"`{old}` is the deprecated name of `{new}`: give `{new}` only")
+    warnings.warn(f"`{old}` is deprecated: use `{new}`", DeprecationWarning, stacklevel=3)
+    return old_value

@@ -5,7 +5,8 @@ from typing import Any
 class Env:
     """One environment of a configuration, on the simulator or on its device."""
 
-    def __init__(self, source: str, is_file: bool, overrides: list[str]) -> None: ...
+    def __init__(self, source: str, is_file: bool, overrides: list[str], inline: bool = False) -> None:
+        """``inline``: ``source`` is a configuration's TOML text (``qrl show-config``)."""
     def spec(self) -> dict[str, Any]: ...
     def reset(self, seed: int) -> tuple[bytes, dict[str, Any]]: ...
     def step(self, action: list[float]) -> tuple[bytes, float, bool, bool, dict[str, Any]]: ...
@@ -20,12 +21,19 @@ class VecEnv:
         overrides: list[str],
         num_envs: int,
         num_threads: int | None = None,
+        inline: bool = False,
     ) -> None: ...
     def spec(self) -> dict[str, Any]: ...
-    def reset(self, seeds: list[int | None]) -> tuple[bytes, list[dict[str, Any]]]: ...
-    def step(
-        self, actions: list[float], active: list[bool]
-    ) -> tuple[bytes, list[float], list[bool], list[bool], list[dict[str, Any]]]: ...
+    @staticmethod
+    def info_keys() -> tuple[list[str], list[str]]:
+        """The rows of ``advance``'s integer and float info blocks."""
+    def advance(
+        self, actions: bytes, stepping: bytes, resetting: bytes, seeds: bytes
+    ) -> tuple[bytes, bytes, bytes, bytes, bytes, bytes, bytes]:
+        """One vector step: ``(observations of the touched environments, rewards f64,
+        terminated u8, truncated u8, integer info block i64 [key][env], float info block
+        f64 [key][env], its presence mask u8)``; arguments one per environment:
+        ``actions`` f64, ``stepping`` and ``resetting`` u8 flags, ``seeds`` u64."""
 
 def policy_actions(
     path: str, observations: list[list[float]], histories: list[list[list[float]]]

@@ -19,7 +19,7 @@ import json
 import os
 import struct
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -196,6 +196,66 @@ class NumpyPolicy:
         """A fresh episode's memory: call ``act(obs)`` once per step."""
         return PolicyEpisode(self, self.spec)
 
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: PredictState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, PredictState]:
+        """Stable-Baselines3's ``predict``, so the policy drops into ``evaluate_policy``:
+        the actions for a batch of observations ``[n_envs, obs_dim]`` (or one), and the
+        recurrent state to pass back next step (each environment's pairs so far; rows
+        with ``episode_start`` restart). The policy is deterministic, as ``qrl eval``
+        runs it; ``deterministic=False`` gives the same actions."""
+        return _predict(self, self.spec, observation, state, episode_start)
+
+
+#: SB3's recurrent state of ``predict``: per environment, the pairs so far (a window of
+#: the last ``history_len``, left-aligned) and how many of its rows are valid.
+PredictState = tuple[np.ndarray, np.ndarray]
+
+
+def _predict(
+    act: Any,
+    spec: PolicySpec,
+    observation: np.ndarray,
+    state: PredictState | None,
+    episode_start: np.ndarray | None,
+) -> tuple[np.ndarray, PredictState]:
+    """SB3's ``predict`` over a batch of environments (see ``NumpyPolicy.predict``)."""
+    obs = np.asarray(observation, dtype=np.float32)
+    single = obs.ndim == 1
+    obs = obs.reshape(-1, spec.obs_dim)
+    n = obs.shape[0]
+    d = spec.obs_dim + spec.act_dim
+    width = max(spec.history_len, 1)
+    if state is None:
+        hist, lengths = np.zeros((n, width, d), np.float32), np.zeros(n, np.int64)
+    else:
+        hist, lengths = np.array(state[0], dtype=np.float32), np.array(state[1], dtype=np.int64)
+        if hist.shape != (n, width, d) or lengths.shape != (n,):
+            raise ValueError(
+                f"state of shapes {hist.shape} and {lengths.shape} for {n} observations; "
+                f"expected ({n}, {width}, {d}) and ({n},)"
+            )
+    if episode_start is not None:
+        starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+        if starts.shape != (n,):
+            raise ValueError(f"episode_start of shape {starts.shape} for {n} observations")
+        hist[starts] = 0.0
+        lengths[starts] = 0
+    a = np.asarray(_to_numpy(act(obs, hist, lengths)), dtype=np.float32).reshape(n, spec.act_dim)
+    if spec.history_len > 0:
+        pair = np.concatenate([obs, a], axis=1)
+        full = lengths >= width
+        # A full window drops its oldest pair; the others fill their next row.
+        hist[full] = np.roll(hist[full], -1, axis=1)
+        rows = np.where(full, width - 1, lengths)
+        hist[np.arange(n), rows] = pair
+        lengths = np.minimum(lengths + 1, width)
+    return (a[0] if single else a), (hist, lengths)
+
 
 class PolicyEpisode:
     """Acts through one episode as ``qrl eval`` does: ``a_t = mu(o_t, h_t)``, then
@@ -328,6 +388,16 @@ def _torch_policy(spec: PolicySpec, weights: dict[str, np.ndarray]) -> Any:
             """A fresh episode's memory: call ``act(obs)`` once per step."""
             return PolicyEpisode(self.act, self.spec)
 
+        def predict(
+            self,
+            observation: np.ndarray,
+            state: PredictState | None = None,
+            episode_start: np.ndarray | None = None,
+            deterministic: bool = True,
+        ) -> tuple[np.ndarray, PredictState]:
+            """SB3's ``predict``, as ``NumpyPolicy.predict``."""
+            return _predict(self.act, self.spec, observation, state, episode_start)
+
     module = TD3Policy()
     state = {}
     for name, param in module.state_dict().items():
@@ -366,13 +436,34 @@ def _check_names(spec: PolicySpec, weights: dict[str, np.ndarray]) -> None:
         raise ValueError(f"the policy file lacks the tensors {sorted('actor.' + m for m in missing)}")
 
 
-def load_policy(path: str | os.PathLike[str], backend: str = "auto") -> Any:
+class LoadedPolicy(Protocol):
+    """What ``load_policy`` returns on either backend: a callable on ``(obs, history,
+    lengths)`` (NumPy arrays for ``NumpyPolicy``, tensors for the PyTorch module, whose
+    ``act`` takes NumPy arrays), an episode stepper and SB3's ``predict``."""
+
+    spec: PolicySpec
+
+    def __call__(self, obs: Any, history: Any = None, lengths: Any = None) -> Any: ...
+
+    def episode(self) -> PolicyEpisode: ...
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: PredictState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, PredictState]: ...
+
+
+def load_policy(path: str | os.PathLike[str], backend: str = "auto") -> LoadedPolicy:
     """The td3 policy file at ``path`` (``runs/NAME-sSEED/policy.safetensors``) as a
     PyTorch ``nn.Module`` (``backend="torch"``, or ``"auto"`` when PyTorch is installed)
     or a ``NumpyPolicy`` (``"numpy"``, or ``"auto"`` without PyTorch).
 
     Both take ``(obs, history, lengths)`` and give the Rust policy's actions (to float32
-    rounding); ``policy.episode()`` acts through an episode step by step.
+    rounding); ``policy.episode()`` acts through an episode step by step, and
+    ``policy.predict(obs, state, episode_start)`` is SB3's, for ``evaluate_policy``.
     """
     spec, weights = read_policy_file(path)
     _check_names(spec, weights)

@@ -8,20 +8,74 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _native
-from ._config import build_overrides, resolve_source
+from ._config import _deprecated_alias, build_overrides, resolve_source
 from .env import SEED_RANGE, action_space, decode_obs, observation_space
+
+#: The info keys of a vector step, in the order of the extension's integer and float blocks.
+_INT_KEYS, _FLOAT_KEYS = _native.VecEnv.info_keys()
+_INT_NAMES = [(key, f"_{key}") for key in _INT_KEYS]
+#: Episode seeds drawn ahead per sub-environment.
+_SEED_BLOCK = 32
+_FLOAT_NAMES = [(key, f"_{key}") for key in _FLOAT_KEYS]
+
+
+def autoreset_mode_of(value: AutoresetMode | str) -> AutoresetMode:
+    """Gymnasium's ``AutoresetMode`` from the enum, its value (``"NextStep"``) or its
+    name in any case (``"NEXT_STEP"``, ``"next_step"``)."""
+    if isinstance(value, AutoresetMode):
+        return value
+    if isinstance(value, str):
+        for mode in AutoresetMode:
+            if value in (mode.value, mode.name) or value.upper() == mode.name:
+                return mode
+    names = ", ".join(f"{m.name} ({m.value!r})" for m in AutoresetMode)
+    raise ValueError(f"autoreset_mode must be one of {names}, got {value!r}")
+
+
+def _masked(infos: dict[str, Any], rows: np.ndarray) -> dict[str, Any]:
+    """``infos`` restricted to the sub-environments in ``rows``: each key's values
+    copied, its mask and-ed with ``rows``; keys no row has are dropped."""
+    out: dict[str, Any] = {}
+    for key, value in infos.items():
+        if key.startswith("_"):
+            continue
+        mask = infos[f"_{key}"] & rows
+        if mask.any():
+            out[key] = np.where(mask, value, np.zeros_like(value))
+            out[f"_{key}"] = mask
+    return out
+
+
+def _merge(base: dict[str, Any], new: dict[str, Any], rows: np.ndarray) -> dict[str, Any]:
+    """``base`` with the entries of ``rows`` replaced by ``new``'s (absent where ``new``
+    has no value for them)."""
+    out: dict[str, Any] = {}
+    for key in [k for k in base if not k.startswith("_")] + [
+        k for k in new if not k.startswith("_") and k not in base
+    ]:
+        bv, bm = base.get(key), base.get(f"_{key}")
+        nv, nm = new.get(key), new.get(f"_{key}")
+        ref = bv if bv is not None else nv
+        value = np.zeros_like(ref) if bv is None else bv.copy()
+        mask = np.zeros(len(rows), dtype=bool) if bm is None else bm & ~rows
+        if nv is not None:
+            value[rows] = nv[rows]
+            mask = mask | (nm & rows)
+        out[key], out[f"_{key}"] = value, mask
+    return out
 
 
 class RobustQrlVectorEnv(VectorEnv):
     """``num_envs`` environments of one ``qrl`` configuration, reset and stepped together
     in Rust on rayon's threads (qenv's batched environments).
 
-    Results depend on the seeds only, never on ``num_threads``: sub-environment ``i``
+    Results depend on the seeds only, never on ``threads``: sub-environment ``i``
     behaves exactly as ``make(...)`` would, reset with its seed. ``reset(seed=s)`` gives
     sub-environment ``i`` seed ``s + i`` (a list gives each its own); like a single
     environment, it plays that episode seed and seeds the generator that draws sub-
@@ -57,20 +111,23 @@ class RobustQrlVectorEnv(VectorEnv):
         source: str | os.PathLike[str],
         num_envs: int,
         overrides: Iterable[str] | str | None = None,
-        num_threads: int | None = None,
+        threads: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
         **settings: Any,
     ) -> None:
+        threads = _deprecated_alias(settings, "num_threads", "threads", threads)
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        try:
-            mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            names = ", ".join(m.value for m in AutoresetMode)
-            raise ValueError(f"autoreset_mode must be one of {names}, got {autoreset_mode!r}") from None
+        mode = autoreset_mode_of(autoreset_mode)
+        if render_mode is not None:
+            raise ValueError(
+                f"render_mode={render_mode!r}: the vector environment does not render; "
+                "render a single environment (make(..., render_mode='ansi'))"
+            )
         text, is_file = resolve_source(source)
         self._native = _native.VecEnv(
-            text, is_file, build_overrides(overrides, settings), int(num_envs), num_threads
+            text, is_file, build_overrides(overrides, settings), int(num_envs), threads
         )
         #: The problem, as for a single environment (see ``RobustQrlEnv.problem``).
         self.problem: dict[str, Any] = dict(self._native.spec())
@@ -84,9 +141,16 @@ class RobustQrlVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
         self._rngs: list[np.random.Generator] | None = None
+        # Each sub-environment's next episode seeds, drawn ahead from its generator.
+        self._blocks: list[list[int]] = []
         self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
         # Sub-environments whose episode has ended and not yet restarted.
         self._ended = np.zeros(self.num_envs, dtype=bool)
+        # Constant arguments of the native call, built once.
+        self._none = np.zeros(self.num_envs, dtype=bool)
+        self._all = np.ones(self.num_envs, dtype=bool)
+        self._zero_seeds = np.zeros(self.num_envs, dtype="<u8")
+        self._zero_actions = np.zeros(self.num_envs, dtype="<f8").tobytes()
 
     def _episode_seeds(self, seed: int | Sequence[int] | None, mask: np.ndarray) -> list[int | None]:
         """The episode seed of every sub-environment in ``mask`` (``None`` elsewhere), and
@@ -97,8 +161,16 @@ class RobustQrlVectorEnv(VectorEnv):
                     seeding.np_random(int(self.np_random.integers(0, SEED_RANGE)))[0]
                     for _ in range(self.num_envs)
                 ]
-            rngs = self._rngs
-            return [int(rngs[i].integers(0, SEED_RANGE)) if m else None for i, m in enumerate(mask)]
+                self._blocks = [[] for _ in range(self.num_envs)]
+            out: list[int | None] = [None] * self.num_envs
+            for i in np.flatnonzero(mask):
+                block = self._blocks[i]
+                if not block:
+                    # A block of draws is the same sequence as one draw at a time (NumPy's
+                    # bounded integers draw element by element), a fraction of the calls.
+                    block.extend(reversed(self._rngs[i].integers(0, SEED_RANGE, size=_SEED_BLOCK).tolist()))
+                out[i] = block.pop()
+            return out
         seeds = (
             [int(seed) + i for i in range(self.num_envs)]
             if isinstance(seed, (int, np.integer))
@@ -110,22 +182,72 @@ class RobustQrlVectorEnv(VectorEnv):
             raise ValueError(f"episode seeds must be >= 0, got {seeds}")
         if self._rngs is None:
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
+            self._blocks = [[] for _ in range(self.num_envs)]
         else:
             for i in np.flatnonzero(mask):
                 self._rngs[i] = seeding.np_random(seeds[i])[0]
+                self._blocks[i] = []
         return [s if m else None for s, m in zip(seeds, mask)]
 
-    def _reset_some(self, seeds: list[int | None], infos: dict[str, Any]) -> dict[str, Any]:
-        """Resets the sub-environments with a seed; their observations go to ``_obs`` and
-        their infos into ``infos``."""
-        ks = [i for i, s in enumerate(seeds) if s is not None]
-        raw, reset_infos = self._native.reset(seeds)
-        self._obs[ks] = decode_obs(raw, len(ks))
-        self._ended[ks] = False
-        for k, info in zip(ks, reset_infos):
-            info["episode_seed"] = seeds[k]
-            infos = self._add_info(infos, info, k)
-        return infos
+    def _advance(
+        self,
+        actions: np.ndarray | None,
+        stepping: np.ndarray,
+        seeds: list[int | None] | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One native call: the sub-environments with a seed restart, those in
+        ``stepping`` step; their observations go to ``_obs``. Returns the rewards,
+        terminations, truncations and the info of the touched ones in Gymnasium's layout,
+        every array built from the blocks the extension returns (no per-environment
+        dicts). ``seeds=None``: nothing restarts."""
+        n = self.num_envs
+        if seeds is None:
+            resetting, seed_arr = self._none, self._zero_seeds
+        else:
+            resetting = np.array([s is not None for s in seeds], dtype=bool)
+            seed_arr = np.array([0 if s is None else s for s in seeds], dtype="<u8")
+        raw = self._zero_actions if actions is None else actions.astype("<f8", copy=False).tobytes()
+        buf = np.frombuffer(
+            self._native.advance(raw, stepping.tobytes(), resetting.tobytes(), seed_arr.tobytes()),
+            dtype=np.uint8,
+        )
+        full = stepping is self._all
+        touched = self._all if full else stepping | resetting
+        m = n if full else int(touched.sum())
+        # Views of the one writable buffer (layout: the extension's `advance`).
+        ni, nf, d = len(_INT_KEYS), len(_FLOAT_KEYS), self.single_observation_space.shape[0]
+        at_ints, at_floats = 8 * n, 8 * n + 8 * ni * n
+        at_obs = at_floats + 8 * nf * n
+        at_term = at_obs + 4 * d * m
+        rewards = buf[:at_ints].view("<f8")
+        iv = buf[at_ints:at_floats].view("<i8").reshape(ni, n)
+        fv = buf[at_floats:at_obs].view("<f8").reshape(nf, n)
+        obs = buf[at_obs:at_term].view("<f4").reshape(m, d)
+        flags = buf[at_term:].view(np.bool_)
+        terminated, truncated = flags[:n], flags[n : 2 * n]
+        pm = flags[2 * n :].reshape(nf, n)
+        if full:
+            self._obs = obs
+        else:
+            self._obs[touched] = obs
+        masks = np.ones((ni, n), dtype=bool) if full else np.tile(touched, (ni, 1))
+        infos: dict[str, Any] = {}
+        for k, (key, mask_key) in enumerate(_INT_NAMES):
+            infos[key] = iv[k]
+            infos[mask_key] = masks[k]
+        for k in np.flatnonzero(pm.any(axis=1)):
+            key, mask_key = _FLOAT_NAMES[k]
+            infos[key] = fv[k]
+            infos[mask_key] = pm[k]
+        if seeds is not None:
+            infos["episode_seed"] = seed_arr.astype(np.int64)
+            infos["_episode_seed"] = resetting
+            self._ended[resetting] = False
+        if full:
+            self._ended = terminated | truncated
+        else:
+            self._ended[stepping] = terminated[stepping] | truncated[stepping]
+        return rewards, terminated, truncated, infos
 
     @staticmethod
     def _reset_mask(options: dict[str, Any] | None, num_envs: int) -> np.ndarray | None:
@@ -150,7 +272,11 @@ class RobustQrlVectorEnv(VectorEnv):
         *,
         seed: int | Sequence[int] | None = None,
         options: dict[str, Any] | None = None,
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Starts the episodes of every sub-environment (or of those in
+        ``options["reset_mask"]``); returns the observations ``[num_envs, obs_dim]`` and the
+        info in Gymnasium's vector layout. ``seed``: an int (sub-environment ``i`` gets
+        ``seed + i``) or one per sub-environment."""
         mask = self._reset_mask(options, self.num_envs)
         if mask is None:
             mask = np.ones(self.num_envs, dtype=bool)
@@ -158,24 +284,26 @@ class RobustQrlVectorEnv(VectorEnv):
             raise RuntimeError("a partial reset (reset_mask) needs a full reset first")
         if isinstance(seed, (int, np.integer)):
             super().reset(seed=int(seed))
-        infos = self._reset_some(self._episode_seeds(seed, mask), {})
+        none = np.zeros(self.num_envs, dtype=bool)
+        _, _, _, infos = self._advance(None, none, self._episode_seeds(seed, mask))
         return self._obs.copy(), infos
 
     def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        self, actions: NDArray[np.floating[Any]]
+    ) -> tuple[
+        NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]
+    ]:
+        """Steps every sub-environment with its row of ``actions`` ``[num_envs, 1]`` (or
+        resets those whose episode ended, as ``autoreset_mode`` says); returns
+        ``(observations, rewards, terminated, truncated, info)`` as arrays, the info in
+        Gymnasium's layout (each key with its ``_key`` mask)."""
         if self._rngs is None:
             raise RuntimeError("step called before reset")
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions of shape {a.shape}, the action space is {self.action_space.shape}")
-        n = self.num_envs
-        rewards = np.zeros(n)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
-        infos: dict[str, Any] = {}
-        stepping = np.ones(n, dtype=bool)
-        step_info: dict[int, dict[str, Any]] = {}
+        stepping = self._all
+        seeds: list[int | None] | None = None
         if self._ended.any():
             if self.autoreset_mode == AutoresetMode.DISABLED:
                 raise RuntimeError(
@@ -183,23 +311,23 @@ class RobustQrlVectorEnv(VectorEnv):
                     "episodes and autoreset is disabled: reset them with "
                     "reset(options={'reset_mask': mask}) before stepping"
                 )
-            # NEXT_STEP: the ended ones reset instead of stepping.
+            # NEXT_STEP: the ended ones reset instead of stepping, in the same native call.
             stepping = ~self._ended
-            infos = self._reset_some(self._episode_seeds(None, self._ended), infos)
-        if stepping.any():
-            ks = np.flatnonzero(stepping)
-            raw, r, term, trunc, step_infos = self._native.step(a.reshape(-1).tolist(), stepping.tolist())
-            self._obs[ks] = decode_obs(raw, len(ks))
-            rewards[ks], terminated[ks], truncated[ks] = r, term, trunc
-            for k, info in zip(ks, step_infos):
-                step_info[int(k)] = dict(info)
-                infos = self._add_info(infos, info, int(k))
-            self._ended[ks] = terminated[ks] | truncated[ks]
+            seeds = self._episode_seeds(None, self._ended)
+        rewards, terminated, truncated, infos = self._advance(a.reshape(-1), stepping, seeds)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and self._ended.any():
-            for k in np.flatnonzero(self._ended):
-                final = {"final_obs": self._obs[k].copy(), "final_info": step_info[int(k)]}
-                infos = self._add_info(infos, final, int(k))
-            infos = self._reset_some(self._episode_seeds(None, self._ended), infos)
+            # As SyncVectorEnv: the ended ones' step goes to final_obs/final_info, their
+            # entries of the info become the reset's.
+            ended = self._ended.copy()
+            final_obs = np.full(self.num_envs, fill_value=None, dtype=object)
+            for k in np.flatnonzero(ended):
+                final_obs[k] = self._obs[k].copy()
+            final_info = _masked(infos, ended)
+            none = np.zeros(self.num_envs, dtype=bool)
+            _, _, _, reset_infos = self._advance(None, none, self._episode_seeds(None, ended))
+            infos = _merge(infos, reset_infos, ended)
+            infos["final_obs"], infos["_final_obs"] = final_obs, ended
+            infos["final_info"], infos["_final_info"] = final_info, ended
         return self._obs.copy(), rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:

@@ -14,7 +14,7 @@ use std::sync::{Mutex, MutexGuard};
 
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBytes, PyDict, PyList};
+use pyo3::types::{PyByteArray, PyBytes, PyDict};
 use qrl_experiments::{ExperimentConfig, ExperimentError, envs, fsio, presets};
 
 /// The Python exception for a Rust error: `OSError` for files, `RuntimeError` for a call
@@ -57,6 +57,22 @@ fn load_config(source: &str, is_file: bool, overrides: &[String]) -> PyResult<Ex
         presets::load(source, overrides)
     };
     config.map_err(py_err)
+}
+
+/// [`load_config`], or with `inline` a configuration given as TOML text (what
+/// `qrl show-config` prints; how a pickled environment comes back).
+fn load_source(
+    source: &str,
+    is_file: bool,
+    inline: bool,
+    overrides: &[String],
+) -> PyResult<ExperimentConfig> {
+    if inline {
+        ExperimentConfig::from_toml_str("<pickled configuration>", source, overrides)
+            .map_err(py_err)
+    } else {
+        load_config(source, is_file, overrides)
+    }
 }
 
 /// A poisoned lock only means a Rust panic unwound through an earlier call (PyO3 turned it
@@ -132,6 +148,8 @@ fn spec_dict<'py>(
     d.set_item("metric", envs::metric_name(&config.env))?;
     d.set_item("device", config.device.command.clone())?;
     d.set_item("config_toml", config.to_toml_string().map_err(py_err)?)?;
+    // A drifting mismatch carries state from episode to episode (the walk so far).
+    d.set_item("drifts", config.env.mismatch.detuning_drift > 0.0)?;
     Ok(d)
 }
 
@@ -147,8 +165,15 @@ impl NativeEnv {
     /// Builds the environment of `source` (a preset name, or a TOML file when `is_file`)
     /// with `overrides` (`"env.delta=0.1"`, ...), starting its device if it names one.
     #[new]
-    fn new(py: Python<'_>, source: &str, is_file: bool, overrides: Vec<String>) -> PyResult<Self> {
-        let config = load_config(source, is_file, &overrides)?;
+    #[pyo3(signature = (source, is_file, overrides, inline=false))]
+    fn new(
+        py: Python<'_>,
+        source: &str,
+        is_file: bool,
+        overrides: Vec<String>,
+        inline: bool,
+    ) -> PyResult<Self> {
+        let config = load_source(source, is_file, inline, &overrides)?;
         let env_cfg = envs::env_config(&config.env).map_err(py_err)?;
         let spec = spec_dict(py, &config, &env_cfg)?.unbind();
         let env = py
@@ -240,49 +265,76 @@ impl NativeVecEnv {
             None => f(),
         })
     }
-
-    /// The info dicts of environments `ks` (`steps[j]` the step of environment `ks[j]`, or
-    /// none after a reset).
-    fn infos<'py>(
-        &self,
-        py: Python<'py>,
-        batch: &qenv::BatchEnv,
-        ks: &[usize],
-        steps: Option<&[&qenv::Step]>,
-    ) -> PyResult<Bound<'py, PyList>> {
-        let list = PyList::empty(py);
-        for (j, &k) in ks.iter().enumerate() {
-            let env = &batch.envs()[k];
-            let info = match steps.map(|s| &s[j].info) {
-                Some(i) => info_dict(
-                    py,
-                    i.t,
-                    (i.shots_episode, i.shots_this_step),
-                    (i.circuits_episode, i.circuits_this_step),
-                    env.episode_strength(),
-                    &i.privileged,
-                )?,
-                None => info_dict(
-                    py,
-                    0,
-                    (env.shots_episode(), env.shots_episode()),
-                    (env.circuits_episode(), env.circuits_episode()),
-                    env.episode_strength(),
-                    &env.privileged(),
-                )?,
-            };
-            list.append(info)?;
-        }
-        Ok(list)
-    }
 }
+
+/// The integer keys of a vector step's info, in the order of its integer block.
+const INFO_INT_KEYS: [&str; 5] = [
+    "t",
+    "shots",
+    "shots_this_step",
+    "circuits",
+    "circuits_this_step",
+];
+
+/// The floating-point keys of a vector step's info, in the order of its float block; a
+/// key is present for an environment where its task has that metric.
+const INFO_FLOAT_KEYS: [&str; 9] = [
+    "fidelity",
+    "energy",
+    "approximation_ratio",
+    "purity",
+    "metric",
+    "strength",
+    "fidelity_se",
+    "energy_se",
+    "approximation_ratio_se",
+];
+
+/// The info of one environment after a step or a reset, as the rows of the blocks.
+fn info_row(
+    t: usize,
+    shots: (u64, u64),
+    circuits: (u64, u64),
+    strength: Option<f64>,
+    p: &qenv::Privileged,
+) -> ([i64; 5], [Option<f64>; 9]) {
+    let se = p.standard_errors;
+    // Counters are far below 2^63 (rl_core's episode and shot bounds).
+    let ints = [
+        t as i64,
+        shots.0 as i64,
+        shots.1 as i64,
+        circuits.0 as i64,
+        circuits.1 as i64,
+    ];
+    let floats = [
+        p.fidelity,
+        p.energy,
+        p.approximation_ratio,
+        p.purity,
+        p.headline(),
+        strength,
+        se.and_then(|e| e.fidelity),
+        se.and_then(|e| e.energy),
+        se.and_then(|e| e.approximation_ratio),
+    ];
+    (ints, floats)
+}
+
+/// What one `advance` returns: one writable buffer (NumPy views it without a copy) laid
+/// out as, per environment, the reward (`f64`), the integer info block `[key][env]`
+/// (`i64`), the float block `[key][env]` (`f64`, 0 where absent), then the observations of
+/// the environments it touched (reset or stepped, in index order, `f32`), then
+/// `terminated`, `truncated` and the float block's presence mask (`u8`); all
+/// little-endian, zero where an environment did not step.
+type Advanced<'py> = Bound<'py, PyByteArray>;
 
 #[pymethods]
 impl NativeVecEnv {
     /// `num_envs` environments of `source` with `overrides`, stepped on `num_threads`
     /// threads (`None`: rayon's global pool, sized by `RAYON_NUM_THREADS`).
     #[new]
-    #[pyo3(signature = (source, is_file, overrides, num_envs, num_threads=None))]
+    #[pyo3(signature = (source, is_file, overrides, num_envs, num_threads=None, inline=false))]
     fn new(
         py: Python<'_>,
         source: &str,
@@ -290,8 +342,9 @@ impl NativeVecEnv {
         overrides: Vec<String>,
         num_envs: usize,
         num_threads: Option<usize>,
+        inline: bool,
     ) -> PyResult<Self> {
-        let config = load_config(source, is_file, &overrides)?;
+        let config = load_source(source, is_file, inline, &overrides)?;
         if let Some(command) = &config.device.command {
             return Err(PyValueError::new_err(format!(
                 "make_vec steps the in-process simulator; the configuration names the device `{command}`: use make() for a device"
@@ -300,8 +353,9 @@ impl NativeVecEnv {
         let env_cfg = envs::env_config(&config.env).map_err(py_err)?;
         let spec = spec_dict(py, &config, &env_cfg)?.unbind();
         let pool = match num_threads {
-            None => None,
-            Some(0) => return Err(PyValueError::new_err("num_threads must be >= 1")),
+            // One thread: the calling one, without a pool to hand the work to and back.
+            None | Some(1) => None,
+            Some(0) => return Err(PyValueError::new_err("threads must be >= 1")),
             Some(n) => Some(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(n)
@@ -309,7 +363,9 @@ impl NativeVecEnv {
                     .map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
             ),
         };
-        let batch = qenv::BatchEnv::new(&env_cfg, num_envs).map_err(qenv_err)?;
+        let batch = qenv::BatchEnv::new(&env_cfg, num_envs)
+            .map_err(qenv_err)?
+            .with_parallel(num_threads != Some(1));
         Ok(Self {
             batch: Mutex::new(batch),
             pool,
@@ -322,82 +378,145 @@ impl NativeVecEnv {
         self.spec.clone_ref(py)
     }
 
-    /// Resets environment `i` with `seeds[i]` where it is not `None` (the others keep
-    /// their state); returns the reset environments' observations' bytes (one row each,
-    /// in index order) and their info dicts.
-    fn reset<'py>(
-        &self,
-        py: Python<'py>,
-        seeds: Vec<Option<u64>>,
-    ) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyList>)> {
-        let mut guard = lock(&self.batch);
-        let batch: &mut qenv::BatchEnv = &mut guard;
-        let obs = self
-            .run(py, || batch.reset_some(&seeds))
-            .map_err(qenv_err)?;
-        let ks: Vec<usize> = (0..obs.len()).filter(|&k| obs[k].is_some()).collect();
-        let rows: Vec<&[f32]> = obs.iter().flatten().map(Vec::as_slice).collect();
-        let infos = self.infos(py, batch, &ks, None)?;
-        Ok((obs_bytes(py, &rows), infos))
+    /// The names of the integer and float info blocks' rows.
+    #[staticmethod]
+    fn info_keys() -> (Vec<&'static str>, Vec<&'static str>) {
+        (INFO_INT_KEYS.to_vec(), INFO_FLOAT_KEYS.to_vec())
     }
 
-    /// Steps environment `i` with the `i`-th `act_dim` entries of `actions` where
-    /// `active[i]` (the others keep their state; their entries are ignored); returns
-    /// `(observation bytes, rewards, terminated, truncated, infos)` of the stepped
-    /// environments, in index order. Every active action is checked before any
-    /// environment moves.
-    #[allow(clippy::type_complexity)]
-    fn step<'py>(
+    /// One vector step in one call: environment `i` restarts with episode seed `seeds[i]`
+    /// where `resetting[i]`, else steps with duration `actions[i]` where `stepping[i]`,
+    /// else keeps its state (flags one byte each, actions little-endian `f64` and seeds
+    /// little-endian `u64`, one per environment: NumPy's `tobytes`). Every action is checked
+    /// and every seed given before any environment moves. Returns the buffer described by
+    /// [`Advanced`], built here so that Python assembles no per-environment dicts.
+    fn advance<'py>(
         &self,
         py: Python<'py>,
-        actions: Vec<f64>,
-        active: Vec<bool>,
-    ) -> PyResult<(
-        Bound<'py, PyBytes>,
-        Vec<f64>,
-        Vec<bool>,
-        Vec<bool>,
-        Bound<'py, PyList>,
-    )> {
+        actions: &[u8],
+        stepping: &[u8],
+        resetting: &[u8],
+        seeds: &[u8],
+    ) -> PyResult<Advanced<'py>> {
         let mut guard = lock(&self.batch);
         let batch: &mut qenv::BatchEnv = &mut guard;
-        let act_dim = batch.spec().act_dim.max(1);
-        if actions.len() != batch.len() * act_dim || active.len() != batch.len() {
+        let n = batch.len();
+        if actions.len() != 8 * n
+            || stepping.len() != n
+            || resetting.len() != n
+            || seeds.len() != 8 * n
+        {
             return Err(PyValueError::new_err(format!(
-                "{} action values and {} activity flags for {} environments of {act_dim} each",
+                "{} action bytes, {} stepping flags, {} reset flags and {} seed bytes for {n} environments (8 bytes, one flag, one flag and 8 bytes each)",
                 actions.len(),
-                active.len(),
-                batch.len()
+                stepping.len(),
+                resetting.len(),
+                seeds.len(),
             )));
         }
-        let all = active.iter().all(|&a| a);
-        let steps: Vec<Option<qenv::Step>> = self
-            .run(py, || {
-                if all && act_dim == 1 {
+        let stepping: Vec<bool> = stepping.iter().map(|&b| b != 0).collect();
+        let reset_seeds: Vec<Option<u64>> = resetting
+            .iter()
+            .zip(seeds.chunks_exact(8))
+            .map(|(&on, b)| (on != 0).then(|| u64::from_le_bytes(b.try_into().expect("8 bytes"))))
+            .collect();
+        if let Some(i) = (0..n).find(|&i| stepping[i] && reset_seeds[i].is_some()) {
+            return Err(PyValueError::new_err(format!(
+                "environment {i} both steps and resets"
+            )));
+        }
+        let durations: Vec<f64> = actions
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(b.try_into().expect("chunks of 8")))
+            .collect();
+        let all = stepping.iter().all(|&s| s);
+        let rows: Vec<Option<Vec<f64>>> = if all {
+            Vec::new()
+        } else {
+            durations
+                .iter()
+                .zip(&stepping)
+                .map(|(&a, &on)| on.then(|| vec![a]))
+                .collect()
+        };
+        let any_reset = reset_seeds.iter().any(Option::is_some);
+        let (resets, steps) = self
+            .run(py, || -> qenv::Result<_> {
+                // Checked first: a bad action leaves every environment, reset ones
+                // included, as it was.
+                let steps: Vec<Option<qenv::Step>> = if all {
                     batch
-                        .step_durations(&actions)
-                        .map(|s| s.into_iter().map(Some).collect())
+                        .step_durations(&durations)?
+                        .into_iter()
+                        .map(Some)
+                        .collect()
+                } else if stepping.iter().any(|&s| s) {
+                    batch.step_some(&rows)?
                 } else {
-                    let rows: Vec<Option<Vec<f64>>> = actions
-                        .chunks(act_dim)
-                        .zip(&active)
-                        .map(|(a, &on)| on.then(|| a.to_vec()))
-                        .collect();
-                    batch.step_some(&rows)
-                }
+                    (0..n).map(|_| None).collect()
+                };
+                let resets = if any_reset {
+                    batch.reset_some(&reset_seeds)?
+                } else {
+                    (0..n).map(|_| None).collect()
+                };
+                Ok((resets, steps))
             })
             .map_err(qenv_err)?;
-        let ks: Vec<usize> = (0..steps.len()).filter(|&k| steps[k].is_some()).collect();
-        let taken: Vec<&qenv::Step> = steps.iter().flatten().collect();
-        let rows: Vec<&[f32]> = taken.iter().map(|s| s.observation.as_slice()).collect();
-        let infos = self.infos(py, batch, &ks, Some(&taken))?;
-        Ok((
-            obs_bytes(py, &rows),
-            taken.iter().map(|s| s.reward).collect(),
-            taken.iter().map(|s| s.terminated).collect(),
-            taken.iter().map(|s| s.truncated).collect(),
-            infos,
-        ))
+        let (ni, nf) = (INFO_INT_KEYS.len(), INFO_FLOAT_KEYS.len());
+        let touched = (0..n)
+            .filter(|&i| steps[i].is_some() || resets[i].is_some())
+            .count();
+        let obs_dim = batch.spec().obs_dim;
+        // Offsets of the segments; the 8-byte ones first, so each is aligned.
+        let (at_ints, at_floats) = (8 * n, 8 * n + 8 * ni * n);
+        let at_obs = at_floats + 8 * nf * n;
+        let at_term = at_obs + 4 * obs_dim * touched;
+        let (at_trunc, at_present) = (at_term + n, at_term + 2 * n);
+        let mut out = vec![0u8; at_present + nf * n];
+        let mut obs_at = at_obs;
+        for i in 0..n {
+            let env = &batch.envs()[i];
+            let (observation, row) = if let Some(s) = &steps[i] {
+                out[8 * i..8 * i + 8].copy_from_slice(&s.reward.to_le_bytes());
+                out[at_term + i] = u8::from(s.terminated);
+                out[at_trunc + i] = u8::from(s.truncated);
+                let f = &s.info;
+                let row = info_row(
+                    f.t,
+                    (f.shots_episode, f.shots_this_step),
+                    (f.circuits_episode, f.circuits_this_step),
+                    env.episode_strength(),
+                    &f.privileged,
+                );
+                (&s.observation, row)
+            } else if let Some(o) = &resets[i] {
+                let row = info_row(
+                    0,
+                    (env.shots_episode(), env.shots_episode()),
+                    (env.circuits_episode(), env.circuits_episode()),
+                    env.episode_strength(),
+                    &env.privileged(),
+                );
+                (o, row)
+            } else {
+                continue;
+            };
+            for x in observation {
+                out[obs_at..obs_at + 4].copy_from_slice(&x.to_le_bytes());
+                obs_at += 4;
+            }
+            for (k, v) in row.0.iter().enumerate() {
+                let at = at_ints + 8 * (k * n + i);
+                out[at..at + 8].copy_from_slice(&v.to_le_bytes());
+            }
+            for (k, v) in row.1.iter().enumerate() {
+                let at = at_floats + 8 * (k * n + i);
+                out[at..at + 8].copy_from_slice(&v.unwrap_or(0.0).to_le_bytes());
+                out[at_present + k * n + i] = u8::from(v.is_some());
+            }
+        }
+        Ok(PyByteArray::new(py, &out))
     }
 }
 

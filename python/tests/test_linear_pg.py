@@ -47,3 +47,13 @@ def test_bad_input_names_the_problem():
         robust_qrl.linear_pg(CONFIG, sigma=float("nan"))
     with pytest.raises(ValueError, match="env.delta"):
         robust_qrl.linear_pg(CONFIG, delta=-1.0)
+
+
+def test_keywords_are_the_cli_flags_and_the_old_ones_warn():
+    short = {**SHORT, "iterations": 2}
+    new = robust_qrl.linear_pg(CONFIG, fresh_draws=True, uncentred=True, **short)
+    with pytest.warns(DeprecationWarning, match="use `fresh_draws=True`"):
+        with pytest.warns(DeprecationWarning, match="use `uncentred=True`"):
+            old = robust_qrl.linear_pg(CONFIG, common_draws=False, centre=False, **short)
+    assert old["params"] == new["params"] and old["policy"] == new["policy"]
+    assert new["params"]["common_draws"] is False and new["params"]["centre"] is False

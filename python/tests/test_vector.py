@@ -35,7 +35,7 @@ def test_vector_env_is_k_single_envs_for_any_thread_count(preset, settings):
 
     runs = []
     for threads in (1, 2):
-        vec = robust_qrl.make_vec(preset, K, num_threads=threads, **settings)
+        vec = robust_qrl.make_vec(preset, K, threads=threads, **settings)
         assert vec.single_observation_space == single.observation_space
         runs.append(play(vec, 100, steps, actions))
     obs1, rew1, done1, _ = runs[0]
@@ -79,8 +79,8 @@ def test_vector_info_and_errors():
         vec.reset(seed=[1, 2])
     with pytest.raises(ValueError, match="num_envs"):
         robust_qrl.make_vec("single_qubit_quick", 0)
-    with pytest.raises(ValueError, match="num_threads"):
-        robust_qrl.make_vec("single_qubit_quick", 2, num_threads=0)
+    with pytest.raises(ValueError, match="threads must be"):
+        robust_qrl.make_vec("single_qubit_quick", 2, threads=0)
     with pytest.raises(ValueError, match="autoreset_mode"):
         robust_qrl.make_vec("single_qubit_quick", 2, autoreset_mode="sometimes")
 
@@ -90,7 +90,7 @@ def test_partial_reset_next_step_matches_single_envs():
     and from then on each sub-environment ends and autoresets on its own step, exactly as
     a single environment reset where it was."""
     preset, settings = "single_qubit_quick", {"delta": 0.5}
-    vec = robust_qrl.make_vec(preset, 3, num_threads=2, **settings)
+    vec = robust_qrl.make_vec(preset, 3, threads=2, **settings)
     singles = [robust_qrl.make(preset, **settings) for _ in range(3)]
     h = vec.horizon
     rng = np.random.default_rng(1)
@@ -182,3 +182,24 @@ def test_reset_mask_errors():
         vec.reset(options={"reset_mask": np.zeros(3, bool)})
     with pytest.raises(ValueError, match="unknown reset options"):
         vec.reset(options={"mask": np.ones(3, bool)})
+
+
+def test_autoreset_seeds_follow_each_sub_environments_generator_over_many_episodes():
+    """Seeds are drawn ahead in blocks; over more episodes than a block they are still the
+    ones a single environment's later ``reset()`` calls draw."""
+    vec = robust_qrl.make_vec("single_qubit_quick", 2, autoreset_mode="SameStep")
+    single = [robust_qrl.make("single_qubit_quick") for _ in range(2)]
+    vec.reset(seed=7)
+    want = [[] for _ in range(2)]
+    for i, s in enumerate(single):
+        s.reset(seed=7 + i)
+        for _ in range(40):
+            want[i].append(s.reset()[1]["episode_seed"])
+    got = [[] for _ in range(2)]
+    zeros = np.zeros((2, 1), np.float32)
+    while len(got[0]) < 40:
+        _, _, term, _, info = vec.step(zeros)
+        if term.any():
+            for i in range(2):
+                got[i].append(int(info["episode_seed"][i]))
+    assert got == want

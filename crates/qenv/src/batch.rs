@@ -24,6 +24,8 @@ use crate::{QenvError, Result};
 pub struct BatchEnv {
     envs: Vec<ControlEnv>,
     spec: EnvSpec,
+    /// Step on rayon's pool (the default) or on the calling thread.
+    parallel: bool,
 }
 
 impl BatchEnv {
@@ -38,7 +40,18 @@ impl BatchEnv {
         Ok(Self {
             envs,
             spec: config.spec().clone(),
+            parallel: true,
         })
+    }
+
+    /// Whether to step on rayon's pool (`true`, the default) or on the calling thread.
+    /// The results are the same; on one core the calling thread saves the hand-over to a
+    /// pool thread and back (tens of microseconds on a virtual machine whose idle cores
+    /// sleep), which is most of a small system's batched step.
+    #[must_use]
+    pub fn with_parallel(mut self, parallel: bool) -> Self {
+        self.parallel = parallel;
+        self
     }
 
     /// Smallest rayon task: a step of a small system costs well under a microsecond, so
@@ -145,13 +158,21 @@ impl BatchEnv {
         self.par_each(durations, |env, &a| env.step_validated(a))
     }
 
-    /// `f(env_i, &items[i])` for every environment on rayon's pool, results in index
-    /// order; `items` has one entry per environment (checked by the callers).
+    /// `f(env_i, &items[i])` for every environment on rayon's pool (or in turn, when not
+    /// parallel), results in index order; `items` has one entry per environment (checked by the callers).
     fn par_each<T: Sync, R: Send>(
         &mut self,
         items: &[T],
         f: impl Fn(&mut ControlEnv, &T) -> Result<R> + Sync + Send,
     ) -> Result<Vec<R>> {
+        if !self.parallel {
+            return self
+                .envs
+                .iter_mut()
+                .zip(items)
+                .map(|(env, item)| f(env, item))
+                .collect();
+        }
         let min_len = self.min_len();
         self.envs
             .par_iter_mut()

@@ -922,13 +922,17 @@ fn masked_fraction_picks_a_fixed_subset() {
     assert_eq!(a.observation().real_mask(), b.observation().real_mask());
 }
 
+/// The batch's observations and rewards on `threads` threads (0: on the calling thread,
+/// not parallel).
 fn batch_run(cfg: &EnvConfig, seeds: &[u64], threads: usize) -> Vec<(Vec<f32>, f64)> {
     let pool = ThreadPoolBuilder::new()
-        .num_threads(threads)
+        .num_threads(threads.max(1))
         .build()
         .unwrap();
     pool.install(|| {
-        let mut batch = BatchEnv::new(cfg, seeds.len()).unwrap();
+        let mut batch = BatchEnv::new(cfg, seeds.len())
+            .unwrap()
+            .with_parallel(threads > 0);
         let mut out: Vec<(Vec<f32>, f64)> = batch
             .reset(seeds)
             .unwrap()
@@ -959,6 +963,11 @@ fn batch_is_reproducible_for_any_thread_count_and_matches_single_envs() {
     let one = batch_run(&cfg, &seeds, 1);
     assert_eq!(one, batch_run(&cfg, &seeds, 2));
     assert_eq!(one, batch_run(&cfg, &seeds, 3));
+    assert_eq!(
+        one,
+        batch_run(&cfg, &seeds, 0),
+        "stepped on the calling thread"
+    );
     // Environment 3 of the batch is the single environment with seed 103.
     let mut e = ControlEnv::new(cfg).unwrap();
     let first = e.reset(103).unwrap();
