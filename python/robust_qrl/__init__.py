@@ -200,6 +200,8 @@ def linear_pg(
 
     for old, new in (("common_draws", "fresh_draws"), ("centre", "uncentred")):
         if old in settings:
+            if (fresh_draws if new == "fresh_draws" else uncentred):
+                raise TypeError(f"`{old}` is the deprecated name of `{new}` (negated): give `{new}` only")
             warnings.warn(
                 f"`{old}` is deprecated: use `{new}={not settings[old]}`",
                 DeprecationWarning,

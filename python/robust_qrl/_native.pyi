@@ -27,13 +27,15 @@ class VecEnv:
     @staticmethod
     def info_keys() -> tuple[list[str], list[str]]:
         """The rows of ``advance``'s integer and float info blocks."""
-    def advance(
-        self, actions: bytes, stepping: bytes, resetting: bytes, seeds: bytes
-    ) -> tuple[bytes, bytes, bytes, bytes, bytes, bytes, bytes]:
-        """One vector step: ``(observations of the touched environments, rewards f64,
-        terminated u8, truncated u8, integer info block i64 [key][env], float info block
-        f64 [key][env], its presence mask u8)``; arguments one per environment:
-        ``actions`` f64, ``stepping`` and ``resetting`` u8 flags, ``seeds`` u64."""
+    def advance(self, actions: bytes, stepping: bytes, resetting: bytes, seeds: bytes) -> bytearray:
+        """One vector step: environment ``i`` restarts with ``seeds[i]`` where
+        ``resetting[i]``, else steps with ``actions[i]`` where ``stepping[i]`` (``f64``,
+        ``u8``, ``u8`` and ``u64`` little-endian, one per environment). Returns one
+        writable buffer: rewards ``f64 [n]``, the integer info block ``i64 [key][n]``, the
+        float info block ``f64 [key][n]`` (0 where absent), the observations ``f32`` of the
+        touched environments in index order, then ``terminated``, ``truncated`` and the
+        float block's presence mask, ``u8``. Untouched environments' entries are zero;
+        reset ones carry their first observation and info with reward and flags zero."""
 
 def policy_actions(
     path: str, observations: list[list[float]], histories: list[list[list[float]]]

@@ -106,9 +106,11 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     generator and its episode so far (episode seed and actions), and unpickles by replaying
     that episode, so the copy continues exactly where the original is (SB3's
     ``SubprocVecEnv``, ``copy.deepcopy``, multiprocessing). ``copy.copy`` gives such an
-    independent copy too, never one that shares the native state. An environment on a
-    device, or whose mismatch drifts after its first episode, refuses with ``TypeError``:
-    its state lives outside the process or across episodes.
+    independent copy too, never one that shares the native state. Where the mismatch
+    drifts (``env.mismatch.detuning_drift``) the environment also keeps its past episode
+    seeds (8 bytes an episode) and replays their resets, which is the drift walk. An
+    environment on a device refuses with ``TypeError``: its state lives in the device
+    process.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
@@ -143,6 +145,8 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._episode_seed: int | None = None
         self._actions: list[list[float]] = []
         self._episodes = 0
+        # Every episode seed so far, kept only where the mismatch drifts (for pickling).
+        self._drift_seeds: list[int] = []
         self._last: tuple[Obs, float | None, dict[str, Any]] | None = None
 
     def reset(
@@ -168,6 +172,8 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         info["episode_seed"] = episode_seed
         self._episode_seed, self._actions = episode_seed, []
         self._episodes += 1
+        if self.problem["drifts"]:
+            self._drift_seeds.append(episode_seed)
         obs = decode_obs(raw)
         self._last = (obs, None, info)
         return obs, info  # type: ignore[return-value]
@@ -212,11 +218,6 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 f"cannot pickle an environment on the device `{self.problem['device']}`: its "
                 "state lives in the device process; pickle a function that makes it instead"
             )
-        if self.problem["drifts"] and self._episodes > 0:
-            raise TypeError(
-                "cannot pickle an environment whose mismatch drifts (env.mismatch.detuning_drift) "
-                "after its first episode: the drift walk so far is not replayable"
-            )
         state = {k: v for k, v in self.__dict__.items() if k not in ("_native", "problem")}
         state["config_toml"] = self.problem["config_toml"]
         return state
@@ -228,6 +229,10 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         last = state.get("_last")
         self._build(native)
         self.__dict__.update(state)
+        # A drifting mismatch walks one step per episode, each drawn from that episode's
+        # seed: the earlier episodes' resets replay the walk.
+        for past in state.get("_drift_seeds", [])[:-1]:
+            native.reset(past)
         if seed is not None:
             # Replaying the episode: every draw comes from its seed, so this is exact.
             native.reset(seed)

@@ -40,7 +40,8 @@ class RobustQrlSb3VecEnv(VecEnv):
     Seeding follows SB3: ``seed(s)`` makes the next ``reset()`` give sub-environment ``i``
     episode seed ``s + i`` (and seed its generator of later episode seeds, as for
     ``RobustQrlVectorEnv``); without it, seeds come from those generators. The numbers
-    depend on the seeds only, never on ``threads``.
+    depend on the seeds only, never on ``threads``. Reset options (``set_options``) are
+    refused at the next ``reset()``; the environments take none.
     """
 
     def __init__(
@@ -70,7 +71,8 @@ class RobustQrlSb3VecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         seeds = None if all(s is None for s in self._seeds) else [int(s) for s in self._seeds]  # type: ignore[arg-type]
         if any(self._options):
-            raise ValueError(f"reset options are not supported, got {self._options}")
+            options, self._options = self._options, [{} for _ in range(self.num_envs)]
+            raise ValueError(f"reset options are not supported (set_options), got {options}")
         obs, info = self.vector.reset(seed=seeds)
         self.reset_infos = _rows(info, self.num_envs)
         self._returns[:] = 0.0
@@ -94,6 +96,9 @@ class RobustQrlSb3VecEnv(VecEnv):
         # The ended ones' own step info (the top level holds their reset's), as SB3 expects.
         top = _rows({k: v for k, v in info.items() if not k.startswith(("final", "_final"))}, self.num_envs)
         infos = list(top)
+        for i, row in enumerate(infos):
+            # As SB3's DummyVecEnv: on every step, true only where a time limit cut it.
+            row["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         if len(ended):
             final = _rows(info["final_info"], self.num_envs)
             elapsed = round(time.time() - self._t0, 6)
@@ -102,7 +107,7 @@ class RobustQrlSb3VecEnv(VecEnv):
                 row = final[i]
                 row["terminal_observation"] = info["final_obs"][i]
                 row["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                row["episode"] = {"r": float(self._returns[i]), "l": int(self._lengths[i]), "t": elapsed}
+                row["episode"] = {"r": round(float(self._returns[i]), 6), "l": int(self._lengths[i]), "t": elapsed}
                 infos[i] = row
         self._returns[ended] = 0.0
         self._lengths[ended] = 0
@@ -142,7 +147,12 @@ class RobustQrlSb3VecEnv(VecEnv):
         )
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
+        """True for SB3's ``Monitor`` (this class writes its ``info["episode"]``), False
+        for every other wrapper."""
+        from stable_baselines3.common.monitor import Monitor
+
+        wrapped = isinstance(wrapper_class, type) and issubclass(Monitor, wrapper_class)
+        return [wrapped for _ in self._indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]

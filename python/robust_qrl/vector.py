@@ -67,6 +67,9 @@ def _merge(base: dict[str, Any], new: dict[str, Any], rows: np.ndarray) -> dict[
         if nv is not None:
             value[rows] = nv[rows]
             mask = mask | (nm & rows)
+        else:
+            # As SyncVectorEnv, whose reset info replaces the ended rows' whole entry.
+            value[rows] = 0
         out[key], out[f"_{key}"] = value, mask
     return out
 
@@ -152,42 +155,58 @@ class RobustQrlVectorEnv(VectorEnv):
         self._zero_seeds = np.zeros(self.num_envs, dtype="<u8")
         self._zero_actions = np.zeros(self.num_envs, dtype="<f8").tobytes()
 
-    def _episode_seeds(self, seed: int | Sequence[int] | None, mask: np.ndarray) -> list[int | None]:
-        """The episode seed of every sub-environment in ``mask`` (``None`` elsewhere), and
-        their seed generators reseeded where ``seed`` is given."""
+    def _episode_seeds(
+        self, seed: int | Sequence[int | None] | None, mask: np.ndarray
+    ) -> list[int | None]:
+        """The episode seed of every sub-environment in ``mask`` (``None`` elsewhere): the
+        given one, which also reseeds that sub-environment's generator, or, where none is
+        given (``seed=None`` or a ``None`` entry), the next draw of its generator."""
+        n = self.num_envs
         if seed is None:
-            if self._rngs is None:
-                self._rngs = [
-                    seeding.np_random(int(self.np_random.integers(0, SEED_RANGE)))[0]
-                    for _ in range(self.num_envs)
-                ]
-                self._blocks = [[] for _ in range(self.num_envs)]
-            out: list[int | None] = [None] * self.num_envs
-            for i in np.flatnonzero(mask):
-                block = self._blocks[i]
-                if not block:
-                    # A block of draws is the same sequence as one draw at a time (NumPy's
-                    # bounded integers draw element by element), a fraction of the calls.
-                    block.extend(reversed(self._rngs[i].integers(0, SEED_RANGE, size=_SEED_BLOCK).tolist()))
-                out[i] = block.pop()
-            return out
-        seeds = (
-            [int(seed) + i for i in range(self.num_envs)]
-            if isinstance(seed, (int, np.integer))
-            else [int(s) for s in seed]
-        )
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} environments")
-        if any(s < 0 for s in seeds):
-            raise ValueError(f"episode seeds must be >= 0, got {seeds}")
-        if self._rngs is None:
-            self._rngs = [seeding.np_random(s)[0] for s in seeds]
-            self._blocks = [[] for _ in range(self.num_envs)]
+            given: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            given = [int(seed) + i for i in range(n)]
         else:
-            for i in np.flatnonzero(mask):
-                self._rngs[i] = seeding.np_random(seeds[i])[0]
-                self._blocks[i] = []
-        return [s if m else None for s, m in zip(seeds, mask)]
+            given = [None if s is None else int(s) for s in seed]
+            if len(given) != n:
+                raise ValueError(f"{len(given)} seeds for {n} environments")
+        if any(s is not None and s < 0 for s in given):
+            raise ValueError(f"episode seeds must be >= 0, got {given}")
+        created = self._rngs is None
+        if self._rngs is None:
+            self._rngs = [
+                seeding.np_random(s if s is not None else int(self.np_random.integers(0, SEED_RANGE)))[0]
+                for s in given
+            ]
+            self._blocks = [[] for _ in range(n)]
+        out: list[int | None] = [None] * n
+        for i in np.flatnonzero(mask):
+            s = given[i]
+            if s is None:
+                out[i] = self._draw_seed(int(i))
+            else:
+                if not created:
+                    self._rngs[i] = seeding.np_random(s)[0]
+                    self._blocks[i] = []
+                out[i] = s
+        return out
+
+    def _draw_seed(self, i: int) -> int:
+        """The next episode seed of sub-environment ``i``'s generator. A block of draws is
+        the same sequence as one draw at a time (NumPy's bounded integers draw element by
+        element), for a fraction of the calls."""
+        block = self._blocks[i]
+        if not block:
+            assert self._rngs is not None
+            block.extend(reversed(self._rngs[i].integers(0, SEED_RANGE, size=_SEED_BLOCK).tolist()))
+        return block.pop()
+
+    def _undraw(self, seeds: list[int | None] | None) -> None:
+        """Puts back seeds ``_draw_seed`` gave for a step that then failed, so the
+        sub-environments' seed streams stay those of single environments."""
+        for i, s in enumerate(seeds or []):
+            if s is not None:
+                self._blocks[i].append(s)
 
     def _advance(
         self,
@@ -270,13 +289,14 @@ class RobustQrlVectorEnv(VectorEnv):
     def reset(
         self,
         *,
-        seed: int | Sequence[int] | None = None,
+        seed: int | Sequence[int | None] | None = None,
         options: dict[str, Any] | None = None,
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """Starts the episodes of every sub-environment (or of those in
         ``options["reset_mask"]``); returns the observations ``[num_envs, obs_dim]`` and the
         info in Gymnasium's vector layout. ``seed``: an int (sub-environment ``i`` gets
-        ``seed + i``) or one per sub-environment."""
+        ``seed + i``) or one per sub-environment (``None`` entries draw from that
+        sub-environment's generator)."""
         mask = self._reset_mask(options, self.num_envs)
         if mask is None:
             mask = np.ones(self.num_envs, dtype=bool)
@@ -314,7 +334,12 @@ class RobustQrlVectorEnv(VectorEnv):
             # NEXT_STEP: the ended ones reset instead of stepping, in the same native call.
             stepping = ~self._ended
             seeds = self._episode_seeds(None, self._ended)
-        rewards, terminated, truncated, infos = self._advance(a.reshape(-1), stepping, seeds)
+        try:
+            rewards, terminated, truncated, infos = self._advance(a.reshape(-1), stepping, seeds)
+        except Exception:
+            # The extension checked the actions before moving anything: nothing happened.
+            self._undraw(seeds)
+            raise
         if self.autoreset_mode == AutoresetMode.SAME_STEP and self._ended.any():
             # As SyncVectorEnv: the ended ones' step goes to final_obs/final_info, their
             # entries of the info become the reset's.
@@ -327,7 +352,7 @@ class RobustQrlVectorEnv(VectorEnv):
             _, _, _, reset_infos = self._advance(None, none, self._episode_seeds(None, ended))
             infos = _merge(infos, reset_infos, ended)
             infos["final_obs"], infos["_final_obs"] = final_obs, ended
-            infos["final_info"], infos["_final_info"] = final_info, ended
+            infos["final_info"], infos["_final_info"] = final_info, ended.copy()
         return self._obs.copy(), rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:

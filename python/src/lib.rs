@@ -326,7 +326,8 @@ fn info_row(
 /// (`i64`), the float block `[key][env]` (`f64`, 0 where absent), then the observations of
 /// the environments it touched (reset or stepped, in index order, `f32`), then
 /// `terminated`, `truncated` and the float block's presence mask (`u8`); all
-/// little-endian, zero where an environment did not step.
+/// little-endian. An untouched environment's entries are zero; a reset one carries its info
+/// with reward and flags zero.
 type Advanced<'py> = Bound<'py, PyByteArray>;
 
 #[pymethods]

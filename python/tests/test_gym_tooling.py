@@ -136,12 +136,28 @@ def test_an_environment_pickles_and_copies_mid_episode():
     assert fresh.reset(seed=1)[0].tobytes() == robust_qrl.make("two_qubit_quick").reset(seed=1)[0].tobytes()
 
 
+def test_a_drifting_mismatch_pickles_with_its_walk():
+    """The drift walks once per episode: a copy made after several episodes continues the
+    walk exactly (an environment that only replayed its current episode would start it
+    again from zero)."""
+    drifting = robust_qrl.make("single_qubit_quick", **{"env.mismatch.detuning_drift": 0.05})
+    for seed in (1, 2, 3):
+        drifting.reset(seed=seed)
+    drifting.step(np.array([0.7], np.float32))
+    clone = pickle.loads(pickle.dumps(drifting))
+    fresh = robust_qrl.make("single_qubit_quick", **{"env.mismatch.detuning_drift": 0.05})
+    fresh.reset(seed=3)
+    fresh.step(np.array([0.7], np.float32))
+    a = np.array([1.3], np.float32)
+    want, got, lost = drifting.step(a), clone.step(a), fresh.step(a)
+    assert got[0].tobytes() == want[0].tobytes() and got[4]["fidelity"] == want[4]["fidelity"]
+    assert lost[4]["fidelity"] != want[4]["fidelity"]  # the walk matters here
+    for env in (drifting, clone):
+        env.reset(seed=9)
+    assert clone.step(a)[4]["fidelity"] == drifting.step(a)[4]["fidelity"]
+
+
 def test_environments_that_cannot_pickle_say_why():
-    drifting = robust_qrl.make("single_qubit_quick", **{"env.mismatch.detuning_drift": 0.01})
-    pickle.dumps(drifting)  # before its first episode: nothing to lose
-    drifting.reset(seed=1)
-    with pytest.raises(TypeError, match="drifts"):
-        pickle.dumps(drifting)
     closed = robust_qrl.make("single_qubit_quick")
     closed.close()
     with pytest.raises(TypeError, match="closed"):

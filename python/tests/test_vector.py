@@ -203,3 +203,28 @@ def test_autoreset_seeds_follow_each_sub_environments_generator_over_many_episod
             for i in range(2):
                 got[i].append(int(info["episode_seed"][i]))
     assert got == want
+
+
+def test_a_refused_step_draws_no_seeds_and_none_entries_draw_from_the_generator():
+    vec = robust_qrl.make_vec("single_qubit_quick", 2)
+    single = robust_qrl.make("single_qubit_quick")
+    vec.reset(seed=1)
+    single.reset(seed=1)
+    zeros = np.zeros((2, 1), np.float32)
+    vec.step(zeros)
+    # Sub-environment 1 restarts, so the two end on different steps.
+    vec.reset(seed=[0, 9], options={"reset_mask": np.array([False, True])})
+    for _ in range(vec.horizon - 1):
+        vec.step(zeros)
+    # Sub-environment 0 has ended: this step would reset it while 1 steps, but 1's NaN is
+    # refused first, and nothing moves.
+    bad = np.array([[0.0], [np.nan]], np.float32)
+    with pytest.raises(ValueError, match="finite"):
+        vec.step(bad)
+    _, _, _, _, info = vec.step(zeros)
+    assert info["_episode_seed"].tolist() == [True, False]
+    assert info["episode_seed"][0] == single.reset()[1]["episode_seed"]
+    # A seed list with None: that sub-environment draws its next seed, the other restarts.
+    obs, info = vec.reset(seed=[None, 5])
+    assert info["episode_seed"][1] == 5
+    assert info["episode_seed"][0] == single.reset()[1]["episode_seed"]
