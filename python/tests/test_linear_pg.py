@@ -57,3 +57,26 @@ def test_keywords_are_the_cli_flags_and_the_old_ones_warn():
             old = robust_qrl.linear_pg(CONFIG, common_draws=False, centre=False, **short)
     assert old["params"] == new["params"] and old["policy"] == new["policy"]
     assert new["params"]["common_draws"] is False and new["params"]["centre"] is False
+
+
+def test_it_learns_ghz_from_scratch_beyond_doing_nothing_and_random():
+    """The CLI's learning test (crates/qrl-experiments/tests/linear_pg.rs) through Python:
+    27 steps from zero durations, the stabiliser witness as the reward, 64 000 episodes;
+    seeds 1-3 reached 0.595-0.775 against doing nothing's 0.5 and random's 0.12."""
+    r = robust_qrl.linear_pg(
+        "ghz3",
+        steps=27,
+        action_low=-2.0,
+        action_high=2.0,
+        cost="-1 Z1 Z2 - 1 Z2 Z3 - 1 X1 X2 X3",
+        sigma=0.1,
+        iterations=500,
+        pairs=64,
+        validation=50,
+        validate_every=100,
+        **{"agent.history_len": 27, "eval.trajectories": 200},
+    )
+    e = r["eval"]
+    assert e["do_nothing"]["mean"] == pytest.approx(0.5, abs=1e-9)
+    assert e["agent"]["mean"] > e["do_nothing"]["mean"] + 0.05
+    assert e["agent"]["mean"] > e["random"]["mean"] + 0.3

@@ -1,5 +1,6 @@
 """Stable-Baselines3 trains on the environment: a short TD3 run on the one-qubit preset
-beats random durations on the mean final fidelity."""
+beats random durations on the mean final fidelity by 0.2 (a margin that held on five
+training seeds)."""
 
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ from conftest import require
 EVAL_EPISODES = 50
 # The one-qubit preset observing the whole Bloch vector, so a memoryless MLP policy can
 # act on it; with a one-step critic (gamma = 0: the reward is the step's approach to the
-# target) and Gaussian exploration, 1000 steps suffice. Checked on training seeds 1-5: the
-# trained policy reached mean final fidelities 0.96, 0.86, 0.94, 0.30 and 0.75 against
-# random durations' 0.45-0.56; seed 4 stalls, so the test keeps seed 1.
+# target) and Gaussian exploration. With 1000 steps training seeds 1-5 reached mean final
+# fidelities 0.96, 0.86, 0.94, 0.30 and 0.75 against random durations' 0.45-0.56 (seed 4
+# stalled); with 2000 steps 0.957, 0.869, 0.957, 0.826 and 0.783, so the margin of 0.2
+# over random holds for every one of them. The test keeps seed 1.
 SETTINGS = {"delta": 0.1, "observables": "X, Y, Z"}
 
 
@@ -45,7 +47,7 @@ def test_sb3_td3_beats_random():
             "MlpPolicy", env, learning_starts=100, gamma=0.0, action_noise=noise,
             seed=1, device="cpu", verbose=0,
         )
-        model.learn(total_timesteps=1000)
+        model.learn(total_timesteps=2000)
         eval_env = robust_qrl.make("single_qubit_quick", **SETTINGS)
         trained = mean_final_fidelity(
             eval_env, lambda o: model.predict(o, deterministic=True)[0], 10_000

@@ -19,6 +19,13 @@ use crate::protocol::{
 /// How much of the device's standard error is kept for error messages.
 const STDERR_TAIL: usize = 4096;
 
+/// The longest reply line read (16 MiB, far beyond any reply of the protocol): a longer
+/// one is an error, not a buffer the size of what the device writes.
+pub const MAX_LINE_BYTES: usize = 16 << 20;
+
+/// How long a device has to answer `bye`, and then to exit, before it is killed.
+const BYE_WAIT: Duration = Duration::from_millis(250);
+
 /// How to start and talk to a device.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeviceOptions {
@@ -141,8 +148,16 @@ impl ProcessDevice {
         // Reading on threads lets every wait have a timeout, and a device that writes much
         // to standard error never blocks on a full pipe.
         std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                if tx.send(line).is_err() {
+            let mut reader = BufReader::new(stdout);
+            loop {
+                let line = read_line_capped(&mut reader, MAX_LINE_BYTES);
+                let last = !matches!(line, Ok(Some(_)));
+                let sent = match line {
+                    Ok(Some(l)) => tx.send(Ok(l)),
+                    Ok(None) => break,
+                    Err(e) => tx.send(Err(e)),
+                };
+                if sent.is_err() || last {
                     break;
                 }
             }
@@ -316,6 +331,31 @@ fn op_name(request: &Request) -> &'static str {
 }
 
 /// At most 200 characters of a reply, for messages.
+/// The next line of `reader` without its line ending, `None` at the end of the stream;
+/// an error for a line longer than `max` bytes (the rest is not read) or not UTF-8.
+fn read_line_capped(reader: &mut impl BufRead, max: usize) -> std::io::Result<Option<String>> {
+    let mut buf = Vec::new();
+    let cap = u64::try_from(max).unwrap_or(u64::MAX).saturating_add(1);
+    let n = reader.by_ref().take(cap).read_until(b'\n', &mut buf)?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if buf.last() == Some(&b'\n') {
+        buf.pop();
+        if buf.last() == Some(&b'\r') {
+            buf.pop();
+        }
+    } else if buf.len() > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("a reply line longer than {max} bytes"),
+        ));
+    }
+    String::from_utf8(buf)
+        .map(Some)
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))
+}
+
 fn shorten(line: &str) -> String {
     match line.char_indices().nth(200) {
         Some((i, _)) => format!("{}...", &line[..i]),
@@ -373,10 +413,10 @@ impl Drop for ProcessDevice {
                 let _ = io.stdin.write_all(b"{\"op\":\"bye\"}\n");
                 let _ = io.stdin.flush();
                 // A well-behaved device answers and exits at once.
-                let _ = io.lines.recv_timeout(Duration::from_secs(2));
+                let _ = io.lines.recv_timeout(BYE_WAIT);
             }
             drop(io.stdin);
-            for _ in 0..25 {
+            for _ in 0..(BYE_WAIT.as_millis() / 20) {
                 if let Ok(Some(_)) = io.child.try_wait() {
                     return;
                 }
@@ -448,6 +488,16 @@ impl Backend for ProcessDevice {
             self.failed = Some(e.clone());
             return Err(e.into());
         }
+        if shots.is_none() && !reply.exact {
+            // Estimates where exact expectations were asked for would enter the agent's
+            // observations as if they were exact.
+            let e = bad(
+                "exact expectations were asked for (no shots) and the reply says `exact: false`"
+                    .to_owned(),
+            );
+            self.failed = Some(e.clone());
+            return Err(e.into());
+        }
         out.copy_from_slice(&reply.values);
         Ok(if reply.exact || shots.is_none() {
             Readout::Exact
@@ -470,6 +520,33 @@ impl Backend for ProcessDevice {
         let reply: PrivilegedReply = self.call(&Request::Privileged {
             target: target.map(encode_state),
         })?;
+        // Fidelities and purities are probabilities (a purity at least 1/d); an energy a
+        // finite number. Anything else would be reported as the agent's score.
+        let dim = 2f64.powi(i32::try_from(self.info.n_qubits).unwrap_or(i32::MAX));
+        let checks = [
+            ("fidelity", reply.fidelity, 0.0),
+            ("purity", reply.purity, 1.0 / dim),
+        ];
+        let out_of_range = checks.iter().find_map(|&(name, v, low)| {
+            v.filter(|v| !(v.is_finite() && *v >= low - 1e-9 && *v <= 1.0 + 1e-9))
+                .map(|v| format!("{name} {v} is not in [{low}, 1]"))
+        });
+        let bad_energy = reply
+            .energy
+            .filter(|e| !e.is_finite())
+            .map(|e| format!("energy {e} is not finite"));
+        if let Some(reason) = out_of_range.or(bad_energy) {
+            let e = DeviceError::Malformed {
+                device: self.info.name.clone(),
+                reply: format!(
+                    "fidelity {:?}, energy {:?}, purity {:?}",
+                    reply.fidelity, reply.energy, reply.purity
+                ),
+                reason,
+            };
+            self.failed = Some(e.clone());
+            return Err(e.into());
+        }
         let approximation_ratio = match (reply.energy, cost) {
             (Some(e), Some((_, bounds))) => Some(qsim::approximation_ratio(e, bounds)),
             _ => None,

@@ -220,3 +220,80 @@ fn device_shots_and_circuits_are_counted() {
     assert_eq!(env.circuits_total(), 4);
     assert_eq!(env.shots_episode(), 400);
 }
+
+/// `env.reset(1)` on a device giving these replies after the handshake fails with a
+/// protocol error whose message contains `needle`.
+fn reset_fails_naming(hello: &str, replies: &[&str], needle: &str) {
+    let mut all = vec![hello];
+    all.extend_from_slice(replies);
+    let device = spawn(&all).unwrap();
+    let mut env = ControlEnv::with_backend(config(), device).unwrap();
+    let e = env.reset(1).unwrap_err();
+    assert!(
+        matches!(&e, QenvError::Backend { kind: BackendErrorKind::Protocol, message, .. } if message.contains(needle)),
+        "{needle}: {e:?}"
+    );
+}
+
+#[test]
+fn estimates_given_for_an_exact_request_are_refused() {
+    // The one-qubit preset observes exactly; a reply of estimates would enter the
+    // observations as if exact.
+    let measure = r#"{"ok":true,"values":[0.0,0.5],"exact":false,"shots":100,"circuits":2}"#;
+    reset_fails_naming(HELLO_1Q, &[OK, measure], "exact: false");
+}
+
+#[test]
+fn privileged_metrics_that_are_no_probabilities_are_refused() {
+    let hello = HELLO_1Q.replace(r#""privileged":false"#, r#""privileged":true"#);
+    let measure = r#"{"ok":true,"values":[0.0,0.5],"exact":true}"#;
+    for (reply, needle) in [
+        (
+            r#"{"ok":true,"fidelity":7.0,"energy":null,"purity":1.0}"#,
+            "fidelity 7",
+        ),
+        (
+            r#"{"ok":true,"fidelity":0.9,"energy":null,"purity":2.0}"#,
+            "purity 2",
+        ),
+        // One qubit: a purity below 1/2 is no state's.
+        (
+            r#"{"ok":true,"fidelity":0.9,"energy":null,"purity":0.3}"#,
+            "purity 0.3",
+        ),
+    ] {
+        reset_fails_naming(&hello, &[OK, measure, reply], needle);
+    }
+    // In range, the same replies pass.
+    let good = r#"{"ok":true,"fidelity":0.9,"energy":null,"purity":0.75}"#;
+    let device = spawn(&[&hello, OK, measure, good]).unwrap();
+    let mut env = ControlEnv::with_backend(config(), device).unwrap();
+    env.reset(1).unwrap();
+    assert_eq!(env.privileged().fidelity, Some(0.9));
+}
+
+#[test]
+fn a_reply_line_beyond_the_cap_is_an_error_not_a_buffer() {
+    // A device that writes one endless line: the reader stops at the cap and names it.
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/devices/endless.sh");
+    let options = DeviceOptions::new(format!("sh {script}"));
+    let e = ProcessDevice::spawn(options, &config()).unwrap_err();
+    let text = e.to_string();
+    assert!(text.contains("longer than"), "{text}");
+    assert!(
+        text.len() < 2000,
+        "the error does not echo the line: {} bytes",
+        text.len()
+    );
+}
+
+#[test]
+fn a_device_that_ignores_bye_is_killed_within_a_second() {
+    // After the handshake the next request is `bye` (the environment is dropped before any
+    // episode), which this device reads and never answers.
+    let device = spawn(&[HELLO_1Q, "hang"]).unwrap();
+    let env = ControlEnv::with_backend(config(), device).unwrap();
+    let t = std::time::Instant::now();
+    drop(env);
+    assert!(t.elapsed() < Duration::from_secs(1), "{:?}", t.elapsed());
+}

@@ -113,6 +113,12 @@ pub fn env_params(section: &EnvSection) -> Result<qenv::EnvParams> {
     params.delta_low = section.delta_low;
     params.delta_power = section.delta_power.unwrap_or(1.0);
     if let Some(p) = section.p {
+        if p == 0 {
+            return Err(ExperimentError::invalid(
+                "env.p",
+                "0: the depth must be >= 1 (a problem of 2p steps)",
+            ));
+        }
         // `custom` refuses `p`; the paper's presets have 2p steps.
         params.steps = p
             .checked_mul(2)
@@ -426,6 +432,15 @@ mod tests {
                 .to_string();
             assert!(err.contains("observable"), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn a_zero_depth_is_named_as_the_depth() {
+        // Loading checks the environment: the error comes from env_params.
+        let err = presets::load_with("qaoa6_quick", &["env.p=0"])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("env.p") && err.contains(">= 1"), "{err}");
     }
 
     #[test]

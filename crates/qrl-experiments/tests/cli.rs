@@ -776,3 +776,39 @@ fn eval_metric_names_a_plot_label_and_nothing_else() {
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::remove_dir_all(dir).ok();
 }
+
+#[test]
+fn lstm_td3_learns_the_one_qubit_task_beyond_doing_nothing_and_random() {
+    // The one-qubit fast preset with 800 training trajectories (about 25 s in the dev
+    // profile on one thread), no policy selection, 200 evaluation episodes: doing nothing
+    // gives F = 1/3, random durations 0.49. Seeds 1-4 reached 0.838, 0.894, 0.717 and
+    // 0.813 on a 2-core AMD EPYC with AVX-512, so a margin of 0.2 over random holds for
+    // each (training is chaotic across CPUs, hence the margin); the test keeps seed 1.
+    let dir = tmp("learns");
+    let run = dir.join("run");
+    let o = qrl(&[
+        "train",
+        "--preset",
+        "single_qubit_fast",
+        "--set",
+        "seed=1",
+        "--set",
+        "train.trajectories=800",
+        "--set",
+        "train.select_every=0",
+        "--set",
+        "eval.trajectories=200",
+        "--set",
+        "agent.threads=1",
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("eval.json")).unwrap()).unwrap();
+    let mean = |k: &str| e[k]["mean"].as_f64().unwrap();
+    assert!((mean("do_nothing") - 1.0 / 3.0).abs() < 1e-6, "{e}");
+    assert!(mean("agent") > mean("random") + 0.2, "{e}");
+    std::fs::remove_dir_all(dir).ok();
+}

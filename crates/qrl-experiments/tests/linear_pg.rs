@@ -229,3 +229,50 @@ fn it_trains_on_an_open_system_where_feedback_grape_refuses() {
     );
     assert!(!unused.exists());
 }
+
+#[test]
+fn it_learns_ghz_from_scratch_beyond_doing_nothing_and_random() {
+    // 27 steps from all-zero durations (doing nothing stays at |000>: F = 0.5; random
+    // durations in [-2, 2] 0.12), rewarded by the GHZ stabiliser witness alone: 500 updates
+    // of 64 pairs (64 000 episodes, about 5 s in the dev profile). Seeds 1, 2, 3 reached
+    // 0.595, 0.775 and 0.616 on these 200 evaluation episodes, so the margin of 0.05 over
+    // doing nothing holds for each; the test keeps seed 1.
+    let dir = tmp("learns");
+    let out = dir.join("r.json");
+    let o = qrl(&[
+        "linear-pg",
+        "--preset",
+        "ghz3",
+        "--set",
+        "env.steps=27",
+        "--set",
+        "agent.history_len=27",
+        "--set",
+        "env.action_low=-2",
+        "--set",
+        "env.action_high=2",
+        "--set",
+        "env.cost=\"-1 Z1 Z2 - 1 Z2 Z3 - 1 X1 X2 X3\"",
+        "--sigma",
+        "0.1",
+        "--iterations",
+        "500",
+        "--pairs",
+        "64",
+        "--validation",
+        "50",
+        "--validate-every",
+        "100",
+        "--set",
+        "eval.trajectories=200",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e = &record_of(&out)["eval"];
+    let mean = |k: &str| e[k]["mean"].as_f64().unwrap();
+    assert!((mean("do_nothing") - 0.5).abs() < 1e-9, "{e}");
+    assert!(mean("agent") > mean("do_nothing") + 0.05, "{e}");
+    assert!(mean("agent") > mean("random") + 0.3, "{e}");
+    std::fs::remove_dir_all(dir).ok();
+}

@@ -264,13 +264,19 @@ impl Td3Params {
                 "1 unless batching = episodes (n-step targets read the later steps of each sampled episode)",
             ));
         }
-        if self.batching == Batching::Episodes
-            && (self.history_len == 0 || self.encoder != EncoderKind::Lstm)
-        {
+        if self.batching == Batching::Episodes && self.history_len == 0 {
+            // Named by the setting that was most likely changed: a memoryless agent.
             return Err(invalid(
-                "batching",
-                self.batching,
-                "`windows` unless history_len > 0 and encoder = Lstm",
+                "history_len",
+                self.history_len,
+                "> 0 with batching = episodes (episode batching runs the LSTM over whole episodes); a memoryless agent needs batching = windows",
+            ));
+        }
+        if self.batching == Batching::Episodes && self.encoder != EncoderKind::Lstm {
+            return Err(invalid(
+                "encoder",
+                self.encoder,
+                "Lstm with batching = episodes (episode batching runs the LSTM over whole episodes); another encoder needs batching = windows",
             ));
         }
         Ok(Td3Config {
@@ -550,13 +556,14 @@ mod tests {
             history_len: 0,
             ..d()
         };
-        assert_eq!(field_of(&no_memory), "batching");
+        // Each named by its own setting, not by the batching they conflict with.
+        assert_eq!(field_of(&no_memory), "history_len");
         let mlp = Td3Params {
             batching: ep,
             encoder: EncoderKind::Mlp,
             ..d()
         };
-        assert_eq!(field_of(&mlp), "batching");
+        assert_eq!(field_of(&mlp), "encoder");
         let c = Td3Params {
             batching: ep,
             ..d()
