@@ -128,9 +128,11 @@ impl RunLock {
             Err(fs::TryLockError::WouldBlock) => {
                 let holder = fs::read_to_string(&path).unwrap_or_default();
                 return Err(ExperimentError::invalid(
-                    "--out",
+                    // Named as what it is: the caller may have given it as --run-dir,
+                    // --out or a sweep's job directory.
+                    "run directory",
                     format!(
-                        "run directory `{}` is in use by another qrl process (pid {}); wait for it to finish or choose another directory",
+                        "`{}` is in use by another qrl process (pid {}); wait for it to finish or choose another directory",
                         dir.display(),
                         holder.trim()
                     ),

@@ -266,9 +266,9 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         let lock = fsio::RunLock::acquire(&paths.root)?;
         if paths.config().exists() {
             return Err(ExperimentError::invalid(
-                "--out",
+                "run directory",
                 format!(
-                    "run directory `{}` already holds a run; use --resume to continue it or choose another directory",
+                    "`{}` already holds a run; use --resume to continue it or choose another directory",
                     paths.root.display()
                 ),
             ));
@@ -564,7 +564,13 @@ pub fn evaluate_with_baselines<P: rl_core::Policy>(
 }
 
 /// Evaluates the exported policy of a finished run at perturbation strength `delta`
-/// (the run's own when `None`).
+/// (the run's own when `None`), its saved configuration with `overrides` (`env.*`,
+/// `eval.*` and `device.*` keys only).
+///
+/// # Errors
+/// [`ExperimentError::InvalidValue`] naming an override of any other key (the policy is
+/// the run's as trained, so nothing would read it); the run's IO, configuration and
+/// evaluation errors.
 pub fn evaluate_run(
     run_dir: &Path,
     delta: Option<f64>,
@@ -572,6 +578,19 @@ pub fn evaluate_run(
 ) -> Result<EvalSummary> {
     let paths = RunPaths::new(run_dir);
     refuse_old_layout(&paths)?;
+    // The policy is the run's as trained: only the problem it meets, the device it runs
+    // on and the evaluation itself can change; any other key would be read by nothing.
+    if let Some(o) = overrides.iter().find(|o| {
+        !["env.", "eval.", "device."]
+            .iter()
+            .any(|p| o.trim_start().starts_with(p))
+    }) {
+        let key = o.split('=').next().unwrap_or(o).trim();
+        return Err(ExperimentError::invalid(
+            key,
+            "an evaluation takes `env.*`, `eval.*` and `device.*` settings only: the policy is the run's as trained",
+        ));
+    }
     let mut config = read_run_config(&paths, overrides)?;
     if let Some(d) = delta {
         config.set_test_strength(d)?;

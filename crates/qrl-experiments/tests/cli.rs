@@ -72,6 +72,11 @@ fn train_then_eval_then_report() {
     for f in ["dtest.png", "dtest.svg", "dtest_hist.png", "dtest_hist.svg"] {
         assert!(dir.join(f).exists(), "{f}");
     }
+    // Settings that nothing in an evaluation reads are refused by name.
+    for set in ["agent.hidden=32", "train.trajectories=5", "seed=3"] {
+        let o = qrl(&["eval", run_s, "--set", set]);
+        assert_fails_naming(&o, set.split('=').next().unwrap());
+    }
     // The run's metric is recorded, and names the axis of the plot.
     assert_eq!(v[0]["metric"], "fidelity");
     let svg = std::fs::read_to_string(dir.join("dtest.svg")).unwrap();
@@ -634,6 +639,28 @@ fn huge_counts_are_refused_by_name_before_any_work() {
                 "unused.json",
             ],
             "--threads",
+        ),
+        (
+            vec![
+                "baseline",
+                "dql",
+                "--preset",
+                "single_qubit_d0",
+                "--episodes",
+                max,
+            ],
+            "episodes",
+        ),
+        (
+            vec![
+                "baseline",
+                "pg",
+                "--preset",
+                "single_qubit_d0",
+                "--durations",
+                huge,
+            ],
+            "durations",
         ),
     ];
     for (args, key) in cases {

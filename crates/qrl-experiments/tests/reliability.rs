@@ -155,6 +155,9 @@ fn a_run_directory_belongs_to_one_process() {
     fails_naming(&b, "in use by another qrl process");
     let c = run(&train(d, &[]));
     fails_naming(&c, "in use by another qrl process");
+    // Named as a run directory, not by a flag this command was not given (`--run-dir`
+    // here, not `--out`).
+    assert!(!String::from_utf8_lossy(&c.stderr).contains("--out"));
     a.kill().unwrap();
     a.wait().unwrap();
     // The lock died with its process: the run resumes (to its first checkpoint or from it).

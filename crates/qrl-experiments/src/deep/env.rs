@@ -69,9 +69,18 @@ pub fn pauli_labels(n: usize) -> Result<Vec<String>> {
         .collect())
 }
 
+/// The largest duration set: one Q-network output or policy logit per duration.
+pub const MAX_DURATIONS: usize = 100_000;
+
 /// `count >= 2` evenly spaced durations from `low` to `high` (both included, finite,
 /// `low < high`). `duration_grid(21, -5.0, 5.0)` is `-5, -4.5, ..., 5`.
 pub fn duration_grid(count: usize, low: f64, high: f64) -> Result<Vec<f64>> {
+    if count > MAX_DURATIONS {
+        return Err(ExperimentError::invalid(
+            "durations",
+            format!("{count} is above the limit of {MAX_DURATIONS} (one network output each)"),
+        ));
+    }
     if count < 2 {
         return Err(ExperimentError::invalid(
             "durations",

@@ -61,7 +61,7 @@ mod env;
 mod protocol;
 
 pub use env::{
-    DEFAULT_DURATIONS, FullStateEnv, MAX_FULL_STATE_QUBITS, RewardProtocol,
+    DEFAULT_DURATIONS, FullStateEnv, MAX_DURATIONS, MAX_FULL_STATE_QUBITS, RewardProtocol,
     ZHANG_SINGLE_QUBIT_STEPS, ZHANG_THRESHOLD, duration_grid, full_state_params, pauli_labels,
 };
 pub use protocol::{

@@ -151,7 +151,8 @@ pub fn dqn_defaults(episodes: usize, horizon: usize) -> drl::DqnParams {
         target_update_every: 100,
         eps_start: 1.0,
         eps_end: 0.02,
-        eps_decay_steps: episodes * horizon / 2,
+        // Saturating: a count too large to train is refused by `run`, not here.
+        eps_decay_steps: episodes.saturating_mul(horizon) / 2,
         loss: drl::QLoss::Huber,
         huber_delta: 1.0,
         double_q: true,
@@ -326,6 +327,20 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
     }
     if opts.eval_samples == 0 {
         return Err(ExperimentError::invalid("eval_samples", "must be > 0"));
+    }
+    for (key, n) in [
+        ("episodes", opts.episodes),
+        ("eval_samples", opts.eval_samples),
+    ] {
+        if n > rl_core::MAX_EPISODES {
+            return Err(ExperimentError::invalid(
+                key,
+                format!(
+                    "{n} is above the limit of {} episodes",
+                    rl_core::MAX_EPISODES
+                ),
+            ));
+        }
     }
     // Validate the hyperparameters once, before any run starts.
     match opts.method {
