@@ -144,7 +144,6 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         # The episode so far, for pickling and rendering.
         self._episode_seed: int | None = None
         self._actions: list[list[float]] = []
-        self._episodes = 0
         # Every episode seed so far, kept only where the mismatch drifts (for pickling).
         self._drift_seeds: list[int] = []
         self._last: tuple[Obs, float | None, dict[str, Any]] | None = None
@@ -171,7 +170,6 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         raw, info = self._native.reset(episode_seed)
         info["episode_seed"] = episode_seed
         self._episode_seed, self._actions = episode_seed, []
-        self._episodes += 1
         if self.problem["drifts"]:
             self._drift_seeds.append(episode_seed)
         obs = decode_obs(raw)
@@ -225,20 +223,18 @@ class RobustQrlEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def __setstate__(self, state: dict[str, Any]) -> None:
         state = dict(state)
         native = _native.Env(state.pop("config_toml"), False, [], True)
-        seed, actions, episodes = state["_episode_seed"], state["_actions"], state["_episodes"]
-        last = state.get("_last")
         self._build(native)
         self.__dict__.update(state)
+        seed, actions = self._episode_seed, self._actions
         # A drifting mismatch walks one step per episode, each drawn from that episode's
         # seed: the earlier episodes' resets replay the walk.
-        for past in state.get("_drift_seeds", [])[:-1]:
+        for past in self._drift_seeds[:-1]:
             native.reset(past)
         if seed is not None:
             # Replaying the episode: every draw comes from its seed, so this is exact.
             native.reset(seed)
             for values in actions:
                 native.step(values)
-        self._episodes, self._last = episodes, last
 
     def __copy__(self) -> "RobustQrlEnv":
         return copy.deepcopy(self)

@@ -96,9 +96,10 @@ class RobustQrlSb3VecEnv(VecEnv):
         # The ended ones' own step info (the top level holds their reset's), as SB3 expects.
         top = _rows({k: v for k, v in info.items() if not k.startswith(("final", "_final"))}, self.num_envs)
         infos = list(top)
-        for i, row in enumerate(infos):
-            # As SB3's DummyVecEnv: on every step, true only where a time limit cut it.
-            row["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+        # As SB3's DummyVecEnv: on every step, true only where a time limit cut it.
+        cut = (truncated & ~terminated).tolist()
+        for row, c in zip(infos, cut):
+            row["TimeLimit.truncated"] = c
         if len(ended):
             final = _rows(info["final_info"], self.num_envs)
             elapsed = round(time.time() - self._t0, 6)
@@ -106,7 +107,7 @@ class RobustQrlSb3VecEnv(VecEnv):
                 self.reset_infos[i] = top[i]
                 row = final[i]
                 row["terminal_observation"] = info["final_obs"][i]
-                row["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                row["TimeLimit.truncated"] = cut[i]
                 row["episode"] = {"r": round(float(self._returns[i]), 6), "l": int(self._lengths[i]), "t": elapsed}
                 infos[i] = row
         self._returns[ended] = 0.0
@@ -116,13 +117,6 @@ class RobustQrlSb3VecEnv(VecEnv):
     def close(self) -> None:
         self.vector.close()
 
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
-
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The attribute of the vector environment (every sub-environment shares the
         configuration), once per index."""
@@ -130,7 +124,7 @@ class RobustQrlSb3VecEnv(VecEnv):
             value: Any = None
         else:
             value = getattr(self.vector, attr_name)
-        return [value for _ in self._indices(indices)]
+        return [value for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise AttributeError(
@@ -152,7 +146,7 @@ class RobustQrlSb3VecEnv(VecEnv):
         from stable_baselines3.common.monitor import Monitor
 
         wrapped = isinstance(wrapper_class, type) and issubclass(Monitor, wrapper_class)
-        return [wrapped for _ in self._indices(indices)]
+        return [wrapped for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]

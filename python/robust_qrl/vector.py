@@ -20,9 +20,9 @@ from .env import SEED_RANGE, action_space, decode_obs, observation_space
 #: The info keys of a vector step, in the order of the extension's integer and float blocks.
 _INT_KEYS, _FLOAT_KEYS = _native.VecEnv.info_keys()
 _INT_NAMES = [(key, f"_{key}") for key in _INT_KEYS]
+_FLOAT_NAMES = [(key, f"_{key}") for key in _FLOAT_KEYS]
 #: Episode seeds drawn ahead per sub-environment.
 _SEED_BLOCK = 32
-_FLOAT_NAMES = [(key, f"_{key}") for key in _FLOAT_KEYS]
 
 
 def autoreset_mode_of(value: AutoresetMode | str) -> AutoresetMode:

@@ -92,7 +92,8 @@ fn obs_bytes<'py>(py: Python<'py>, rows: &[&[f32]]) -> Bound<'py, PyBytes> {
 }
 
 /// The side information of a step or reset as a dict: counters always, privileged
-/// metrics only where the task has them (so every value is a number).
+/// metrics only where the task has them (so every value is a number). The keys and values
+/// are a vector step's ([`info_row`]), one environment's.
 fn info_dict<'py>(
     py: Python<'py>,
     t: usize,
@@ -102,26 +103,11 @@ fn info_dict<'py>(
     p: &qenv::Privileged,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("t", t)?;
-    d.set_item("shots", shots.0)?;
-    d.set_item("shots_this_step", shots.1)?;
-    d.set_item("circuits", circuits.0)?;
-    d.set_item("circuits_this_step", circuits.1)?;
-    for (key, value) in [
-        ("fidelity", p.fidelity),
-        ("energy", p.energy),
-        ("approximation_ratio", p.approximation_ratio),
-        ("purity", p.purity),
-        ("metric", p.headline()),
-        ("strength", strength),
-        // Standard errors of means over quantum trajectories (env.open_method).
-        ("fidelity_se", p.standard_errors.and_then(|e| e.fidelity)),
-        ("energy_se", p.standard_errors.and_then(|e| e.energy)),
-        (
-            "approximation_ratio_se",
-            p.standard_errors.and_then(|e| e.approximation_ratio),
-        ),
-    ] {
+    let (ints, floats) = info_row(t, shots, circuits, strength, p);
+    for (key, value) in INFO_INT_KEYS.iter().zip(ints) {
+        d.set_item(key, value)?;
+    }
+    for (key, value) in INFO_FLOAT_KEYS.iter().zip(floats) {
         if let Some(v) = value {
             d.set_item(key, v)?;
         }

@@ -201,7 +201,6 @@ def test_sb3_make_vec_env_with_the_registered_ids(vec_cls):
 
 def test_the_batched_sb3_vec_env_follows_sb3s_conventions():
     sb3, _ = sb3_modules()
-    from stable_baselines3.common.env_checker import check_env  # noqa: F401 (import works)
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from robust_qrl.sb3 import RobustQrlSb3VecEnv

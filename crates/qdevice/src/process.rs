@@ -26,6 +26,9 @@ pub const MAX_LINE_BYTES: usize = 16 << 20;
 /// How long a device has to answer `bye`, and then to exit, before it is killed.
 const BYE_WAIT: Duration = Duration::from_millis(250);
 
+/// How often a device being closed is checked for having exited.
+const EXIT_POLL: Duration = Duration::from_millis(20);
+
 /// How to start and talk to a device.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeviceOptions {
@@ -150,15 +153,17 @@ impl ProcessDevice {
         std::thread::spawn(move || {
             let mut reader = BufReader::new(stdout);
             loop {
-                let line = read_line_capped(&mut reader, MAX_LINE_BYTES);
-                let last = !matches!(line, Ok(Some(_)));
-                let sent = match line {
-                    Ok(Some(l)) => tx.send(Ok(l)),
+                match read_line_capped(&mut reader, MAX_LINE_BYTES) {
+                    Ok(Some(line)) => {
+                        if tx.send(Ok(line)).is_err() {
+                            break;
+                        }
+                    }
                     Ok(None) => break,
-                    Err(e) => tx.send(Err(e)),
-                };
-                if sent.is_err() || last {
-                    break;
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        break;
+                    }
                 }
             }
         });
@@ -330,7 +335,6 @@ fn op_name(request: &Request) -> &'static str {
     }
 }
 
-/// At most 200 characters of a reply, for messages.
 /// The next line of `reader` without its line ending, `None` at the end of the stream;
 /// an error for a line longer than `max` bytes (the rest is not read) or not UTF-8.
 fn read_line_capped(reader: &mut impl BufRead, max: usize) -> std::io::Result<Option<String>> {
@@ -356,6 +360,7 @@ fn read_line_capped(reader: &mut impl BufRead, max: usize) -> std::io::Result<Op
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))
 }
 
+/// At most 200 characters of a reply, for messages.
 fn shorten(line: &str) -> String {
     match line.char_indices().nth(200) {
         Some((i, _)) => format!("{}...", &line[..i]),
@@ -416,11 +421,11 @@ impl Drop for ProcessDevice {
                 let _ = io.lines.recv_timeout(BYE_WAIT);
             }
             drop(io.stdin);
-            for _ in 0..(BYE_WAIT.as_millis() / 20) {
+            for _ in 0..(BYE_WAIT.as_millis() / EXIT_POLL.as_millis()) {
                 if let Ok(Some(_)) = io.child.try_wait() {
                     return;
                 }
-                std::thread::sleep(Duration::from_millis(20));
+                std::thread::sleep(EXIT_POLL);
             }
             let _ = io.child.kill();
             let _ = io.child.wait();
@@ -499,7 +504,8 @@ impl Backend for ProcessDevice {
             return Err(e.into());
         }
         out.copy_from_slice(&reply.values);
-        Ok(if reply.exact || shots.is_none() {
+        // An exact request got an exact reply (checked above).
+        Ok(if reply.exact {
             Readout::Exact
         } else {
             Readout::Estimated {

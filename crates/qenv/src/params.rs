@@ -525,13 +525,14 @@ impl EnvParams {
                 high: self.action_high,
             });
         }
-        if self.action_low.abs().max(self.action_high.abs()) > MAX_DURATION {
+        let widest_bound = self.action_low.abs().max(self.action_high.abs());
+        if widest_bound > MAX_DURATION {
             return Err(QenvError::InvalidBounds {
                 low: self.action_low,
                 high: self.action_high,
             });
         }
-        let widest = self.action_scale * self.action_low.abs().max(self.action_high.abs());
+        let widest = self.action_scale * widest_bound;
         if !(self.action_scale.is_finite() && self.action_scale > 0.0 && widest <= MAX_DURATION) {
             return Err(QenvError::InvalidActionScale {
                 scale: self.action_scale,

@@ -328,20 +328,9 @@ pub fn run(config: &ExperimentConfig, opts: &DeepOptions) -> Result<DeepReport> 
     if opts.eval_samples == 0 {
         return Err(ExperimentError::invalid("eval_samples", "must be > 0"));
     }
-    for (key, n) in [
-        ("episodes", opts.episodes),
-        ("eval_samples", opts.eval_samples),
-    ] {
-        if n > rl_core::MAX_EPISODES {
-            return Err(ExperimentError::invalid(
-                key,
-                format!(
-                    "{n} is above the limit of {} episodes",
-                    rl_core::MAX_EPISODES
-                ),
-            ));
-        }
-    }
+    // Both keep one outcome per episode, as an evaluation does: the same bound.
+    crate::config::check_episode_count("episodes", opts.episodes)?;
+    crate::config::check_episode_count("eval_samples", opts.eval_samples)?;
     // Validate the hyperparameters once, before any run starts.
     match opts.method {
         DeepMethod::Dql => drop(opts.dqn.clone().check()?),
