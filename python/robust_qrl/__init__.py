@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from gymnasium.vector import AutoresetMode
@@ -34,7 +34,7 @@ from . import _native
 from .env import RobustQrlEnv, StepInfo
 from .policy import LoadedPolicy, NumpyPolicy, PolicyEpisode, PolicySpec, load_policy, read_policy_file
 from .vector import RobustQrlVectorEnv
-from ._config import build_overrides, resolve_source
+from ._config import build_overrides, resolve_source, toml_value
 
 __all__ = [
     "LoadedPolicy",
@@ -45,6 +45,7 @@ __all__ = [
     "RobustQrlVectorEnv",
     "StepInfo",
     "GYM_NAMESPACE",
+    "compare",
     "feedback_grape",
     "gym_id",
     "linear_pg",
@@ -54,6 +55,7 @@ __all__ = [
     "presets",
     "read_policy_file",
     "show_config",
+    "train",
 ]
 
 __version__ = "0.1.0"
@@ -230,6 +232,75 @@ def linear_pg(
         validation,
         validate_every,
         threads,
+    )
+    return json.loads(record)
+
+
+def _method_overrides(method: str | Mapping[str, Any] | None) -> list[str]:
+    """``method.*`` overrides: a kind (``"robust-grape"``) or a mapping with ``kind``."""
+    if method is None:
+        return []
+    if isinstance(method, str):
+        method = {"kind": method}
+    if "kind" not in method:
+        raise TypeError("a method mapping needs its `kind`")
+    return [f"method.{k}={toml_value(v)}" for k, v in method.items()]
+
+
+def train(
+    source: str | os.PathLike[str],
+    run_dir: str | os.PathLike[str],
+    overrides: Iterable[str] | str | None = None,
+    *,
+    method: str | Mapping[str, Any] | None = None,
+    evaluate: bool = True,
+    resume: bool = False,
+    **settings: Any,
+) -> dict[str, Any]:
+    """Trains the problem's method into ``run_dir`` (``qrl train --run-dir``), arguments as
+    for ``make``; returns the summary (``summary.json``: ``eval``, ``budget``, ...).
+
+    ``method`` is the ``[method]`` table: a kind (``"robust-grape"``, ``"grape"``,
+    ``"feedback-grape"``, ``"linear-pg"``, ``"td3"``) or a mapping such as
+    ``{"kind": "robust-grape", "runs": 50}``; absent, the configuration's own (TD3 by
+    default, configured by ``agent.*`` and ``train.*`` keys). Every method writes the same
+    run directory: ``config.toml``, the policy, ``eval.json``, ``summary.json``. Raises
+    ``ValueError`` with ``qrl``'s message for a bad problem or setting."""
+    import json
+
+    text, is_file = resolve_source(source)
+    over = build_overrides(overrides, settings) + _method_overrides(method)
+    return json.loads(_native.train(text, is_file, over, os.fspath(run_dir), evaluate, resume))
+
+
+def compare(
+    source: str | os.PathLike[str],
+    overrides: Iterable[str] | str | None = None,
+    *,
+    methods: Iterable[str] = ("do-nothing", "random", "grape", "robust-grape"),
+    runs: Iterable[str | os.PathLike[str]] = (),
+    test_seed: int = 20211130,
+    trajectories: int = 1000,
+    **settings: Any,
+) -> dict[str, Any]:
+    """The paired scoreboard (``qrl compare --json``) on the problem of ``source``
+    (arguments as for ``make``): every method in ``methods`` (names, or TOML files with a
+    ``[method]`` table) trained here and every run directory in ``runs``, scored on the
+    same ``trajectories`` test episodes from ``test_seed`` (refused when a run used it).
+    Each row has the mean with its standard error, median, 5th percentile, worst, the
+    paired difference to the best model-based open loop with its verdict (``win``,
+    ``loss``, ``level`` at 95 %) and the method's budget."""
+    import json
+
+    text, is_file = resolve_source(source)
+    record = _native.compare(
+        text,
+        is_file,
+        build_overrides(overrides, settings),
+        list(methods),
+        [os.fspath(r) for r in runs],
+        test_seed,
+        trajectories,
     )
     return json.loads(record)
 

@@ -72,3 +72,20 @@ def linear_pg(
     validate_every: int,
     threads: int | None,
 ) -> str: ...
+def train(
+    source: str,
+    is_file: bool,
+    overrides: list[str],
+    run_dir: str,
+    evaluate: bool,
+    resume: bool,
+) -> str: ...
+def compare(
+    source: str,
+    is_file: bool,
+    overrides: list[str],
+    methods: list[str],
+    runs: list[str],
+    test_seed: int,
+    trajectories: int,
+) -> str: ...

@@ -653,8 +653,67 @@ fn train_linear_pg(
     serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
+/// Trains the method of `source` with `overrides` (`[method]`, TD3 by default) into
+/// `run_dir`, as `qrl train --run-dir` does, quietly: the summary as JSON text.
+#[pyfunction]
+#[pyo3(signature = (source, is_file, overrides, run_dir, evaluate, resume))]
+fn train(
+    py: Python<'_>,
+    source: &str,
+    is_file: bool,
+    overrides: Vec<String>,
+    run_dir: std::path::PathBuf,
+    evaluate: bool,
+    resume: bool,
+) -> PyResult<String> {
+    let config = load_config(source, is_file, &overrides)?;
+    let opts = qrl_experiments::TrainOptions {
+        verbosity: qrl_experiments::Verbosity::Quiet,
+        evaluate,
+        resume,
+        ..qrl_experiments::TrainOptions::new(run_dir)
+    };
+    let outcome = py
+        .detach(|| qrl_experiments::run::train(&config, &opts))
+        .map_err(py_err)?;
+    serde_json::to_string(&outcome).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// The paired scoreboard (`qrl compare`) on the problem of `source` with `overrides`:
+/// `methods` by name (or TOML files with a `[method]` table), then `runs` (run
+/// directories): the report as JSON text.
+#[pyfunction]
+#[pyo3(signature = (source, is_file, overrides, methods, runs, test_seed, trajectories))]
+#[allow(clippy::too_many_arguments)]
+fn compare(
+    py: Python<'_>,
+    source: &str,
+    is_file: bool,
+    overrides: Vec<String>,
+    methods: Vec<String>,
+    runs: Vec<std::path::PathBuf>,
+    test_seed: u64,
+    trajectories: usize,
+) -> PyResult<String> {
+    use qrl_experiments::compare::{self as cmp, CompareOptions, Entry};
+    let config = load_config(source, is_file, &overrides)?;
+    let mut entries = methods
+        .iter()
+        .map(|m| Entry::parse(m))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(py_err)?;
+    entries.extend(runs.into_iter().map(Entry::Run));
+    let opts = CompareOptions {
+        entries,
+        test_seed,
+        trajectories,
+    };
+    let report = py.detach(|| cmp::compare(&config, &opts)).map_err(py_err)?;
+    serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
 /// The module: `Env`, `VecEnv`, `policy_actions`, `presets_list`, `show_config`,
-/// `feedback_grape`, `linear_pg`.
+/// `feedback_grape`, `linear_pg`, `train`, `compare`.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeEnv>()?;
@@ -664,5 +723,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(show_config, m)?)?;
     m.add_function(wrap_pyfunction!(feedback_grape, m)?)?;
     m.add_function(wrap_pyfunction!(train_linear_pg, m)?)?;
+    m.add_function(wrap_pyfunction!(train, m)?)?;
+    m.add_function(wrap_pyfunction!(compare, m)?)?;
     Ok(())
 }

@@ -558,11 +558,16 @@ pub struct ExperimentConfig {
     pub seed: u64,
     /// The environment.
     pub env: EnvSection,
-    /// The agent's hyperparameters (validated by [`td3::Td3Params::check`]); absent: td3's
-    /// defaults.
+    /// The method that trains the controller ([`crate::method`]); absent: TD3, whose
+    /// settings are `[agent]` and `[train]`.
+    #[serde(default, skip_serializing_if = "crate::method::MethodSection::is_td3")]
+    pub method: crate::method::MethodSection,
+    /// TD3's hyperparameters (validated by [`td3::Td3Params::check`]); absent: td3's
+    /// defaults. Another `[method]` refuses the table.
     #[serde(default)]
     pub agent: td3::Td3Params,
-    /// Training length and logging; absent: [`TrainSection::default`].
+    /// TD3's training length and logging; absent: [`TrainSection::default`]. Another
+    /// `[method]` refuses the table.
     #[serde(default)]
     pub train: TrainSection,
     /// Evaluation after training; absent: [`EvalSection::default`].
@@ -582,6 +587,11 @@ impl ExperimentConfig {
             origin: origin.to_owned(),
             message: e.to_string(),
         })?;
+        // TD3's own tables as the file gives them (a base preset's are its TD3 tuning,
+        // dropped for another method).
+        let own = ["agent", "train"]
+            .into_iter()
+            .find(|k| table.contains_key(*k));
         if let Some(base) = table.remove("base") {
             let toml::Value::String(name) = base else {
                 return Err(ExperimentError::Config {
@@ -600,11 +610,42 @@ impl ExperimentConfig {
             merge_tables(&mut merged, table);
             table = merged;
         }
+        Self::from_table(origin, table, own, overrides)
+    }
+
+    /// A shipped preset's table (its text and its own overrides applied) with `overrides`:
+    /// the preset's `[agent]` and `[train]` are its TD3 tuning, dropped when the
+    /// overrides choose another method.
+    pub(crate) fn from_preset_table(
+        origin: &str,
+        table: toml::Table,
+        overrides: &[String],
+    ) -> Result<Self> {
+        Self::from_table(origin, table, None, overrides)
+    }
+
+    /// The configuration of a parsed table: `overrides` applied, the `[method]` table
+    /// checked (`own_td3_table`: an `[agent]` or `[train]` the user wrote), deserialised
+    /// and validated.
+    fn from_table(
+        origin: &str,
+        mut table: toml::Table,
+        own_td3_table: Option<&str>,
+        overrides: &[String],
+    ) -> Result<Self> {
         for ov in overrides {
             apply_override(&mut table, ov)?;
         }
+        let own_td3_table = own_td3_table.or_else(|| {
+            overrides.iter().find_map(|o| {
+                ["agent", "train"]
+                    .into_iter()
+                    .find(|k| o.trim_start().starts_with(&format!("{k}.")))
+            })
+        });
         check_moved_keys(origin, &table)?;
-        let config: ExperimentConfig =
+        check_method_table(origin, &mut table, own_td3_table)?;
+        let mut config: ExperimentConfig =
             toml::Value::Table(table)
                 .try_into()
                 .map_err(|e: toml::de::Error| ExperimentError::Config {
@@ -615,6 +656,9 @@ impl ExperimentConfig {
                     },
                     message: e.to_string(),
                 })?;
+        if let crate::method::MethodSection::LinearPg(p) = &mut config.method {
+            p.seed = config.seed;
+        }
         config.validate()?;
         Ok(config)
     }
@@ -637,12 +681,24 @@ impl ExperimentConfig {
         checked
     }
 
-    /// Serialises the configuration as TOML (the `config.toml` of a run directory).
+    /// Serialises the configuration as TOML (the `config.toml` of a run directory); a
+    /// method other than TD3 is written without TD3's `[agent]` and `[train]`.
     pub fn to_toml_string(&self) -> Result<String> {
-        toml::to_string_pretty(self).map_err(|e| ExperimentError::Config {
+        let err = |e: &dyn std::fmt::Display| ExperimentError::Config {
             origin: "serialising the configuration".to_owned(),
             message: e.to_string(),
-        })
+        };
+        if self.method.is_td3() {
+            return toml::to_string_pretty(self).map_err(|e| err(&e));
+        }
+        let mut table = toml::Table::try_from(self).map_err(|e| err(&e))?;
+        table.remove("agent");
+        table.remove("train");
+        // linear-pg's own seed is the run's (set when parsed): not a key of the file.
+        if let Some(toml::Value::Table(m)) = table.get_mut("method") {
+            m.remove("seed");
+        }
+        toml::to_string_pretty(&table).map_err(|e| err(&e))
     }
 
     /// Checks ranges that serde cannot (the agent's own checks run in [`td3::Td3Params::check`]).
@@ -668,6 +724,17 @@ impl ExperimentConfig {
                     self.env.delta
                 ),
             ));
+        }
+        self.method.validate(self.seed)?;
+        if !self.method.is_td3() {
+            check_episode_count("eval.trajectories", self.eval.trajectories)?;
+            if self.eval.batch == 0 {
+                return Err(ExperimentError::invalid("eval.batch", "must be > 0"));
+            }
+            // The environment is built here so that a run refuses before any file is
+            // written; the method checks what it needs of it when it trains.
+            crate::envs::env_config(&self.env)?;
+            return Ok(());
         }
         self.train.validate()?;
         if self.train.select_every > 0 && self.train.select_seed == self.eval.seed {
@@ -707,6 +774,50 @@ impl ExperimentConfig {
         td3::Agent::check_dims(&agent, spec.obs_dim, spec.act_dim)?;
         Ok(())
     }
+}
+
+/// Checks the `[method]` table before it is deserialised: no refused key
+/// ([`crate::method::REFUSED_KEYS`]); with a method other than TD3, no `[agent]` or
+/// `[train]` of the file's own (`own_td3_table`) and none from a base preset (dropped).
+fn check_method_table(
+    origin: &str,
+    table: &mut toml::Table,
+    own_td3_table: Option<&str>,
+) -> Result<()> {
+    let Some(toml::Value::Table(method)) = table.get("method") else {
+        return Ok(());
+    };
+    crate::method::check_refused_keys(method)?;
+    let kind = method.get("kind").and_then(toml::Value::as_str);
+    if let Some(k @ ("dqn" | "dql" | "reinforce" | "pg")) = kind {
+        return Err(ExperimentError::invalid(
+            "method.kind",
+            format!(
+                "`{k}`: the deep-RL baselines read the full state, not the observations, and \
+                 run as `qrl baseline {}`",
+                if k == "dqn" || k == "dql" {
+                    "dql"
+                } else {
+                    "pg"
+                }
+            ),
+        ));
+    }
+    if kind.is_none_or(|k| k == "td3") {
+        return Ok(());
+    }
+    if let Some(t) = own_td3_table {
+        return Err(ExperimentError::Config {
+            origin: origin.to_owned(),
+            message: format!(
+                "`[{t}]` holds TD3's settings, which method `{}` does not read: put its settings under [method]",
+                kind.unwrap_or_default()
+            ),
+        });
+    }
+    table.remove("agent");
+    table.remove("train");
+    Ok(())
 }
 
 /// Merges `over` into `base`: tables key by key, any other value replacing the base's. A

@@ -78,13 +78,39 @@ pub fn evaluate<P: rl_core::Policy>(
     seed: u64,
     batch: usize,
 ) -> Result<EvalReport> {
+    let outcomes = evaluate_outcomes(policy, config, device, n, seed, batch)?;
+    let p = config.params();
+    Ok(EvalReport::new(
+        rl_core::EvalStats::from_outcomes(&outcomes),
+        Strength {
+            delta: p.delta,
+            delta_low: p.delta_low,
+            // qenv accepts a power other than 1 only with a spread.
+            delta_power: Some(p.delta_power).filter(|&k| k != 1.0),
+        },
+    ))
+}
+
+/// The episodes of [`evaluate`], one outcome each in episode order (for paired
+/// comparisons episode by episode, [`crate::compare`]).
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn evaluate_outcomes<P: rl_core::Policy>(
+    policy: &mut P,
+    config: &qenv::EnvConfig,
+    device: &crate::config::DeviceSection,
+    n: usize,
+    seed: u64,
+    batch: usize,
+) -> Result<Vec<rl_core::EpisodeOutcome>> {
     if n == 0 {
         return Err(crate::ExperimentError::invalid(
             "eval.trajectories",
             "must be > 0",
         ));
     }
-    let outcomes = match device.command {
+    Ok(match device.command {
         None => rl_core::run_episodes(
             policy,
             || qenv::ControlEnv::new(config.clone()),
@@ -120,17 +146,7 @@ pub fn evaluate<P: rl_core::Policy>(
                 k,
             )?
         }
-    };
-    let p = config.params();
-    Ok(EvalReport::new(
-        rl_core::EvalStats::from_outcomes(&outcomes),
-        Strength {
-            delta: p.delta,
-            delta_low: p.delta_low,
-            // qenv accepts a power other than 1 only with a spread.
-            delta_power: Some(p.delta_power).filter(|&k| k != 1.0),
-        },
-    ))
+    })
 }
 
 impl EvalReport {

@@ -146,7 +146,25 @@ pub fn run(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<Feedback
     crate::threads::on_pool(opts.threads, || train_and_evaluate(config, opts))
 }
 
-fn train_and_evaluate(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<FeedbackReport> {
+/// A trained feedback law with what it read and what training cost.
+#[derive(Clone, Debug)]
+pub struct TrainedLaw {
+    /// The observables the law reads, as the environment measures them.
+    pub observables: Vec<String>,
+    /// The settings it trained with (`delta` and `shots` from `[env]`).
+    pub params: qcontrol::FeedbackGrapeParams,
+    /// The training's result (law and validation curve).
+    pub result: qcontrol::FeedbackGrapeResult,
+    /// Training wall time in seconds.
+    pub train_wall_s: f64,
+}
+
+/// Trains the law on `config`'s problem (on the current thread pool), without evaluating
+/// it: the checks of [`run`], then [`qcontrol::feedback_grape`].
+///
+/// # Errors
+/// As [`run`], but for the evaluation's.
+pub fn train_law(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<TrainedLaw> {
     let env_cfg = crate::envs::env_config(&config.env)?;
     let ep = env_cfg.params();
     if !ep.action_offset.is_empty() {
@@ -196,15 +214,30 @@ fn train_and_evaluate(config: &ExperimentConfig, opts: &FeedbackOptions) -> Resu
     };
     let checked = params.clone().check()?;
     let start = Instant::now();
-    let trained = qcontrol::feedback_grape(&problem, &observables, &opts.schedule, &checked)?;
-    let train_wall_s = start.elapsed().as_secs_f64();
+    let result = qcontrol::feedback_grape(&problem, &observables, &opts.schedule, &checked)?;
+    Ok(TrainedLaw {
+        observables: labels,
+        params,
+        result,
+        train_wall_s: start.elapsed().as_secs_f64(),
+    })
+}
 
+fn train_and_evaluate(config: &ExperimentConfig, opts: &FeedbackOptions) -> Result<FeedbackReport> {
+    let TrainedLaw {
+        observables: labels,
+        params,
+        result: trained,
+        train_wall_s,
+    } = train_law(config, opts)?;
+    let env_cfg = crate::envs::env_config(&config.env)?;
+    let problem = crate::baselines::control_problem(&config.env)?;
     let e = &config.eval;
     let mut law = FeedbackPolicy::new(trained.law.clone());
     let summary = crate::run::evaluate_with_baselines(&mut law, &env_cfg, config)?;
     let mut alone = FeedbackPolicy::new(qcontrol::LinearFeedback::open_loop(
         &opts.schedule,
-        observables.len(),
+        labels.len(),
         problem.bounds(),
     )?);
     let schedule = eval::evaluate(

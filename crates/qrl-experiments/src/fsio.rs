@@ -206,6 +206,14 @@ impl RunPaths {
     pub fn selection_json(&self) -> PathBuf {
         self.root.join("selection.json")
     }
+    /// A one-shot method's policy (`policy.json`: a sequence or a feedback law).
+    pub fn policy_json(&self) -> PathBuf {
+        self.root.join("policy.json")
+    }
+    /// A one-shot method's training record (`train.json`).
+    pub fn train_json(&self) -> PathBuf {
+        self.root.join("train.json")
+    }
     /// The evaluation report (`eval.json`).
     pub fn eval_json(&self) -> PathBuf {
         self.root.join("eval.json")

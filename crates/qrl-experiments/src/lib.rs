@@ -39,6 +39,7 @@
 //! ```
 
 pub mod baselines;
+pub mod compare;
 pub mod config;
 pub mod custom;
 pub mod deep;
@@ -50,6 +51,7 @@ pub mod feedback;
 pub mod fsio;
 pub mod legacy;
 pub mod linear_pg;
+pub mod method;
 pub mod observers;
 pub mod plot;
 pub mod presets;

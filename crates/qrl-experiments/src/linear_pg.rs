@@ -72,6 +72,26 @@ pub struct LinearPgReport {
     pub policy: linear_pg::LinearPolicy,
 }
 
+/// Trains the law on the environment `env_cfg` describes (on the current thread pool),
+/// returning it with the training's wall time in seconds.
+///
+/// # Errors
+/// The settings' and the environment's errors.
+pub fn train_law(
+    env_cfg: &qenv::EnvConfig,
+    params: &linear_pg::LinearPgParams,
+    progress: impl FnMut(&linear_pg::ValidationPoint),
+) -> Result<(linear_pg::LinearPgResult, f64)> {
+    let checked = params.clone().check()?;
+    let start = Instant::now();
+    let trained = linear_pg::train(
+        || qenv::ControlEnv::new(env_cfg.clone()),
+        &checked,
+        progress,
+    )?;
+    Ok((trained, start.elapsed().as_secs_f64()))
+}
+
 /// Trains the law on `config`'s environment and evaluates it (see the module docs), on a
 /// thread pool of its own (`opts.threads`); `progress` sees each validation.
 ///
@@ -117,14 +137,7 @@ fn train_and_evaluate(
     let config = &config;
     let env_cfg = crate::envs::env_config(&config.env)?;
     let ep = env_cfg.params();
-    let checked = opts.params.clone().check()?;
-    let start = Instant::now();
-    let trained = linear_pg::train(
-        || qenv::ControlEnv::new(env_cfg.clone()),
-        &checked,
-        progress,
-    )?;
-    let train_wall_s = start.elapsed().as_secs_f64();
+    let (trained, train_wall_s) = train_law(&env_cfg, &opts.params, progress)?;
     let mut law = trained.policy.clone();
     let summary = crate::run::evaluate_with_baselines(&mut law, &env_cfg, config)?;
     Ok(LinearPgReport {

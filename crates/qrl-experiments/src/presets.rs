@@ -159,10 +159,7 @@ pub fn table(name: &str) -> Result<toml::Table> {
 
 /// Resolves a preset by name and applies further `key=value` overrides.
 pub fn load(name: &str, overrides: &[String]) -> Result<ExperimentConfig> {
-    let (info, text) = find(name)?;
-    let mut all = info.overrides.clone();
-    all.extend_from_slice(overrides);
-    ExperimentConfig::from_toml_str(&format!("preset `{name}`"), text, &all)
+    ExperimentConfig::from_preset_table(&format!("preset `{name}`"), table(name)?, overrides)
 }
 
 /// [`load`] with overrides written as string literals, for tests across the crate.

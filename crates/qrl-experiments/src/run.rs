@@ -111,6 +111,10 @@ pub struct TrainOutcome {
     pub eval: Option<EvalSummary>,
     /// Files written for the figures.
     pub plots: Vec<PathBuf>,
+    /// What the method spent and read ([`crate::method::Budget`]); absent in summaries
+    /// written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<crate::method::Budget>,
 }
 
 /// Where a run's time went, in seconds ([`TrainOutcome::time`]).
@@ -185,8 +189,13 @@ pub fn build_agent(config: &ExperimentConfig, spec: &qenv::EnvSpec) -> Result<td
     Ok(td3::Agent::new(checked, spec.obs_dim, bounds)?)
 }
 
-/// Trains (or resumes) the run described by `config` in `opts.run_dir`.
+/// Trains (or resumes) the run described by `config` in `opts.run_dir`, with the method
+/// of its `[method]` table: TD3 through the loop below, any other kind in one shot
+/// ([`crate::method::train_one_shot`]).
 pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutcome> {
+    if !config.method.is_td3() {
+        return crate::method::train_one_shot(config, opts);
+    }
     let paths = RunPaths::new(&opts.run_dir);
     // Everything that can be refused is refused before a file is touched.
     config.validate()?;
@@ -374,6 +383,12 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         }
     }
     let state = trainer.state();
+    let budget = td3_budget(
+        config,
+        state,
+        trainer.env().circuits_total(),
+        selector.as_ref(),
+    );
     let loop_time = state.time;
     time.updates_s = loop_time.update_s;
     time.acting_s = loop_time.act_s;
@@ -393,12 +408,38 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         selection: selector.map(|s| s.record),
         eval: eval_summary,
         plots,
+        budget: Some(budget),
     };
     fsio::write_atomic(
         &paths.summary_json(),
         serde_json::to_string_pretty(&outcome)?.as_bytes(),
     )?;
     Ok(outcome)
+}
+
+/// What a TD3 run spent: its trajectories, the selection's validation episodes and their
+/// shots, and whether the selection read the privileged metric.
+fn td3_budget(
+    config: &ExperimentConfig,
+    state: &TrainState,
+    circuits: u64,
+    selector: Option<&Selector>,
+) -> crate::method::Budget {
+    let rounds = selector.map_or(&[][..], |s| s.record.rounds.as_slice());
+    crate::method::Budget {
+        method: config.method.kind().to_owned(),
+        training_episodes: state.trajectories_done as u64,
+        validation_episodes: (rounds.len() * config.train.select_trajectories) as u64,
+        shots: state.shots + rounds.iter().map(|r| r.shots).sum::<u64>(),
+        circuits,
+        model_evaluations: 0,
+        wall_s: state.wall_s,
+        access: crate::method::Access {
+            privileged_selection: selector.is_some()
+                && config.train.select_by == crate::config::SelectBy::Metric,
+            ..crate::method::Access::default()
+        },
+    }
 }
 
 /// Scores the trainer's current policy for the selection and writes `selection.json`.
@@ -596,8 +637,8 @@ pub fn evaluate_run(
         config.set_test_strength(d)?;
     }
     let env_cfg = envs::env_config(&config.env)?;
-    let mut policy = load_policy(&paths.policy())?;
-    evaluate_with_baselines(&mut policy, &env_cfg, &config)
+    let mut policy = crate::method::LoadedPolicy::load(&paths.root, env_cfg.spec().obs_dim)?;
+    policy.evaluate_with_baselines(&env_cfg, &config)
 }
 
 /// The name of the headline metric of the run in `run_dir` (`fidelity`, `approximation

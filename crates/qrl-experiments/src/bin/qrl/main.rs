@@ -21,6 +21,8 @@ macro_rules! out {
     ($($arg:tt)*) => { observers::print_stdout(&format!($($arg)*)) };
 }
 
+mod compare_cmd;
+
 /// Robust quantum control by reinforcement learning from partial observations.
 ///
 /// Every experiment of the paper (arXiv 2206.14420) is a preset: `qrl presets` lists them.
@@ -34,7 +36,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train an agent; writes a run directory (config, logs, checkpoints, plots, evaluation).
+    /// Train the configuration's method (`[method] kind`: td3 by default, linear-pg,
+    /// feedback-grape, grape, robust-grape); writes a run directory (config, policy,
+    /// evaluation, summary with the budget; TD3 adds logs, checkpoints and plots).
     Train(TrainArgs),
     /// Evaluate a trained run's policy (optionally at other perturbation strengths).
     Eval(EvalArgs),
@@ -46,6 +50,10 @@ enum Command {
     /// can beat), or the
     /// deep-RL dql or pg (full-state observations, discrete durations).
     Baseline(BaselineArgs),
+    /// Score methods on the same test perturbations: built-in references (doing nothing,
+    /// random, GRAPE, robust GRAPE, ...) and trained run directories, with the paired
+    /// difference to the best model-based open loop and each method's budget.
+    Compare(compare_cmd::CompareArgs),
     /// Merge run directories into one table (Markdown on stdout, optional CSV).
     Report(ReportArgs),
     /// Check a run's critics against the known model on one replayed episode: their values
@@ -479,26 +487,41 @@ fn print_outcome(outcome: &run::TrainOutcome, json: bool) -> Result<(), Experime
     } else {
         String::new()
     };
-    outln!(
-        "run {}: {} trajectories, {} updates{cost}, {:.0} s{}",
-        outcome.run_dir.display(),
-        outcome.trajectories,
-        outcome.updates,
-        outcome.wall_s,
-        if outcome.finished {
-            ""
-        } else {
-            " (stopped early; continue with --resume)"
-        }
-    );
-    outln!("time: {}", outcome.time);
+    let one_shot = outcome.budget.as_ref().filter(|b| b.method != "td3");
+    if let Some(b) = one_shot {
+        outln!(
+            "run {}: {} in one shot, {} training and {} validation episodes, {} model evaluations{cost}, {:.1} s",
+            outcome.run_dir.display(),
+            b.method,
+            b.training_episodes,
+            b.validation_episodes,
+            b.model_evaluations,
+            b.wall_s,
+        );
+        outln!("read: {}", b.access.describe());
+    } else {
+        outln!(
+            "run {}: {} trajectories, {} updates{cost}, {:.0} s{}",
+            outcome.run_dir.display(),
+            outcome.trajectories,
+            outcome.updates,
+            outcome.wall_s,
+            if outcome.finished {
+                ""
+            } else {
+                " (stopped early; continue with --resume)"
+            }
+        );
+        outln!("time: {}", outcome.time);
+    }
     if let Some(sel) = &outcome.selection {
         outln!("policy: {sel}");
     }
     if let Some(e) = &outcome.eval {
         outln!(
-            "evaluation over {} trajectories: agent {:.4} ± {:.4} | do nothing {:.4} | random {:.4}",
+            "evaluation over {} trajectories: {} {:.4} ± {:.4} | do nothing {:.4} | random {:.4}",
             e.agent.n,
+            one_shot.map_or("agent", |b| b.method.as_str()),
             e.agent.mean,
             e.agent.std,
             e.do_nothing.mean,
@@ -836,6 +859,7 @@ fn main() -> ExitCode {
             );
             Ok(())
         }),
+        Command::Compare(a) => compare_cmd::compare(a),
         Command::Upgrade(a) => a.dirs.iter().try_for_each(|dir| {
             let done = qrl_experiments::legacy::upgrade(dir)?;
             if done.written.is_empty() {
