@@ -21,6 +21,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
@@ -102,6 +103,30 @@ pub struct Row {
     pub run_dir: Option<PathBuf>,
 }
 
+/// Runs of one method over training seeds: run directories whose names differ only in a
+/// trailing `-sN` (`fast-s4`, `fast-s5`, ...), aggregated as rliable does (Agarwal et al.,
+/// NeurIPS 2021): the interquartile mean of the runs' means with a percentile bootstrap
+/// interval over runs (one task, so the stratified bootstrap resamples the runs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Group {
+    /// The shared name (`fast`).
+    pub label: String,
+    /// The runs' labels, in table order.
+    pub runs: Vec<String>,
+    /// Each run's mean metric.
+    pub run_means: Vec<f64>,
+    /// Interquartile mean of `run_means` (`scipy.stats.trim_mean(x, 0.25)`).
+    pub iqm: f64,
+    /// 95 % percentile-bootstrap interval of the IQM (10 000 resamples of the runs).
+    pub iqm_ci: [f64; 2],
+    /// Mean over runs of each run's paired difference to the reference.
+    pub paired_mean: f64,
+    /// Its 95 % percentile-bootstrap interval over runs.
+    pub paired_ci: [f64; 2],
+    /// `win`, `loss` or `level`: whether `paired_ci` excludes zero.
+    pub verdict: String,
+}
+
 /// The scoreboard (`qrl compare --json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CompareReport {
@@ -119,6 +144,12 @@ pub struct CompareReport {
     pub reference: String,
     /// Every row, in the order asked for.
     pub rows: Vec<Row>,
+    /// Runs of one method over several training seeds, aggregated.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<Group>,
+    /// Each row's per-episode metrics, in episode order (not written to the record).
+    #[serde(skip)]
+    pub metrics: Vec<Vec<f64>>,
 }
 
 /// Scores every entry of `opts` on `problem` (see the module docs).
@@ -183,6 +214,7 @@ pub fn compare(problem: &ExperimentConfig, opts: &CompareOptions) -> Result<Comp
     }
     let reference = reference_index(&scored);
     let reference_metrics = scored[reference].1.clone();
+    let all_metrics: Vec<Vec<f64>> = scored.iter().map(|(_, m)| m.clone()).collect();
     let rows = scored
         .into_iter()
         .enumerate()
@@ -211,8 +243,99 @@ pub fn compare(problem: &ExperimentConfig, opts: &CompareOptions) -> Result<Comp
         test_seed: opts.test_seed,
         trajectories: opts.trajectories,
         reference: rows[reference].label.clone(),
+        groups: groups(&rows, opts.test_seed),
         rows,
+        metrics: all_metrics,
     })
+}
+
+/// The name of a run without its trailing `-sN`, when it has one.
+fn seed_stem(label: &str) -> Option<&str> {
+    let (stem, seed) = label.rsplit_once("-s")?;
+    (!stem.is_empty() && !seed.is_empty() && seed.bytes().all(|b| b.is_ascii_digit()))
+        .then_some(stem)
+}
+
+/// The groups of at least two runs sharing a [`seed_stem`].
+fn groups(rows: &[Row], seed: u64) -> Vec<Group> {
+    let mut stems: Vec<&str> = Vec::new();
+    for r in rows.iter().filter(|r| r.run_dir.is_some()) {
+        if let Some(stem) = seed_stem(&r.label)
+            && !stems.contains(&stem)
+        {
+            stems.push(stem);
+        }
+    }
+    stems
+        .into_iter()
+        .filter_map(|stem| {
+            let members: Vec<&Row> = rows
+                .iter()
+                .filter(|r| r.run_dir.is_some() && seed_stem(&r.label) == Some(stem))
+                .collect();
+            if members.len() < 2 {
+                return None;
+            }
+            let means: Vec<f64> = members.iter().map(|r| r.mean).collect();
+            let diffs: Vec<f64> = members
+                .iter()
+                .map(|r| r.paired.as_ref().map_or(0.0, |p| p.mean))
+                .collect();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xB007);
+            let iqm_ci = bootstrap(&means, trim_mean, &mut rng);
+            let paired_ci = bootstrap(&diffs, |x| x.iter().sum::<f64>() / x.len() as f64, &mut rng);
+            Some(Group {
+                label: stem.to_owned(),
+                runs: members.iter().map(|r| r.label.clone()).collect(),
+                iqm: trim_mean(&means),
+                iqm_ci,
+                paired_mean: diffs.iter().sum::<f64>() / diffs.len() as f64,
+                verdict: verdict(paired_ci[0] > 0.0, paired_ci[1] < 0.0),
+                paired_ci,
+                run_means: means,
+            })
+        })
+        .collect()
+}
+
+/// `scipy.stats.trim_mean(x, 0.25)`: the mean after cutting `floor(n / 4)` values from
+/// each end of the sorted sample.
+fn trim_mean(x: &[f64]) -> f64 {
+    let mut s = x.to_vec();
+    s.sort_by(f64::total_cmp);
+    let cut = s.len() / 4;
+    let kept = &s[cut..s.len() - cut];
+    kept.iter().sum::<f64>() / kept.len() as f64
+}
+
+/// The 95 % percentile interval of `stat` over 10 000 resamples of `x` with replacement.
+fn bootstrap(
+    x: &[f64],
+    stat: impl Fn(&[f64]) -> f64,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> [f64; 2] {
+    use rand::Rng;
+    let reps = 10_000;
+    let mut resample = vec![0.0; x.len()];
+    let mut stats: Vec<f64> = (0..reps)
+        .map(|_| {
+            for v in resample.iter_mut() {
+                *v = x[rng.random_range(0..x.len())];
+            }
+            stat(&resample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    [quantile(&stats, 0.025), quantile(&stats, 0.975)]
+}
+
+fn verdict(win: bool, loss: bool) -> String {
+    match (win, loss) {
+        (true, _) => "win",
+        (_, true) => "loss",
+        _ => "level",
+    }
+    .to_owned()
 }
 
 impl Entry {
@@ -406,21 +529,63 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 fn paired(m: &[f64], reference: &[f64]) -> Paired {
     let d: Vec<f64> = m.iter().zip(reference).map(|(a, b)| a - b).collect();
     let (mean, se, ..) = summary(&d);
-    let verdict = if mean - 1.96 * se > 0.0 {
-        "win"
-    } else if mean + 1.96 * se < 0.0 {
-        "loss"
-    } else {
-        "level"
-    };
     Paired {
         mean,
         se,
-        verdict: verdict.to_owned(),
+        verdict: verdict(mean - 1.96 * se > 0.0, mean + 1.96 * se < 0.0),
     }
 }
 
 impl CompareReport {
+    /// Writes the performance profile as `<stem>.png` and `<stem>.svg` (none without the
+    /// `plots` feature): per method, the fraction of test episodes whose metric exceeds
+    /// `tau`, against the nines of `tau`, `-log10(1 - tau)` (0.99 is 2, 0.999 is 3), so
+    /// the methods near 1 are told apart.
+    ///
+    /// # Errors
+    /// [`ExperimentError::Io`] when a file cannot be written.
+    pub fn plot_profile(&self, stem: &Path) -> Result<Vec<PathBuf>> {
+        use crate::plot::{Labels, Point, Series};
+        let nines = |m: f64| -(1.0 - m).max(1e-12).log10();
+        let series: Vec<Series> = self
+            .rows
+            .iter()
+            .zip(&self.metrics)
+            .filter(|(_, m)| !m.is_empty())
+            .map(|(r, m)| {
+                let mut s = m.clone();
+                s.sort_by(f64::total_cmp);
+                let n = s.len();
+                // About 400 points per curve: every k-th order statistic.
+                let step = (n / 400).max(1);
+                let points = (0..n)
+                    .step_by(step)
+                    .chain(std::iter::once(n - 1))
+                    .map(|k| Point {
+                        x: nines(s[k]),
+                        y: (n - 1 - k) as f64 / n as f64,
+                    })
+                    .collect();
+                Series {
+                    label: r.label.clone(),
+                    points,
+                }
+            })
+            .collect();
+        crate::plot::line_plot(
+            stem,
+            &Labels {
+                title: format!(
+                    "{}: {} test episodes at d = {}",
+                    self.problem, self.trajectories, self.strength
+                ),
+                x: format!("nines of {} tau: -log10(1 - tau)", self.metric),
+                y: format!("fraction of episodes with {} > tau", self.metric),
+            },
+            &series,
+        )
+    }
+
     /// The table in Markdown, with a line that says what was compared.
     pub fn markdown(&self) -> String {
         let mut out = format!(
@@ -464,6 +629,23 @@ impl CompareReport {
                 b.map_or_else(|| "-".to_owned(), |b| b.access.describe()),
             ));
         }
+        if !self.groups.is_empty() {
+            out.push_str("\n| runs over training seeds | runs | IQM of run means [95 % CI] | paired Δ over runs [95 % CI] | verdict |\n|---|---|---|---|---|\n");
+            for g in &self.groups {
+                out.push_str(&format!(
+                    "| {} | {} | {:.4} [{:.4}, {:.4}] | {} [{}, {}] | {} |\n",
+                    g.label,
+                    g.runs.len(),
+                    g.iqm,
+                    g.iqm_ci[0],
+                    g.iqm_ci[1],
+                    signed(g.paired_mean),
+                    signed(g.paired_ci[0]),
+                    signed(g.paired_ci[1]),
+                    g.verdict
+                ));
+            }
+        }
         for r in self.rows.iter().filter(|r| r.other_problem.is_some()) {
             out.push_str(&format!(
                 "\n† {} was trained on another problem: {}\n",
@@ -475,9 +657,12 @@ impl CompareReport {
     }
 }
 
-/// A standard error with two significant digits when four decimals would show 0.0000.
+/// A standard error with two significant digits when four decimals would show 0.0000
+/// (rounding noise below 1e-12 shown as 0).
 fn small(x: f64) -> String {
-    if x != 0.0 && x.abs() < 5e-5 {
+    if x.abs() < 1e-12 {
+        "0".to_owned()
+    } else if x.abs() < 5e-5 {
         format!("{x:.1e}")
     } else {
         format!("{x:.4}")
@@ -496,6 +681,16 @@ fn signed(x: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_interquartile_mean_is_scipy_s_trim_mean_at_a_quarter() {
+        // scipy.stats.trim_mean([1, 2, 3, 100], 0.25) = 2.5; of 3 values nothing is cut.
+        assert_eq!(trim_mean(&[100.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(trim_mean(&[1.0, 2.0, 6.0]), 3.0);
+        assert_eq!(seed_stem("fast-s12"), Some("fast"));
+        assert_eq!(seed_stem("fast-s"), None);
+        assert_eq!(seed_stem("robust-grape"), None);
+    }
 
     #[test]
     fn quantiles_match_numpy_s_linear_method() {

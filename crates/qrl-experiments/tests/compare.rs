@@ -170,3 +170,30 @@ fn the_cli_compares_the_default_references_and_a_td3_run_on_one_table() {
         assert!(String::from_utf8_lossy(&o.stderr).contains(key));
     }
 }
+
+#[test]
+fn runs_over_training_seeds_are_aggregated_with_their_interquartile_mean() {
+    let dir = tmp("groups");
+    let mut dirs = Vec::new();
+    for seed in [1, 2] {
+        let mut config = problem("[method]\nkind = \"grape\"\nruns = 1\n");
+        config.seed = seed;
+        let d = dir.join(format!("g-s{seed}"));
+        run::train(&config, &quiet(&d)).unwrap();
+        dirs.push(Entry::Run(d));
+    }
+    let mut entries = vec![Entry::parse("robust-grape").unwrap()];
+    entries.extend(dirs);
+    let report = compare::compare(&problem(""), &opts(entries)).unwrap();
+    assert_eq!(report.groups.len(), 1, "{report:?}");
+    let g = &report.groups[0];
+    assert_eq!((g.label.as_str(), g.runs.len()), ("g", 2));
+    let means: Vec<f64> = report.rows[1..].iter().map(|r| r.mean).collect();
+    assert_eq!(g.run_means, means);
+    // Of two runs nothing is trimmed: the IQM is their mean, inside its interval.
+    assert!((g.iqm - (means[0] + means[1]) / 2.0).abs() < 1e-15);
+    assert!(g.iqm_ci[0] <= g.iqm && g.iqm <= g.iqm_ci[1]);
+    // Nominal GRAPE at d = 0.1 is far below robust GRAPE on every run: a loss.
+    assert_eq!(g.verdict, "loss");
+    assert!(report.markdown().contains("runs over training seeds"));
+}

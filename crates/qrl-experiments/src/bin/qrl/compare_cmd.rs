@@ -34,9 +34,21 @@ pub(crate) struct CompareArgs {
     /// Also write the report (JSON) to this file.
     #[arg(long)]
     output: Option<PathBuf>,
+    /// Print the table of a saved report (`--output`) instead of comparing anything.
+    #[arg(long, value_name = "RECORD", conflicts_with_all = ["methods", "runs", "plot", "output"])]
+    from: Option<PathBuf>,
+    /// Also draw the performance profile (the fraction of test episodes above each
+    /// metric value, one curve per method) as `STEM.png` and `STEM.svg`.
+    #[arg(long, value_name = "STEM")]
+    plot: Option<PathBuf>,
 }
 
 pub(crate) fn compare(args: CompareArgs) -> Result<(), ExperimentError> {
+    if let Some(record) = &args.from {
+        let report: compare::CompareReport = serde_json::from_slice(&fsio::read(record)?)?;
+        qrl_experiments::observers::print_stdout(&report.markdown());
+        return Ok(());
+    }
     let problem = if args.config.preset.is_some() || args.config.config.is_some() {
         load_config(&args.config)?
     } else {
@@ -70,6 +82,11 @@ pub(crate) fn compare(args: CompareArgs) -> Result<(), ExperimentError> {
     let json = serde_json::to_string_pretty(&report)?;
     if let Some(out) = &args.output {
         fsio::write_atomic(out, json.as_bytes())?;
+    }
+    if let Some(stem) = &args.plot {
+        for f in report.plot_profile(stem)? {
+            eprintln!("plot: {}", f.display());
+        }
     }
     if args.json {
         qrl_experiments::observers::print_stdout(&format!("{json}\n"));
