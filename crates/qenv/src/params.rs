@@ -850,6 +850,21 @@ impl EnvConfig {
         !self.mismatch.is_none()
     }
 
+    /// The controls as the mismatch's fixed values make them, `a_k H_k + sum_q delta_q Z_q
+    /// + zz sum_q Z_q Z_{q+1}` (spreads and drift left out, no perturbation): what a
+    /// perfect calibration of the fixed mismatch would put into the model.
+    ///
+    /// **Privileged.** The truth an experiment can only estimate; for calibrated-model
+    /// references and analysis.
+    ///
+    /// # Errors
+    /// [`crate::QenvError`] when a scaled or summed Hamiltonian cannot be formed.
+    pub fn mismatched_controls(&self) -> Result<Vec<Hamiltonian>> {
+        self.mismatch
+            .nominal()
+            .apply(&self.controls, |_, h| Ok(h.clone()))
+    }
+
     /// The hidden perturbation the in-process simulator runs episode seed `seed` at: the
     /// strength `d` and one matrix `H~_k` per control (`H_k + d H~_k`). `None` at `d = 0`
     /// (nothing to perturb). A fixed perturbation gives its matrices for every seed; a fresh

@@ -180,6 +180,24 @@ pub fn control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem>
     Ok(problem.with_decoherence(env.decoherence().cloned())?)
 }
 
+/// [`control_problem`] with the controls as `env.mismatch`'s fixed values make them
+/// (`qenv::EnvConfig::mismatched_controls`): the model after a perfect calibration of the
+/// mismatch (its spreads and drift left out). Privileged: it reads the mismatch.
+pub fn calibrated_control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem> {
+    let stated = closed_control_problem(section)?;
+    let env = crate::envs::env_config(section)?;
+    Ok(qcontrol::ControlProblemParams {
+        controls: env.mismatched_controls()?,
+        initial: stated.initial().clone(),
+        objective: stated.objective().clone(),
+        steps: stated.steps(),
+        bounds: stated.bounds(),
+        decoherence: None,
+    }
+    .check()?
+    .with_decoherence(env.decoherence().cloned())?)
+}
+
 fn closed_control_problem(section: &EnvSection) -> Result<qcontrol::ControlProblem> {
     if section.random_states {
         return Err(ExperimentError::invalid(

@@ -366,3 +366,35 @@ fn linear_pg_refuses_a_device_for_training() {
     assert!(e.contains("device.command"), "{e}");
     assert!(!dir.join("config.toml").exists());
 }
+
+#[test]
+fn a_calibrated_design_knows_the_mismatch_and_says_so() {
+    // At d = 0 with a fixed detuning, GRAPE on the calibrated model reaches through the
+    // mismatched environment the figure it optimised; on the stated model it loses what
+    // the detuning costs.
+    let env = "preset = \"single_qubit\"\ndelta = 0.0\n[env.mismatch]\ndetuning = [0.3]";
+    let dir = tmp("calibrated");
+    let mut outs = Vec::new();
+    for model in ["stated", "calibrated"] {
+        let method = format!("kind = \"grape\"\nruns = 3\nmodel = \"{model}\"");
+        let d = dir.join(model);
+        let out = run::train(&parse(&problem(env, &method, 2)), &quiet(&d)).unwrap();
+        let record = json(&d.join("train.json"));
+        let best = record["best_run"].as_u64().unwrap() as usize;
+        let value = record["train_values"][best].as_f64().unwrap();
+        outs.push((out, value));
+    }
+    let (stated, stated_value) = &outs[0];
+    let (calibrated, calibrated_value) = &outs[1];
+    let mean = |o: &run::TrainOutcome| o.eval.as_ref().unwrap().agent.mean;
+    assert!((mean(calibrated) - calibrated_value).abs() < 1e-9);
+    assert!(*calibrated_value > 0.999 && *stated_value > 0.999);
+    assert!(
+        mean(stated) < mean(calibrated) - 0.01,
+        "{} {}",
+        mean(stated),
+        mean(calibrated)
+    );
+    assert!(calibrated.budget.as_ref().unwrap().access.mismatch);
+    assert!(!stated.budget.as_ref().unwrap().access.mismatch);
+}

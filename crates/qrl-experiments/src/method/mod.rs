@@ -93,8 +93,15 @@ impl MethodSection {
                 replayed_draws: p.common_draws,
                 ..Access::default()
             },
-            Self::FeedbackGrape(_) | Self::Grape(_) | Self::RobustGrape(_) => Access {
+            Self::FeedbackGrape(f) => Access {
                 model: true,
+                mismatch: f.schedule.is_none() && f.robust_grape.model == DesignModel::Calibrated,
+                ..Access::default()
+            },
+            Self::Grape(GrapeMethod { model, .. })
+            | Self::RobustGrape(RobustGrapeMethod { model, .. }) => Access {
+                model: true,
+                mismatch: *model == DesignModel::Calibrated,
                 ..Access::default()
             },
         }
@@ -184,7 +191,9 @@ pub struct FeedbackGrapeMethod {
     pub validate_every: usize,
     /// Train on exact expectations even when `env.shots` is set.
     pub exact_training: bool,
-    /// The robust GRAPE that makes the sequence when `schedule` is absent.
+    /// The robust GRAPE that makes the sequence when `schedule` is absent (with `model =
+    /// "calibrated"` the sequence is designed on the true mismatch; the law itself always
+    /// trains on the stated model).
     pub robust_grape: RobustGrapeMethod,
 }
 
@@ -220,6 +229,19 @@ impl FeedbackGrapeMethod {
     }
 }
 
+/// The model an open-loop method designs on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DesignModel {
+    /// The problem's stated model (the default): what a lab knows before calibrating.
+    #[default]
+    Stated,
+    /// The stated model with `env.mismatch`'s fixed values put in (spreads and drift left
+    /// out): a perfect calibration, the ceiling of the calibrate-then-optimise route.
+    /// Privileged: it reads the mismatch.
+    Calibrated,
+}
+
 /// GRAPE's settings (`kind = "grape"`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -229,6 +251,13 @@ pub struct GrapeMethod {
     pub runs: usize,
     /// L-BFGS iterations per restart (default 1 000).
     pub max_iters: u64,
+    /// The model it designs on (default `"stated"`).
+    #[serde(skip_serializing_if = "is_stated")]
+    pub model: DesignModel,
+}
+
+fn is_stated(m: &DesignModel) -> bool {
+    *m == DesignModel::Stated
 }
 
 impl Default for GrapeMethod {
@@ -236,6 +265,7 @@ impl Default for GrapeMethod {
         Self {
             runs: 20,
             max_iters: qcontrol::GrapeParams::default().max_iters,
+            model: DesignModel::Stated,
         }
     }
 }
@@ -251,6 +281,9 @@ pub struct RobustGrapeMethod {
     pub members: usize,
     /// L-BFGS iterations per restart (default 1 000).
     pub max_iters: u64,
+    /// The model it designs on (default `"stated"`).
+    #[serde(skip_serializing_if = "is_stated")]
+    pub model: DesignModel,
 }
 
 impl Default for RobustGrapeMethod {
@@ -259,6 +292,7 @@ impl Default for RobustGrapeMethod {
             runs: 20,
             members: 24,
             max_iters: qcontrol::GrapeParams::default().max_iters,
+            model: DesignModel::Stated,
         }
     }
 }
@@ -287,6 +321,9 @@ pub struct Access {
     pub replayed_draws: bool,
     /// Chose its policy by the privileged metric (the fidelity or approximation ratio).
     pub privileged_selection: bool,
+    /// Designed on the true mismatch (a perfect calibration, `model = "calibrated"`).
+    #[serde(default)]
+    pub mismatch: bool,
 }
 
 impl Access {
@@ -301,6 +338,9 @@ impl Access {
         }
         if self.privileged_selection {
             parts.push("selection by the privileged metric");
+        }
+        if self.mismatch {
+            parts.push("the true mismatch");
         }
         if parts.is_empty() {
             "observations and rewards only".to_owned()

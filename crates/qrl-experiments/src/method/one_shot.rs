@@ -143,12 +143,13 @@ pub(crate) fn train_method(
     match method {
         MethodSection::Td3 {} => unreachable!("refused by train_one_shot"),
         MethodSection::Grape(g) => {
-            let r = super::optimise_open_loop(config, g.runs, None, g.max_iters)?;
+            let r = super::optimise_open_loop(config, g.runs, None, g.max_iters, g.model)?;
             budget.model_evaluations = r.model_evaluations;
             Ok(open_loop(r, budget))
         }
         MethodSection::RobustGrape(g) => {
-            let r = super::optimise_open_loop(config, g.runs, Some(g.members), g.max_iters)?;
+            let r =
+                super::optimise_open_loop(config, g.runs, Some(g.members), g.max_iters, g.model)?;
             budget.model_evaluations = r.model_evaluations;
             Ok(open_loop(r, budget))
         }
@@ -196,7 +197,8 @@ fn feedback(
         Some(Schedule::File(path)) => (schedule_from_file(path)?, None),
         None => {
             let g = &f.robust_grape;
-            let r = super::optimise_open_loop(config, g.runs, Some(g.members), g.max_iters)?;
+            let r =
+                super::optimise_open_loop(config, g.runs, Some(g.members), g.max_iters, g.model)?;
             budget.model_evaluations += r.model_evaluations;
             (r.controls.clone(), Some(r))
         }
@@ -210,7 +212,7 @@ fn feedback(
         threads: None,
     };
     let trained = crate::feedback::train_law(config, &opts)?;
-    budget.model_evaluations += (f.iterations * f.batch) as u64;
+    budget.model_evaluations += (f.iterations as u64).saturating_mul(f.batch as u64);
     budget.validation_episodes = (trained.result.curve.len() * f.validation) as u64;
     Ok((
         PolicyRecord::FeedbackGrape {

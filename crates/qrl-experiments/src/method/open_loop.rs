@@ -46,7 +46,8 @@ pub(super) fn check_runs(runs: usize, max_iters: u64) -> Result<()> {
 /// Optimises an open-loop sequence for `config`'s problem: `runs` restarts of GRAPE
 /// (`members = None`, the nominal model) or of robust GRAPE on `members` perturbations at
 /// `env.delta`, the seeds derived from the run seed; the restart with the best optimised
-/// figure of merit is kept. No evaluation draw is seen.
+/// figure of merit is kept. No evaluation draw is seen. `model` picks the stated model or
+/// the calibrated one ([`super::DesignModel`]).
 ///
 /// # Errors
 /// [`ExperimentError::InvalidValue`] naming `env.action_offset`, `env.action_scale` or
@@ -57,6 +58,7 @@ pub fn optimise_open_loop(
     runs: usize,
     members: Option<usize>,
     max_iters: u64,
+    model: super::DesignModel,
 ) -> Result<OpenLoopRecord> {
     let env = &config.env;
     if env.action_offset.is_some() || env.tqa_offset_dt.is_some() {
@@ -78,7 +80,10 @@ pub fn optimise_open_loop(
         ));
     }
     check_runs(runs, max_iters)?;
-    let problem = crate::baselines::control_problem(env)?;
+    let problem = match model {
+        super::DesignModel::Stated => crate::baselines::control_problem(env)?,
+        super::DesignModel::Calibrated => crate::baselines::calibrated_control_problem(env)?,
+    };
     let grape = qcontrol::GrapeParams {
         max_iters,
         ..qcontrol::GrapeParams::default()
