@@ -281,6 +281,7 @@ def compare(
     runs: Iterable[str | os.PathLike[str]] = (),
     test_seed: int = 20211130,
     trajectories: int = 1000,
+    reference: str | None = None,
     **settings: Any,
 ) -> dict[str, Any]:
     """The paired scoreboard (``qrl compare --json``) on the problem of ``source``
@@ -288,8 +289,9 @@ def compare(
     ``[method]`` table) trained here and every run directory in ``runs``, scored on the
     same ``trajectories`` test episodes from ``test_seed`` (refused when a run used it).
     Each row has the mean with its standard error, median, 5th percentile, worst, the
-    paired difference to the best model-based open loop with its verdict (``win``,
-    ``loss``, ``level`` at 95 %) and the method's budget."""
+    paired difference to the reference (the row labelled ``reference``, else the best
+    model-based open loop) with its verdict (``win``, ``loss``, ``level`` at 95 %) and the
+    method's budget."""
     import json
 
     text, is_file = resolve_source(source)
@@ -301,6 +303,7 @@ def compare(
         [os.fspath(r) for r in runs],
         test_seed,
         trajectories,
+        reference,
     )
     return json.loads(record)
 

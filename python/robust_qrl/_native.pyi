@@ -88,4 +88,5 @@ def compare(
     runs: list[str],
     test_seed: int,
     trajectories: int,
+    reference: str | None,
 ) -> str: ...

@@ -683,7 +683,7 @@ fn train(
 /// `methods` by name (or TOML files with a `[method]` table), then `runs` (run
 /// directories): the report as JSON text.
 #[pyfunction]
-#[pyo3(signature = (source, is_file, overrides, methods, runs, test_seed, trajectories))]
+#[pyo3(signature = (source, is_file, overrides, methods, runs, test_seed, trajectories, reference))]
 #[allow(clippy::too_many_arguments)]
 fn compare(
     py: Python<'_>,
@@ -694,6 +694,7 @@ fn compare(
     runs: Vec<std::path::PathBuf>,
     test_seed: u64,
     trajectories: usize,
+    reference: Option<String>,
 ) -> PyResult<String> {
     use qrl_experiments::compare::{self as cmp, CompareOptions, Entry};
     let config = load_config(source, is_file, &overrides)?;
@@ -707,6 +708,7 @@ fn compare(
         entries,
         test_seed,
         trajectories,
+        reference,
     };
     let report = py.detach(|| cmp::compare(&config, &opts)).map_err(py_err)?;
     serde_json::to_string(&report).map_err(|e| PyValueError::new_err(e.to_string()))

@@ -10,9 +10,9 @@
 //! standard error `s_D / sqrt(N)`. A difference is called a `win` or a `loss` only when
 //! its 95 % interval `mean ± 1.96 SE` excludes zero, else `level`.
 //!
-//! The reference is the best model-based open loop among the rows (GRAPE, robust GRAPE:
-//! highest mean on these draws, which favours the reference), or doing nothing when there
-//! is none. Every row carries its method's [`Budget`] and what it read
+//! The reference is the row named by [`CompareOptions::reference`], else the best
+//! model-based open loop among the rows (GRAPE, robust GRAPE: highest mean on these draws,
+//! which favours the reference), or doing nothing when there is none. Every row carries its method's [`Budget`] and what it read
 //! ([`crate::method::Access`]).
 //!
 //! The test seed is refused when a run used it for anything (its run seed, its policy
@@ -60,6 +60,9 @@ pub struct CompareOptions {
     pub test_seed: u64,
     /// Test episodes per method.
     pub trajectories: usize,
+    /// The label of the row every other is paired against; `None`: the best model-based
+    /// open loop (see the module docs).
+    pub reference: Option<String>,
 }
 
 /// The paired difference of a row to the reference.
@@ -212,7 +215,25 @@ pub fn compare(problem: &ExperimentConfig, opts: &CompareOptions) -> Result<Comp
         };
         scored.push((row, metrics));
     }
-    let reference = reference_index(&scored);
+    let reference = match &opts.reference {
+        None => reference_index(&scored),
+        Some(label) => scored
+            .iter()
+            .position(|(r, _)| &r.label == label)
+            .ok_or_else(|| {
+                ExperimentError::invalid(
+                    "--reference",
+                    format!(
+                        "no row is labelled `{label}`; the rows: {}",
+                        scored
+                            .iter()
+                            .map(|(r, _)| r.label.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                )
+            })?,
+    };
     let reference_metrics = scored[reference].1.clone();
     let all_metrics: Vec<Vec<f64>> = scored.iter().map(|(_, m)| m.clone()).collect();
     let rows = scored
@@ -459,16 +480,52 @@ fn run_row(
     Ok((row, policy.metrics(env_cfg, test)?))
 }
 
+/// The first `env.*` key whose value differs between the two configurations.
 fn first_env_difference(a: &ExperimentConfig, b: &ExperimentConfig) -> Result<String> {
-    let text = |c: &ExperimentConfig| toml::to_string(&c.env).unwrap_or_default();
-    let (ta, tb) = (text(a), text(b));
-    Ok(ta
-        .lines()
-        .zip(tb.lines())
-        .find(|(x, y)| x != y)
+    fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    flatten(&format!("{prefix}.{k}"), v, out);
+                }
+            }
+            v => out.push((prefix.to_owned(), v.to_string())),
+        }
+    }
+    let keys = |c: &ExperimentConfig| -> Result<Vec<(String, String)>> {
+        let value = toml::Value::try_from(&c.env).map_err(|e| ExperimentError::Config {
+            origin: "comparing problems".to_owned(),
+            message: e.to_string(),
+        })?;
+        let mut out = Vec::new();
+        flatten("env", &value, &mut out);
+        Ok(out)
+    };
+    let (ka, kb) = (keys(a)?, keys(b)?);
+    let value = |k: &[(String, String)], key: &str| {
+        k.iter()
+            .find(|(n, _)| n == key)
+            .map_or_else(|| "absent".to_owned(), |(_, v)| v.clone())
+    };
+    Ok(ka
+        .iter()
+        .chain(&kb)
+        .map(|(n, _)| n.as_str())
+        .find(|n| {
+            let (x, y) = (value(&ka, n), value(&kb, n));
+            // A key one side leaves out at its empty default is no difference.
+            let empty = |v: &str| ["absent", "[]", "0", "0.0", "false"].contains(&v);
+            x != y && !(empty(&x) && empty(&y))
+        })
         .map_or_else(
             || "the [env] sections differ".to_owned(),
-            |(x, y)| format!("trained with `{}`, compared with `{}`", x.trim(), y.trim()),
+            |n| {
+                format!(
+                    "`{n}` trained at {}, compared at {}",
+                    value(&ka, n),
+                    value(&kb, n)
+                )
+            },
         ))
 }
 

@@ -32,6 +32,7 @@ fn opts(entries: Vec<Entry>) -> CompareOptions {
         entries,
         test_seed: 99,
         trajectories: 60,
+        reference: None,
     }
 }
 
@@ -75,6 +76,29 @@ fn the_same_policy_in_two_rows_differs_by_exactly_zero_and_a_run_scores_as_qrl_e
     assert!((nothing.mean - 1.0 / 3.0).abs() < 1e-9, "{nothing:?}");
     assert_eq!(nothing.paired.as_ref().unwrap().verdict, "loss");
     assert!(nothing.budget.is_none());
+    // Paired against doing nothing instead, robust GRAPE is the win, by the same amount.
+    let against = compare::compare(
+        &config,
+        &CompareOptions {
+            reference: Some("do nothing".to_owned()),
+            ..opts(vec![Entry::DoNothing, Entry::Run(dir.clone())])
+        },
+    )
+    .unwrap();
+    assert_eq!(against.reference, "do nothing");
+    let p = against.rows[1].paired.as_ref().unwrap();
+    assert_eq!(p.verdict, "win");
+    assert!((p.mean + nothing.paired.as_ref().unwrap().mean).abs() < 1e-12);
+    let e = compare::compare(
+        &config,
+        &CompareOptions {
+            reference: Some("nobody".to_owned()),
+            ..opts(vec![Entry::DoNothing])
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--reference") && e.contains("do nothing"), "{e}");
     // The run's row is what `qrl eval` gives on the test seed.
     let eval = run::evaluate_run(
         &dir,

@@ -28,6 +28,10 @@ pub(crate) struct CompareArgs {
     /// Test episodes per method.
     #[arg(long, default_value_t = 1000)]
     trajectories: usize,
+    /// The label of the row the others are paired against (default: the best model-based
+    /// open loop).
+    #[arg(long, value_name = "LABEL")]
+    reference: Option<String>,
     /// Print the report as JSON instead of the Markdown table.
     #[arg(long)]
     json: bool,
@@ -77,6 +81,7 @@ pub(crate) fn compare(args: CompareArgs) -> Result<(), ExperimentError> {
             entries,
             test_seed: args.test_seed,
             trajectories: args.trajectories,
+            reference: args.reference.clone(),
         },
     )?;
     let json = serde_json::to_string_pretty(&report)?;
