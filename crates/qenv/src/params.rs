@@ -850,9 +850,9 @@ impl EnvConfig {
         !self.mismatch.is_none()
     }
 
-    /// The controls as the mismatch's fixed values make them, `a_k H_k + sum_q delta_q Z_q
-    /// + zz sum_q Z_q Z_{q+1}` (spreads and drift left out, no perturbation): what a
-    /// perfect calibration of the fixed mismatch would put into the model.
+    /// The controls as the mismatch's fixed values make them, `a_k H_k + sum_q delta_q Z_q +
+    /// zz sum_q Z_q Z_{q+1}` (spreads and drift left out, no perturbation): what a perfect
+    /// calibration of the fixed mismatch would put into the model.
     ///
     /// **Privileged.** The truth an experiment can only estimate; for calibrated-model
     /// references and analysis.
