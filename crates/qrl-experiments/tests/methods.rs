@@ -398,3 +398,43 @@ fn a_calibrated_design_knows_the_mismatch_and_says_so() {
     assert!(calibrated.budget.as_ref().unwrap().access.mismatch);
     assert!(!stated.budget.as_ref().unwrap().access.mismatch);
 }
+
+#[test]
+fn feedback_grape_corrects_the_sequence_of_an_open_loop_run_directory() {
+    let dir = tmp("feedback-dir");
+    let rg = dir.join("rg");
+    run::train(
+        &parse(&problem(
+            ONE_QUBIT,
+            "kind = \"robust-grape\"\nruns = 2\nmembers = 4",
+            5,
+        )),
+        &quiet(&rg),
+    )
+    .unwrap();
+    let method = format!(
+        "kind = \"feedback-grape\"\nschedule = {:?}\niterations = 5\nbatch = 4\nvalidation = 4",
+        rg.display().to_string()
+    );
+    let fb = dir.join("fb");
+    run::train(&parse(&problem(ONE_QUBIT, &method, 5)), &quiet(&fb)).unwrap();
+    assert_eq!(
+        json(&fb.join("train.json"))["schedule"],
+        json(&rg.join("policy.json"))["durations"]
+    );
+    // A feedback law's directory is no sequence: refused by name.
+    let again = format!(
+        "kind = \"feedback-grape\"\nschedule = {:?}",
+        fb.display().to_string()
+    );
+    let e = run::train(
+        &parse(&problem(ONE_QUBIT, &again, 5)),
+        &quiet(&dir.join("x")),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("method.schedule") && e.contains("feedback law"),
+        "{e}"
+    );
+}

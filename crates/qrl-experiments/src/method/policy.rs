@@ -100,6 +100,23 @@ pub enum PolicyRecord {
     },
 }
 
+impl PolicyRecord {
+    /// The `policy.json` of the run in `run_dir`.
+    ///
+    /// # Errors
+    /// [`ExperimentError::Malformed`] naming the file when it is not a policy record; its
+    /// IO error.
+    pub fn read(run_dir: &Path) -> Result<Self> {
+        let path = RunPaths::new(run_dir).policy_json();
+        serde_json::from_str(&fsio::read_to_string(&path)?).map_err(|e| {
+            ExperimentError::Malformed {
+                path: path.clone(),
+                message: e.to_string(),
+            }
+        })
+    }
+}
+
 /// A run directory's policy, whatever the method.
 pub enum LoadedPolicy {
     /// TD3's actor (`policy.safetensors`).
