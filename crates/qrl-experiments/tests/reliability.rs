@@ -405,6 +405,52 @@ fn listing_one_shard_of_a_million_jobs_is_immediate() {
     );
 }
 
+/// A run killed (SIGKILL) once its first checkpoint is on disk and before it finished
+/// resumes from that checkpoint (a plain `--resume`, which refuses a run without one) to
+/// the uninterrupted run's policy and evaluation, byte for byte. The kill is placed by
+/// what is on disk, not by a timer, so it lands mid-run on any machine.
+#[test]
+fn a_run_killed_after_a_checkpoint_resumes_from_it_to_the_same_result() {
+    let dir = tmp("kill-after-checkpoint");
+    let long = ["--set", "train.trajectories=120"];
+    let whole = dir.join("whole");
+    ok(&run(&train(whole.to_str().unwrap(), &long)));
+    let killed = dir.join("killed");
+    let d = killed.to_str().unwrap().to_owned();
+    let args = train(&d, &long);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_qrl"))
+        .args(&args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let checkpoint = killed.join("checkpoint.safetensors");
+    let start = Instant::now();
+    while !checkpoint.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its first checkpoint was seen"
+        );
+        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().expect("the run is still there to kill");
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "{status:?}: the kill did not land");
+    assert!(
+        !killed.join("summary.json").exists(),
+        "the run had finished when it was killed"
+    );
+    ok(&qrl(&["train", "--resume", &d, "--quiet"]));
+    for f in ["policy.safetensors", "eval.json"] {
+        assert_eq!(
+            std::fs::read(killed.join(f)).unwrap(),
+            std::fs::read(whole.join(f)).unwrap(),
+            "{f} differs from the uninterrupted run's"
+        );
+    }
+}
+
 /// A tiny run killed at random moments (during training, checkpoints, evaluation), each
 /// time resumed, ends with the same policy and evaluation as an uninterrupted run.
 #[test]
