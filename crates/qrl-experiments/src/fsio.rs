@@ -150,13 +150,31 @@ impl RunLock {
     }
 }
 
-/// Reads a whole file, naming the path in the error.
+/// Refuses what is not a regular file (a FIFO would block the reader forever, a device
+/// or a directory is no run file), naming the path; a missing file is left to the read.
+fn check_regular(path: &Path) -> Result<()> {
+    match fs::metadata(path) {
+        Ok(m) if !m.is_file() => Err(ExperimentError::io(
+            "reading",
+            path,
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "not a regular file (a pipe, a device or a directory)",
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Reads a whole regular file, naming the path in the error.
 pub fn read(path: &Path) -> Result<Vec<u8>> {
+    check_regular(path)?;
     fs::read(path).map_err(|e| ExperimentError::io("reading", path, e))
 }
 
-/// Reads a whole UTF-8 file, naming the path in the error.
+/// Reads a whole regular UTF-8 file, naming the path in the error.
 pub fn read_to_string(path: &Path) -> Result<String> {
+    check_regular(path)?;
     fs::read_to_string(path).map_err(|e| ExperimentError::io("reading", path, e))
 }
 

@@ -35,14 +35,35 @@ pub struct JsonlLogger {
 }
 
 impl JsonlLogger {
-    /// Opens `path` for appending, first truncating it to `keep_bytes` when given.
+    /// Opens `path` for appending, first truncating it to `keep_bytes` when given (a
+    /// missing file starts anew).
+    ///
+    /// # Errors
+    /// [`ExperimentError::Malformed`] naming the file when it is shorter than
+    /// `keep_bytes` (lines were lost); its IO errors.
     pub fn open(path: &Path, keep_bytes: Option<u64>, trajectories: bool) -> Result<Self> {
+        // A log moved away starts anew; one that is there must hold what was kept.
+        let keep_bytes = keep_bytes.filter(|_| path.exists());
         let file = OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)
             .map_err(|e| ExperimentError::io("opening", path, e))?;
         if let Some(len) = keep_bytes {
+            // A log shorter than its checkpoint recorded lost lines the resumed run
+            // cannot restore: refuse rather than continue with a gap.
+            let have = file
+                .metadata()
+                .map_err(|e| ExperimentError::io("reading metadata of", path, e))?
+                .len();
+            if have < len {
+                return Err(ExperimentError::Malformed {
+                    path: path.to_owned(),
+                    message: format!(
+                        "{have} bytes, the checkpoint was written after {len}: the log was truncated, so its lines since the start are not all there; restore it, or move it away to continue with a log of the resumed part only"
+                    ),
+                });
+            }
             file.set_len(len)
                 .map_err(|e| ExperimentError::io("truncating", path, e))?;
         }

@@ -169,6 +169,8 @@ impl std::fmt::Display for TimeBreakdown {
 const FORMAT_KEY: &str = "qrl.format";
 /// Metadata key of the length of `log.jsonl` when the checkpoint was written.
 const LOG_BYTES_KEY: &str = "qrl.log_bytes";
+/// Metadata key of the digest of the run's configuration ([`config_digest`]).
+const CONFIG_DIGEST_KEY: &str = "qrl.config_digest";
 /// The layout version this crate writes and reads.
 const CHECKPOINT_FORMAT: &str = "2";
 
@@ -235,6 +237,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         let extended = saved.train.trajectories != config.train.trajectories;
         if paths.checkpoint().exists() {
             let (ck, log_bytes) = load_checkpoint(&paths.checkpoint())?;
+            check_checkpoint_owner(&ck, config, &paths.checkpoint())?;
             let done = ck
                 .json::<TrainState>(rl_core::STATE_KEY)
                 .map_err(|e| malformed(&paths.checkpoint(), e))?
@@ -328,7 +331,7 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
         }
         if since_checkpoint >= chunk || trainer.is_finished() || done_now >= budget {
             let t = Instant::now();
-            save_checkpoint(&trainer, selector.as_ref(), &paths, &mut log)?;
+            save_checkpoint(&trainer, selector.as_ref(), &paths, &mut log, config)?;
             time.checkpoints_s += t.elapsed().as_secs_f64();
             since_checkpoint = 0;
         }
@@ -458,17 +461,45 @@ fn validate(
     )
 }
 
+/// SHA-256 (hex) of the configuration as TOML with `train.trajectories` left out (a resume
+/// may extend a run): what ties a checkpoint to the run that wrote it.
+fn config_digest(config: &ExperimentConfig) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    let mut c = config.clone();
+    c.train.trajectories = 0;
+    let digest = Sha256::digest(c.to_toml_string()?.as_bytes());
+    Ok(digest.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Refuses a checkpoint written by another run (copied in from a run of another seed,
+/// strength, ...): its recorded configuration digest differs from this run's. Checkpoints
+/// written before the digest was recorded are taken as they are.
+fn check_checkpoint_owner(ck: &Tensors, config: &ExperimentConfig, path: &Path) -> Result<()> {
+    let Ok(recorded) = ck.meta(CONFIG_DIGEST_KEY) else {
+        return Ok(());
+    };
+    if recorded != config_digest(config)? {
+        return Err(malformed(
+            path,
+            "written by another run (its configuration digest is not this run's config.toml's): a checkpoint copied from another run would continue that run; restore this run's checkpoint or train again with --restart",
+        ));
+    }
+    Ok(())
+}
+
 fn save_checkpoint(
     trainer: &Trainer,
     selector: Option<&Selector>,
     paths: &RunPaths,
     log: &mut JsonlLogger,
+    config: &ExperimentConfig,
 ) -> Result<()> {
     let mut ck = trainer.checkpoint()?;
     if let Some(sel) = selector {
         sel.save_into(&mut ck)?;
     }
     mark_checkpoint(&mut ck, log.flush()?);
+    ck.set_meta(CONFIG_DIGEST_KEY, config_digest(config)?);
     // One file, one atomic write: agent, buffer and counters can never come from
     // different moments, whatever kills the process.
     fsio::write_atomic(&paths.checkpoint(), &ck.to_bytes()?)

@@ -509,3 +509,83 @@ fn runs_killed_at_random_moments_resume_to_the_same_result() {
         );
     }
 }
+
+/// A stopped run (8 of 16 trajectories, checkpoint at 8) in `dir`, with `extra` settings.
+fn stopped(dir: &Path, extra: &[&str]) -> String {
+    let d = dir.to_str().unwrap().to_owned();
+    let mut args = train(&d, &["--set", "train.trajectories=16"]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args.extend(["--stop-after".to_owned(), "8".to_owned()]);
+    ok(&run(&args));
+    assert!(dir.join("checkpoint.safetensors").exists());
+    d
+}
+
+#[test]
+fn a_checkpoint_copied_from_another_run_is_refused_by_name() {
+    let dir = tmp("foreign-checkpoint");
+    let mine = stopped(&dir.join("mine"), &[]);
+    let other = stopped(&dir.join("other"), &["--set", "seed=7"]);
+    std::fs::copy(
+        Path::new(&other).join("checkpoint.safetensors"),
+        Path::new(&mine).join("checkpoint.safetensors"),
+    )
+    .unwrap();
+    let o = qrl(&["train", "--resume", &mine, "--quiet"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("checkpoint.safetensors") && e.contains("another run"),
+        "{e}"
+    );
+    // Its own checkpoint still resumes (the digest leaves the training length out).
+    ok(&qrl(&[
+        "train",
+        "--resume",
+        &other,
+        "--quiet",
+        "--set",
+        "train.trajectories=20",
+    ]));
+}
+
+#[test]
+fn a_truncated_log_is_refused_and_a_removed_one_starts_anew() {
+    let dir = tmp("truncated-log");
+    let d = stopped(&dir.join("run"), &[]);
+    let log = Path::new(&d).join("log.jsonl");
+    let text = std::fs::read_to_string(&log).unwrap();
+    std::fs::write(&log, &text[..text.len() / 2]).unwrap();
+    let o = qrl(&["train", "--resume", &d, "--quiet"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("log.jsonl") && e.contains("truncated"), "{e}");
+    std::fs::remove_file(&log).unwrap();
+    ok(&qrl(&["train", "--resume", &d, "--quiet"]));
+    // The new log holds the resumed part: its first trajectory is the ninth.
+    let first = std::fs::read_to_string(&log).unwrap();
+    let first: serde_json::Value = serde_json::from_str(first.lines().next().unwrap()).unwrap();
+    assert_eq!(first["index"], 8, "{first}");
+}
+
+#[cfg(unix)]
+#[test]
+fn a_pipe_in_place_of_the_checkpoint_is_refused_not_waited_on() {
+    let dir = tmp("fifo");
+    let d = stopped(&dir.join("run"), &[]);
+    let ck = Path::new(&d).join("checkpoint.safetensors");
+    std::fs::remove_file(&ck).unwrap();
+    assert!(
+        Command::new("mkfifo").arg(&ck).status().unwrap().success(),
+        "mkfifo"
+    );
+    let start = Instant::now();
+    let o = qrl(&["train", "--resume", &d, "--quiet"]);
+    assert!(start.elapsed() < Duration::from_secs(60));
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("checkpoint.safetensors") && e.contains("not a regular file"),
+        "{e}"
+    );
+}
