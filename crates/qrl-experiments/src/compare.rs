@@ -11,7 +11,8 @@
 //! its 95 % interval `mean ± 1.96 SE` excludes zero, else `level`.
 //!
 //! The reference is the row named by [`CompareOptions::reference`], else the best
-//! model-based open loop among the rows (GRAPE, robust GRAPE: highest mean on these draws,
+//! model-based open loop among the rows (GRAPE, robust GRAPE, TQA, robust TQA: highest
+//! mean on these draws,
 //! which favours the reference), or doing nothing when there is none. Every row carries its method's [`Budget`] and what it read
 //! ([`crate::method::Access`]).
 //!
@@ -553,7 +554,9 @@ fn reference_index(scored: &[(Row, Vec<f64>)]) -> usize {
     scored
         .iter()
         .enumerate()
-        .filter(|(_, (r, _))| r.method == "grape" || r.method == "robust-grape")
+        .filter(|(_, (r, _))| {
+            ["grape", "robust-grape", "tqa", "robust-tqa"].contains(&r.method.as_str())
+        })
         .max_by(|a, b| mean(&a.1.1).total_cmp(&mean(&b.1.1)))
         .map(|(i, _)| i)
         .or_else(|| scored.iter().position(|(r, _)| r.method == "do-nothing"))

@@ -438,3 +438,43 @@ fn feedback_grape_corrects_the_sequence_of_an_open_loop_run_directory() {
         "{e}"
     );
 }
+
+#[test]
+fn tqa_and_robust_tqa_are_methods_too() {
+    // On a 4-qubit QAOA at d = 0 the environment scores TQA's optimum at the figure qcontrol
+    // optimised; robust TQA starts there and keeps at least doing nothing's ratio.
+    let env = "preset = \"qaoa\"\nn_qubits = 4\np = 3\ndelta = 0.0";
+    let dir = tmp("tqa");
+    let out = run::train(
+        &parse(&problem(env, "kind = \"tqa\"", 3)),
+        &quiet(&dir.join("t")),
+    )
+    .unwrap();
+    let record = json(&dir.join("t/train.json"));
+    let value = record["train_values"][0].as_f64().unwrap();
+    let e = out.eval.unwrap();
+    assert!(
+        (e.agent.mean - value).abs() < 1e-9,
+        "{} vs {value}",
+        e.agent.mean
+    );
+    assert!(e.agent.mean > e.do_nothing.mean + 0.1, "{e:?}");
+    let robust = "preset = \"qaoa\"\nn_qubits = 4\np = 3\ndelta = 0.05";
+    let out = run::train(
+        &parse(&problem(robust, "kind = \"robust-tqa\"\nmembers = 4", 20)),
+        &quiet(&dir.join("r")),
+    )
+    .unwrap();
+    assert_eq!(out.budget.unwrap().method, "robust-tqa");
+    let e = out.eval.unwrap();
+    assert!(e.agent.mean > e.do_nothing.mean, "{e:?}");
+    // `runs` is robust GRAPE's, not robust TQA's: refused by name.
+    let e = ExperimentConfig::from_toml_str(
+        "t",
+        &problem(robust, "kind = \"robust-tqa\"\nruns = 3", 5),
+        &[],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("unknown field `runs`"), "{e}");
+}

@@ -37,7 +37,7 @@ use crate::error::{ExperimentError, Result};
 
 pub(crate) use one_shot::train_method;
 pub use one_shot::{OneShotRecord, train_one_shot};
-pub use open_loop::{OpenLoopRecord, optimise_open_loop};
+pub use open_loop::{OpenLoopRecord, optimise_open_loop, optimise_tqa};
 pub use policy::{LoadedPolicy, PolicyRecord, SequencePolicy};
 
 /// The method that trains the controller (`[method]`; absent: `td3`).
@@ -60,6 +60,12 @@ pub enum MethodSection {
     /// Ensemble-robust GRAPE (sampling-based learning control) at the problem's `d`: an
     /// open-loop sequence.
     RobustGrape(RobustGrapeMethod),
+    /// TQA-initialised QAOA (two controls: a cost and a mixer): the best trotterised
+    /// annealing ramp of a `dt` scan, optimised by GRAPE on the nominal model.
+    Tqa(TqaMethod),
+    /// TQA's optimum refined by robust GRAPE on `members` perturbations at the problem's
+    /// `d` (robust TQA, the open-loop reference of the QAOA tables).
+    RobustTqa(RobustTqaMethod),
 }
 
 impl Default for MethodSection {
@@ -77,6 +83,8 @@ impl MethodSection {
             Self::FeedbackGrape(_) => "feedback-grape",
             Self::Grape(_) => "grape",
             Self::RobustGrape(_) => "robust-grape",
+            Self::Tqa(_) => "tqa",
+            Self::RobustTqa(_) => "robust-tqa",
         }
     }
 
@@ -99,7 +107,9 @@ impl MethodSection {
                 ..Access::default()
             },
             Self::Grape(GrapeMethod { model, .. })
-            | Self::RobustGrape(RobustGrapeMethod { model, .. }) => Access {
+            | Self::Tqa(TqaMethod { model })
+            | Self::RobustGrape(RobustGrapeMethod { model, .. })
+            | Self::RobustTqa(RobustTqaMethod { model, .. }) => Access {
                 model: true,
                 mismatch: *model == DesignModel::Calibrated,
                 ..Access::default()
@@ -136,6 +146,14 @@ impl MethodSection {
             }
             Self::Grape(g) => open_loop::check_runs(g.runs, g.max_iters),
             Self::RobustGrape(r) => r.validate(),
+            Self::RobustTqa(r) => RobustGrapeMethod {
+                runs: 1,
+                members: r.members,
+                max_iters: r.max_iters,
+                model: r.model,
+            }
+            .validate(),
+            Self::Tqa(_) => Ok(()),
         }
     }
 }
@@ -266,6 +284,40 @@ impl Default for GrapeMethod {
             runs: 20,
             max_iters: qcontrol::GrapeParams::default().max_iters,
             model: DesignModel::Stated,
+        }
+    }
+}
+
+/// TQA's settings (`kind = "tqa"`): the `dt` grid and optimiser of
+/// [`qcontrol::TqaParams::default`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TqaMethod {
+    /// The model it designs on (default `"stated"`).
+    #[serde(skip_serializing_if = "is_stated")]
+    pub model: DesignModel,
+}
+
+/// Robust TQA's settings (`kind = "robust-tqa"`): robust GRAPE from TQA's optimum.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobustTqaMethod {
+    /// Perturbations in the training ensemble, at the problem's `d` (default 24).
+    pub members: usize,
+    /// L-BFGS iterations of the robust stage (default 1 000).
+    pub max_iters: u64,
+    /// The model it designs on (default `"stated"`).
+    #[serde(skip_serializing_if = "is_stated")]
+    pub model: DesignModel,
+}
+
+impl Default for RobustTqaMethod {
+    fn default() -> Self {
+        let r = RobustGrapeMethod::default();
+        Self {
+            members: r.members,
+            max_iters: r.max_iters,
+            model: r.model,
         }
     }
 }

@@ -173,6 +173,16 @@ pub(crate) fn train_method(
                 budget,
             ))
         }
+        MethodSection::Tqa(t) => {
+            let r = super::optimise_tqa(config, None, t.model)?;
+            budget.model_evaluations = r.model_evaluations;
+            Ok(open_loop(r, budget))
+        }
+        MethodSection::RobustTqa(g) => {
+            let r = super::optimise_tqa(config, Some((g.members, g.max_iters)), g.model)?;
+            budget.model_evaluations = r.model_evaluations;
+            Ok(open_loop(r, budget))
+        }
         MethodSection::FeedbackGrape(f) => feedback(config, f, budget),
     }
 }

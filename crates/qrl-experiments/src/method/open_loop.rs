@@ -30,6 +30,86 @@ pub struct OpenLoopRecord {
     pub model_evaluations: u64,
 }
 
+/// Refuses offsets, scaled actions and spreads (an open-loop sequence is whole durations
+/// at one strength), then the problem `model` describes.
+fn design_problem(
+    config: &ExperimentConfig,
+    model: super::DesignModel,
+) -> Result<qcontrol::ControlProblem> {
+    let env = &config.env;
+    if env.action_offset.is_some() || env.tqa_offset_dt.is_some() {
+        return Err(ExperimentError::invalid(
+            "env.action_offset",
+            "an open-loop method plays whole durations: leave the offsets out",
+        ));
+    }
+    if env.action_scale.is_some_and(|s| s != 1.0) {
+        return Err(ExperimentError::invalid(
+            "env.action_scale",
+            "an open-loop method plays durations: leave it at 1",
+        ));
+    }
+    if env.delta_low.is_some() {
+        return Err(ExperimentError::invalid(
+            "env.delta_low",
+            "robust GRAPE optimises at one strength: leave the spread out",
+        ));
+    }
+    match model {
+        super::DesignModel::Stated => crate::baselines::control_problem(env),
+        super::DesignModel::Calibrated => crate::baselines::calibrated_control_problem(env),
+    }
+}
+
+/// TQA on `config`'s problem (two controls), then, with `members`, robust GRAPE on that
+/// many perturbations at `env.delta` from TQA's optimum (robust TQA); seeds from the run
+/// seed, no evaluation draw seen.
+///
+/// # Errors
+/// As [`optimise_open_loop`]; [`qcontrol::QcontrolError`] for a problem TQA cannot take
+/// (not two controls, an odd step count, a ramp outside the bounds).
+pub fn optimise_tqa(
+    config: &ExperimentConfig,
+    members: Option<(usize, u64)>,
+    model: super::DesignModel,
+) -> Result<OpenLoopRecord> {
+    let problem = design_problem(config, model)?;
+    let tqa = qcontrol::tqa(&problem, &qcontrol::TqaParams::default().check()?)?;
+    let scan = tqa.scan.len() as u64;
+    let Some((members, max_iters)) = members else {
+        return Ok(OpenLoopRecord {
+            method: "tqa".to_owned(),
+            runs: 1,
+            converged: usize::from(tqa.optimized.status.converged()),
+            train_values: vec![tqa.optimized.value],
+            best_run: 0,
+            controls: tqa.coefficients.clone(),
+            model_evaluations: scan + tqa.optimized.evaluations,
+        });
+    };
+    let mut ensemble = qcontrol::Ensemble::sampled(
+        &problem,
+        config.env.delta,
+        members,
+        splitmix64(config.seed ^ 0xE75E),
+    )?;
+    let grape = qcontrol::GrapeParams {
+        max_iters,
+        ..qcontrol::GrapeParams::default()
+    }
+    .check()?;
+    let robust = qcontrol::grape_ensemble(&mut ensemble, &tqa.coefficients, &grape)?;
+    Ok(OpenLoopRecord {
+        method: format!("robust-tqa(d={},M={members})", config.env.delta),
+        runs: 1,
+        converged: usize::from(robust.status.converged()),
+        train_values: vec![robust.value],
+        best_run: 0,
+        controls: robust.controls.clone(),
+        model_evaluations: scan + tqa.optimized.evaluations + robust.evaluations * members as u64,
+    })
+}
+
 pub(super) fn check_runs(runs: usize, max_iters: u64) -> Result<()> {
     if !(1..=MAX_RUNS).contains(&runs) {
         return Err(ExperimentError::invalid(
@@ -60,30 +140,8 @@ pub fn optimise_open_loop(
     max_iters: u64,
     model: super::DesignModel,
 ) -> Result<OpenLoopRecord> {
-    let env = &config.env;
-    if env.action_offset.is_some() || env.tqa_offset_dt.is_some() {
-        return Err(ExperimentError::invalid(
-            "env.action_offset",
-            "an open-loop method plays whole durations: leave the offsets out",
-        ));
-    }
-    if env.action_scale.is_some_and(|s| s != 1.0) {
-        return Err(ExperimentError::invalid(
-            "env.action_scale",
-            "an open-loop method plays durations: leave it at 1",
-        ));
-    }
-    if env.delta_low.is_some() {
-        return Err(ExperimentError::invalid(
-            "env.delta_low",
-            "robust GRAPE optimises at one strength: leave the spread out",
-        ));
-    }
     check_runs(runs, max_iters)?;
-    let problem = match model {
-        super::DesignModel::Stated => crate::baselines::control_problem(env)?,
-        super::DesignModel::Calibrated => crate::baselines::calibrated_control_problem(env)?,
-    };
+    let problem = design_problem(config, model)?;
     let grape = qcontrol::GrapeParams {
         max_iters,
         ..qcontrol::GrapeParams::default()
@@ -94,7 +152,7 @@ pub fn optimise_open_loop(
         Some(members) => qcontrol::Method::RobustGrape {
             config: grape,
             ensemble: qcontrol::EnsembleSpec {
-                delta: env.delta,
+                delta: config.env.delta,
                 members,
                 seed: splitmix64(config.seed ^ 0xE75E),
             },
