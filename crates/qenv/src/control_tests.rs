@@ -867,6 +867,19 @@ fn bad_configurations_are_typed_errors() {
     let mut p = base.clone();
     p.reward = RewardParams::StateTransfer { sigma: 0.0 };
     assert!(matches!(check_err(&p), QenvError::InvalidSigma { .. }));
+    // Finite but beyond any physical scale: refused before a return overflows.
+    p.reward = RewardParams::StateTransfer { sigma: 1e300 };
+    assert!(matches!(check_err(&p), QenvError::InvalidSigma { .. }));
+    let huge = HamiltonianSpec::PauliSum {
+        terms: vec![PauliTermSpec {
+            coeff: 1e300,
+            label: "Z".to_owned(),
+        }],
+    };
+    assert!(matches!(
+        huge.build(1),
+        Err(QenvError::CoefficientTooLarge { .. })
+    ));
     let mut p = presets::qaoa6(0.0);
     p.reward = RewardParams::ObservedEnergy {
         sigma: 10.0,

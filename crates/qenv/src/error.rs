@@ -207,8 +207,8 @@ pub enum QenvError {
     /// No control Hamiltonian was given.
     #[error("at least one control Hamiltonian is needed")]
     NoControls,
-    /// The reward scale is not finite and positive.
-    #[error("reward scale sigma = {sigma} must be finite and > 0")]
+    /// The reward scale is not finite, positive and at most [`crate::MAX_SIGMA`].
+    #[error("reward scale sigma = {sigma} must be finite, > 0 and at most 1e6")]
     InvalidSigma {
         /// The rejected value.
         sigma: f64,
@@ -234,6 +234,14 @@ pub enum QenvError {
     InvalidActionScale {
         /// The scale given.
         scale: f64,
+    },
+    /// A Pauli coefficient beyond [`crate::MAX_PAULI_COEFFICIENT`] in magnitude.
+    #[error("the coefficient {coeff} of `{label}` is beyond 1e6 in magnitude")]
+    CoefficientTooLarge {
+        /// The Pauli string.
+        label: String,
+        /// The rejected coefficient.
+        coeff: f64,
     },
     /// A number in the configuration that must be finite is not.
     #[error("{what} must be finite")]

@@ -137,8 +137,8 @@ pub use observation::{
 pub use params::{
     AUTO_DENSITY_QUBITS, BoundsPolicy, DEFAULT_QUANTUM_TRAJECTORIES, EnvConfig, EnvParams,
     EpisodePerturbation, HamiltonianSpec, MAX_DELTA, MAX_DENSE_QUBITS, MAX_DURATION,
-    MAX_QUANTUM_TRAJECTORIES, MAX_STEPS, MatrixSpec, OpenMethod, PauliTermSpec, PerturbationMode,
-    RewardParams, StateSpec,
+    MAX_PAULI_COEFFICIENT, MAX_QUANTUM_TRAJECTORIES, MAX_SIGMA, MAX_STEPS, MatrixSpec, OpenMethod,
+    PauliTermSpec, PerturbationMode, RewardParams, StateSpec,
 };
 pub use presets::TwoQubitObservables;
 pub use reward::{ObservedEnergyReward, RewardInput, RewardModel, StateTransferReward};

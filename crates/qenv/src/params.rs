@@ -97,6 +97,12 @@ impl HamiltonianSpec {
                             what: "Pauli coefficient",
                         });
                     }
+                    if term.coeff.abs() > MAX_PAULI_COEFFICIENT {
+                        return Err(QenvError::CoefficientTooLarge {
+                            label: term.label.clone(),
+                            coeff: term.coeff,
+                        });
+                    }
                     let string = PauliString::parse(&term.label, n_qubits).map_err(|source| {
                         QenvError::InvalidObservable {
                             label: term.label.clone(),
@@ -438,8 +444,16 @@ pub struct EnvConfig {
     pub(crate) trajectories: Option<usize>,
 }
 
+/// The largest reward scale: rewards are `sigma` times distances or energies of order 1, so
+/// a larger one only risks overflowing the returns (1e300 does).
+pub const MAX_SIGMA: f64 = 1e6;
+
+/// The largest magnitude of a Pauli coefficient of a control or cost: far beyond any
+/// physical ratio of energies, small enough that exponentials and eigenvalues stay finite.
+pub const MAX_PAULI_COEFFICIENT: f64 = 1e6;
+
 fn check_sigma(sigma: f64) -> Result<()> {
-    if sigma.is_finite() && sigma > 0.0 {
+    if sigma.is_finite() && sigma > 0.0 && sigma <= MAX_SIGMA {
         Ok(())
     } else {
         Err(QenvError::InvalidSigma { sigma })

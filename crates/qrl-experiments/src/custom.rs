@@ -46,6 +46,21 @@ fn invalid(key: &str, reason: impl Into<String>) -> ExperimentError {
 /// The Pauli sum of `key` as qenv's specification (terms with dense labels).
 fn pauli_sum(key: &str, text: &str, n: usize) -> Result<(qsim::PauliSum, qenv::HamiltonianSpec)> {
     let sum = qsim::PauliSum::parse(text, n).map_err(|e| invalid(key, e.to_string()))?;
+    if let Some(t) = sum
+        .terms()
+        .iter()
+        .find(|t| t.coeff.abs() > qenv::MAX_PAULI_COEFFICIENT)
+    {
+        return Err(invalid(
+            key,
+            format!(
+                "the coefficient {} of `{}` is beyond {:e} in magnitude",
+                t.coeff,
+                t.string.dense_label(),
+                qenv::MAX_PAULI_COEFFICIENT
+            ),
+        ));
+    }
     let terms = sum
         .terms()
         .iter()

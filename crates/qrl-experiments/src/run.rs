@@ -343,11 +343,12 @@ pub fn train(config: &ExperimentConfig, opts: &TrainOptions) -> Result<TrainOutc
     let mut eval_summary = None;
     if finished {
         let t = Instant::now();
-        let mut policy_bytes = Vec::new();
-        trainer.agent().write_policy(&mut policy_bytes)?;
+        let mut last = Vec::new();
+        trainer.agent().write_policy(&mut last)?;
+        let mut policy_bytes = stamp(&last, config)?;
         if let Some(best) = selector.as_ref().and_then(Selector::best_policy) {
             fsio::write_atomic(&paths.policy_last(), &policy_bytes)?;
-            policy_bytes = best.to_bytes()?;
+            policy_bytes = stamp(&best.to_bytes()?, config)?;
         }
         fsio::write_atomic(&paths.policy(), &policy_bytes)?;
         time.checkpoints_s += t.elapsed().as_secs_f64();
@@ -475,16 +476,53 @@ fn config_digest(config: &ExperimentConfig) -> Result<String> {
 /// strength, ...): its recorded configuration digest differs from this run's. Checkpoints
 /// written before the digest was recorded are taken as they are.
 fn check_checkpoint_owner(ck: &Tensors, config: &ExperimentConfig, path: &Path) -> Result<()> {
-    let Ok(recorded) = ck.meta(CONFIG_DIGEST_KEY) else {
+    check_owner(
+        ck,
+        config,
+        path,
+        "a checkpoint copied from another run would continue that run; restore this run's checkpoint or train again with --restart",
+    )
+}
+
+/// Refuses `t` (read from `path`) when its recorded configuration digest is not
+/// `config`'s; `why` says what taking it would do. Files without a digest pass.
+fn check_owner(t: &Tensors, config: &ExperimentConfig, path: &Path, why: &str) -> Result<()> {
+    let Ok(recorded) = t.meta(CONFIG_DIGEST_KEY) else {
         return Ok(());
     };
     if recorded != config_digest(config)? {
         return Err(malformed(
             path,
-            "written by another run (its configuration digest is not this run's config.toml's): a checkpoint copied from another run would continue that run; restore this run's checkpoint or train again with --restart",
+            format!(
+                "written by another run (its configuration digest is not this run's config.toml's): {why}"
+            ),
         ));
     }
     Ok(())
+}
+
+/// A policy file's bytes with the run's configuration digest in its metadata, so that
+/// `qrl eval` can refuse a policy copied in from another run.
+fn stamp(policy: &[u8], config: &ExperimentConfig) -> Result<Vec<u8>> {
+    let mut t = Tensors::from_bytes(policy)?;
+    t.set_meta(CONFIG_DIGEST_KEY, config_digest(config)?);
+    Ok(t.to_bytes()?)
+}
+
+/// Refuses the policy file at `path` when it was written by another run than the one whose
+/// saved configuration is `config` (files written before the digest was recorded are
+/// taken as they are).
+///
+/// # Errors
+/// [`ExperimentError::Malformed`] naming the file; its IO and format errors.
+pub fn check_policy_owner(path: &Path, config: &ExperimentConfig) -> Result<()> {
+    let t = Tensors::from_bytes(&fsio::read(path)?).map_err(|e| malformed(path, e))?;
+    check_owner(
+        &t,
+        config,
+        path,
+        "evaluating it here would report another run's policy under this run's name",
+    )
 }
 
 fn save_checkpoint(

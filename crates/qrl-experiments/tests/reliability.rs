@@ -297,6 +297,9 @@ fn inputs_that_would_be_ignored_or_meaningless_are_refused_before_any_file_is_wr
         ("env.tqa_offset_dt=-1e300", "env.tqa_offset_dt"),
         ("env.action_bound=1e300", "action bounds"),
         (HUGE_OFFSET, "action offset"),
+        ("env.sigma=1e300", "sigma"),
+        ("agent.actor_lr=1e300", "actor_lr"),
+        ("agent.critic_lr=2", "critic_lr"),
     ] {
         let o = qrl(&[
             "train",
@@ -334,6 +337,15 @@ fn inputs_that_would_be_ignored_or_meaningless_are_refused_before_any_file_is_wr
         "env.random_states=true",
     ]);
     fails_naming(&o, "env.random_states");
+    // A control coefficient beyond any physical scale, named by its key.
+    let o = qrl(&[
+        "show-config",
+        "--preset",
+        "ghz3",
+        "--set",
+        "env.controls=[\"1e300 Z1 Z2\", \"-1 X1 - 1 X2 - 1 X3\", \"0.5 Y1 Y2\"]",
+    ]);
+    fails_naming(&o, "env.controls");
 }
 
 /// Twenty reference durations of 1e300 (the one-qubit task has 20 steps).
@@ -586,6 +598,28 @@ fn a_pipe_in_place_of_the_checkpoint_is_refused_not_waited_on() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
         e.contains("checkpoint.safetensors") && e.contains("not a regular file"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_policy_copied_from_another_run_is_not_evaluated_as_this_run_s() {
+    let dir = tmp("foreign-policy");
+    let (mine, other) = (dir.join("mine"), dir.join("other"));
+    ok(&run(&train(mine.to_str().unwrap(), &[])));
+    ok(&run(&train(other.to_str().unwrap(), &["--set", "seed=7"])));
+    // Its own policy evaluates; another run's is refused by name.
+    ok(&qrl(&["eval", mine.to_str().unwrap()]));
+    std::fs::copy(
+        other.join("policy.safetensors"),
+        mine.join("policy.safetensors"),
+    )
+    .unwrap();
+    let o = qrl(&["eval", mine.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("policy.safetensors") && e.contains("another run"),
         "{e}"
     );
 }

@@ -446,11 +446,11 @@ impl Agent {
 
     /// Changes the Adam step sizes from the next update on, for a learning-rate schedule
     /// driven by the caller (who knows the training length). Adam's moments and step
-    /// counts are kept, and checkpoints save the rates in use. Both must be finite and
-    /// `> 0`; on an error nothing changes.
+    /// counts are kept, and checkpoints save the rates in use. Both must be in `(0, 1]`;
+    /// on an error nothing changes.
     pub fn set_learning_rates(&mut self, rates: LearningRates) -> Result<()> {
-        crate::config::positive_finite("actor_lr", rates.actor)?;
-        crate::config::positive_finite("critic_lr", rates.critic)?;
+        crate::config::learning_rate("actor_lr", rates.actor)?;
+        crate::config::learning_rate("critic_lr", rates.critic)?;
         self.actor_opt.set_lr(rates.actor);
         self.critic_opt.set_lr(rates.critic);
         Ok(())

@@ -204,6 +204,15 @@ fn unit_interval(field: &'static str, v: f64, closed: bool) -> Result<()> {
     Ok(())
 }
 
+/// An Adam step size: finite, `> 0` and at most 1 (a larger step throws the weights far
+/// outside any trained range in one update, and 1e300 overflows them to infinity).
+pub(crate) fn learning_rate(field: &'static str, v: f64) -> Result<()> {
+    if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+        return Err(invalid(field, v, "in (0, 1]"));
+    }
+    Ok(())
+}
+
 pub(crate) fn positive_finite(field: &'static str, v: f64) -> Result<()> {
     if !(v.is_finite() && v > 0.0) {
         return Err(invalid(field, v, "finite and > 0"));
@@ -231,8 +240,8 @@ impl Td3Params {
         layers("comb_layers", &self.comb_layers)?;
         unit_interval("gamma", self.gamma, true)?;
         unit_interval("polyak", self.polyak, false)?;
-        positive_finite("actor_lr", self.actor_lr)?;
-        positive_finite("critic_lr", self.critic_lr)?;
+        learning_rate("actor_lr", self.actor_lr)?;
+        learning_rate("critic_lr", self.critic_lr)?;
         unit_interval("adam_beta1", self.adam_beta1, false)?;
         unit_interval("adam_beta2", self.adam_beta2, false)?;
         positive_finite("adam_eps", self.adam_eps)?;
@@ -438,6 +447,16 @@ mod tests {
             }),
             "critic_lr"
         );
+        // Finite but meaningless: refused before any update overflows the weights.
+        for lr in [1.5, 1e300] {
+            assert_eq!(
+                field_of(&Td3Params {
+                    actor_lr: lr,
+                    ..d()
+                }),
+                "actor_lr"
+            );
+        }
         assert_eq!(field_of(&Td3Params { hidden: 0, ..d() }), "hidden");
         assert_eq!(
             field_of(&Td3Params {

@@ -3,7 +3,8 @@
 //!
 //! ```toml
 //! [method]
-//! kind = "robust-grape"   # or "td3" (the default), "linear-pg", "feedback-grape", "grape"
+//! kind = "robust-grape"   # or "td3" (the default), "linear-pg", "feedback-grape", "grape",
+//!                         # "tqa", "robust-tqa"
 //! runs = 20
 //! members = 24
 //! ```

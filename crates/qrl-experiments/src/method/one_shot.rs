@@ -240,14 +240,7 @@ fn feedback(
 /// The durations of a `qrl baseline` record or of an open-loop run directory.
 fn schedule_from_file(path: &std::path::Path) -> Result<Vec<f64>> {
     if path.is_dir() {
-        let json = RunPaths::new(path).policy_json();
-        let record: PolicyRecord =
-            serde_json::from_str(&fsio::read_to_string(&json)?).map_err(|e| {
-                ExperimentError::Malformed {
-                    path: json.clone(),
-                    message: e.to_string(),
-                }
-            })?;
+        let record = PolicyRecord::read(path)?;
         return match record {
             PolicyRecord::Sequence { durations } => Ok(durations),
             _ => Err(ExperimentError::invalid(

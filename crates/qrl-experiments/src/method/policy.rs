@@ -131,28 +131,28 @@ pub enum LoadedPolicy {
 
 impl LoadedPolicy {
     /// The policy of the run in `run_dir`: `policy.json` when there is one, else TD3's
-    /// `policy.safetensors`; `obs_dim` is the environment's observation size (an open-loop
-    /// sequence reads nothing but must accept it).
+    /// `policy.safetensors` (refused when another run wrote it,
+    /// [`crate::run::check_policy_owner`]); `obs_dim` is the environment's observation size
+    /// (an open-loop sequence reads nothing but must accept it).
     ///
     /// # Errors
-    /// [`ExperimentError::Malformed`] naming a corrupt file; the IO error when neither
-    /// exists.
+    /// [`ExperimentError::Malformed`] naming a corrupt or foreign file; the IO error when
+    /// neither exists.
     pub fn load(run_dir: &Path, obs_dim: usize) -> Result<Self> {
         let paths = RunPaths::new(run_dir);
-        let json = paths.policy_json();
-        if !json.exists() {
+        if !paths.policy_json().exists() {
+            let text = fsio::read_to_string(&paths.config())?;
+            let saved = crate::ExperimentConfig::from_toml_str(
+                &paths.config().display().to_string(),
+                &text,
+                &[],
+            )?;
+            crate::run::check_policy_owner(&paths.policy(), &saved)?;
             return Ok(Self::Td3(Box::new(crate::run::load_policy(
                 &paths.policy(),
             )?)));
         }
-        let record: PolicyRecord =
-            serde_json::from_str(&fsio::read_to_string(&json)?).map_err(|e| {
-                ExperimentError::Malformed {
-                    path: json.clone(),
-                    message: e.to_string(),
-                }
-            })?;
-        Self::from_record(record, obs_dim)
+        Self::from_record(PolicyRecord::read(run_dir)?, obs_dim)
     }
 
     /// The policy a record describes.

@@ -15,8 +15,9 @@ pub(crate) struct CompareArgs {
     #[command(flatten)]
     config: ConfigArgs,
     /// A method trained here on the problem: do-nothing, random, grape, robust-grape,
-    /// feedback-grape, linear-pg (their defaults), or a TOML file with a `[method]` table
-    /// (repeatable). Default, with no --run: do-nothing, random, grape, robust-grape.
+    /// feedback-grape, linear-pg, tqa, robust-tqa (their defaults), or a TOML file with a
+    /// `[method]` table (repeatable). Default, with no --run: do-nothing, random, grape,
+    /// robust-grape.
     #[arg(long = "method", value_name = "METHOD")]
     methods: Vec<String>,
     /// A trained run directory of any method (repeatable); its recorded budget is shown.

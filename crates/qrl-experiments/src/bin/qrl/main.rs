@@ -37,8 +37,9 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train the configuration's method (`[method] kind`: td3 by default, linear-pg,
-    /// feedback-grape, grape, robust-grape); writes a run directory (config, policy,
-    /// evaluation, summary with the budget; TD3 adds logs, checkpoints and plots).
+    /// feedback-grape, grape, robust-grape, tqa, robust-tqa); writes a run directory
+    /// (config, policy, evaluation, summary with the budget; TD3 adds logs, checkpoints and
+    /// plots).
     Train(TrainArgs),
     /// Evaluate a trained run's policy (optionally at other perturbation strengths).
     Eval(EvalArgs),
