@@ -205,9 +205,11 @@ pub struct Curve {
     pub running_mean: Vec<f64>,
 }
 
-/// Reads the training curve of every row (rows without an `epochs.csv` yet are an error).
+/// Reads the training curve of every TD3 row (a TD3 row without an `epochs.csv` yet is an
+/// error; the one-shot methods train without epochs and have none).
 pub fn curves(rows: &[ReportRow]) -> Result<Vec<Curve>> {
-    let short = |r: &ReportRow| {
+    let rows: Vec<&ReportRow> = rows.iter().filter(|r| r.config.method.is_td3()).collect();
+    let short = |r: &&ReportRow| {
         format!(
             "d = {}, seed {}",
             r.config.env.strength_label(),

@@ -478,3 +478,45 @@ fn tqa_and_robust_tqa_are_methods_too() {
     .to_string();
     assert!(e.contains("unknown field `runs`"), "{e}");
 }
+
+#[test]
+fn qrl_report_tabulates_one_shot_runs_and_plots_the_curves_of_those_that_have_them() {
+    let dir = tmp("report");
+    let grape = dir.join("grape");
+    run::train(
+        &parse(&problem(ONE_QUBIT, "kind = \"grape\"\nruns = 1", 4)),
+        &quiet(&grape),
+    )
+    .unwrap();
+    let td3 = dir.join("td3");
+    let mut args = vec![
+        "train",
+        "--preset",
+        "single_qubit_quick",
+        "--run-dir",
+        td3.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(common::TINY);
+    let o = qrl(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stem = dir.join("curves");
+    let o = qrl(&[
+        "report",
+        grape.to_str().unwrap(),
+        td3.to_str().unwrap(),
+        "--plot",
+        stem.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.starts_with("| m ") || l.starts_with("| single_qubit_quick "))
+            .count(),
+        2,
+        "{table}"
+    );
+    assert!(dir.join("curves.svg").exists());
+}
