@@ -125,14 +125,25 @@ fn best_round_is_exported(by: &str) {
 #[test]
 fn selection_does_not_change_training() {
     // The same seed with and without selection trains the same agent: the last policies
-    // are identical byte for byte.
+    // hold identical tensors, byte for byte (their metadata differ in the digest of their
+    // run's configuration, which selects or not).
     let with = tmp("with");
     let without = tmp("without");
     run::train(&tiny(&[]), &quiet(&with)).unwrap();
     run::train(&tiny(&["train.select_every=0"]), &quiet(&without)).unwrap();
+    let tensors = |path: std::path::PathBuf| {
+        let bytes = std::fs::read(path).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut v: Vec<(String, Vec<u8>)> = st
+            .iter()
+            .map(|(n, t)| (n.to_owned(), t.data().to_vec()))
+            .collect();
+        v.sort();
+        v
+    };
     assert_eq!(
-        std::fs::read(with.join("policy_last.safetensors")).unwrap(),
-        std::fs::read(without.join("policy.safetensors")).unwrap()
+        tensors(with.join("policy_last.safetensors")),
+        tensors(without.join("policy.safetensors"))
     );
     assert!(!without.join("selection.json").exists());
     assert!(!without.join("policy_last.safetensors").exists());
