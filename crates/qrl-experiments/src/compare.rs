@@ -235,20 +235,19 @@ pub fn compare(problem: &ExperimentConfig, opts: &CompareOptions) -> Result<Comp
                 )
             })?,
     };
-    let reference_metrics = scored[reference].1.clone();
-    let all_metrics: Vec<Vec<f64>> = scored.iter().map(|(_, m)| m.clone()).collect();
     let rows = scored
-        .into_iter()
+        .iter()
         .enumerate()
-        .map(|(i, (mut row, m))| {
-            let s = summary(&m);
+        .map(|(i, (row, m))| {
+            let mut row = row.clone();
+            let s = summary(m);
             row.mean = s.0;
             row.se = s.1;
             row.median = s.2;
             row.p5 = s.3;
             row.worst = s.4;
             if i != reference {
-                row.paired = Some(paired(&m, &reference_metrics));
+                row.paired = Some(paired(m, &scored[reference].1));
             }
             row
         })
@@ -267,7 +266,7 @@ pub fn compare(problem: &ExperimentConfig, opts: &CompareOptions) -> Result<Comp
         reference: rows[reference].label.clone(),
         groups: groups(&rows, opts.test_seed),
         rows,
-        metrics: all_metrics,
+        metrics: scored.into_iter().map(|(_, m)| m).collect(),
     })
 }
 
@@ -477,7 +476,7 @@ fn run_row(
     if saved.env != problem.env {
         row.other_problem = Some(first_env_difference(&saved, problem)?);
     }
-    let mut policy = LoadedPolicy::load(dir, env_cfg.spec().obs_dim)?;
+    let mut policy = LoadedPolicy::load_saved(dir, &saved, env_cfg.spec().obs_dim)?;
     Ok((row, policy.metrics(env_cfg, test)?))
 }
 

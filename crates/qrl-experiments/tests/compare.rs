@@ -141,7 +141,7 @@ fn a_test_seed_a_run_used_is_refused_and_another_problem_is_marked() {
 }
 
 #[test]
-fn the_cli_compares_the_default_references_and_a_td3_run_on_one_table() {
+fn the_cli_compares_named_references_and_a_td3_run_on_one_table() {
     let dir = tmp("cli");
     let run_dir = dir.join("td3");
     let mut args = vec![

@@ -140,19 +140,36 @@ impl LoadedPolicy {
     /// neither exists.
     pub fn load(run_dir: &Path, obs_dim: usize) -> Result<Self> {
         let paths = RunPaths::new(run_dir);
-        if !paths.policy_json().exists() {
-            let text = fsio::read_to_string(&paths.config())?;
-            let saved = crate::ExperimentConfig::from_toml_str(
-                &paths.config().display().to_string(),
-                &text,
-                &[],
-            )?;
-            crate::run::check_policy_owner(&paths.policy(), &saved)?;
-            return Ok(Self::Td3(Box::new(crate::run::load_policy(
-                &paths.policy(),
-            )?)));
+        if paths.policy_json().exists() {
+            return Self::from_record(PolicyRecord::read(run_dir)?, obs_dim);
         }
-        Self::from_record(PolicyRecord::read(run_dir)?, obs_dim)
+        let text = fsio::read_to_string(&paths.config())?;
+        let saved = crate::ExperimentConfig::from_toml_str(
+            &paths.config().display().to_string(),
+            &text,
+            &[],
+        )?;
+        Self::load_saved(run_dir, &saved, obs_dim)
+    }
+
+    /// [`LoadedPolicy::load`] for a caller that has read the run's `config.toml` already
+    /// (`saved`).
+    ///
+    /// # Errors
+    /// As [`LoadedPolicy::load`].
+    pub fn load_saved(
+        run_dir: &Path,
+        saved: &crate::ExperimentConfig,
+        obs_dim: usize,
+    ) -> Result<Self> {
+        let paths = RunPaths::new(run_dir);
+        if paths.policy_json().exists() {
+            return Self::from_record(PolicyRecord::read(run_dir)?, obs_dim);
+        }
+        crate::run::check_policy_owner(&paths.policy(), saved)?;
+        Ok(Self::Td3(Box::new(crate::run::load_policy(
+            &paths.policy(),
+        )?)))
     }
 
     /// The policy a record describes.
